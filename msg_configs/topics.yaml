@@ -1,0 +1,184 @@
+# Topic contract of hexapod_control: the one place where topic names, message
+# types, units, frames and QoS are written.  Nodes and tools read this file
+# (hexapod_control.contract); no topic name is spelled in code.
+#
+# Names are relative (snake_case) so that namespaces (-r __ns:=/cell1) and
+# remaps (-r pose_target:=/my/target) work; /diagnostics and /clock are
+# absolute by ROS convention.  Only standard message types (common_interfaces):
+# any ROS 2 install can echo them.
+#
+# Frames: `world` is W (fixed to the base, Y up, gravity along -Y);
+# `platform` is P (fixed to the moving platform at its reference point).
+# Orientation quaternions are ROS order (x, y, z, w) and represent W_R_P
+# = Rz(phi) Rx(theta) Rz(psi) (z-x-z Euler angles).  SI units throughout.
+# Every output carries the header.stamp of the input it was computed from.
+
+frames:
+  world: world
+  platform: platform
+
+joint_names:
+  # strut i joins base joint b_i to platform joint a_i (Tables I and II)
+  struts: [strut_1, strut_2, strut_3, strut_4, strut_5, strut_6]
+  # generalized coordinates q of EQUATIONS.md (position of p_o in W, z-x-z angles)
+  pose: [x, y, z, phi, theta, psi]
+
+qos_profiles:
+  # servo-rate streams: reliable, so that the lockstep loop loses nothing
+  stream: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+  # commands and targets from people or tools
+  command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+  # latest state that a late joiner must still see
+  latched: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
+  diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 20}
+  clock: {reliability: best_effort, durability: volatile, history: keep_last, depth: 1}
+
+topics:
+  pose_target:
+    name: pose_target
+    type: geometry_msgs/msg/PoseStamped
+    qos: command
+    frame: world
+    units: 'position m; orientation unit quaternion (x, y, z, w) of W_R_P'
+    description: 'Pose target of the platform; ik_node plans a trapezoidal move to it.'
+    publishers: [target, user]
+    subscribers: [ik_node]
+
+  motion_status:
+    name: motion_status
+    type: diagnostic_msgs/msg/DiagnosticStatus
+    qos: latched
+    units: 'level OK/WARN/ERROR; values: state (idle|moving|done|rejected), reason (code), target_stamp (s), remaining (s)'
+    description: 'State of the current motion of ik_node: accepted, done, or rejected with a reason code.'
+    publishers: [ik_node]
+    subscribers: [target, monitor, demo]
+
+  setpoint_cartesian:
+    name: setpoint/cartesian
+    type: trajectory_msgs/msg/JointTrajectory
+    qos: stream
+    frame: world
+    joints: pose
+    units: 'one point; positions q [m, rad], velocities qd [m/s, rad/s], accelerations qdd [m/s^2, rad/s^2] (z-x-z Euler angle rates); header.stamp = the time the point is for'
+    description: 'Cartesian setpoint (q, qd, qdd) sampled at the servo rate.'
+    publishers: [ik_node]
+    subscribers: [feedforward_node, monitor]
+
+  setpoint_pose:
+    name: setpoint/pose
+    type: geometry_msgs/msg/PoseStamped
+    qos: stream
+    frame: world
+    units: 'position m; orientation quaternion (x, y, z, w)'
+    description: 'The Cartesian setpoint as a pose, for viewers.'
+    publishers: [ik_node]
+    subscribers: [monitor]
+
+  setpoint_struts:
+    name: setpoint/struts
+    type: trajectory_msgs/msg/JointTrajectory
+    qos: stream
+    joints: struts
+    units: 'one point; positions l [m], velocities [m/s], accelerations [m/s^2]'
+    description: 'Strut setpoints from inverse kinematics (6)-(23).'
+    publishers: [ik_node]
+    subscribers: [feedforward_node, monitor]
+
+  strut_feedback:
+    name: strut_feedback
+    type: sensor_msgs/msg/JointState
+    qos: stream
+    joints: struts
+    units: 'position l [m], velocity [m/s], effort = actuator force on the nut [N]'
+    description: 'Measured strut lengths (encoders).'
+    publishers: [plant_node]
+    subscribers: [fk_node, feedforward_node, monitor]
+
+  pose_estimate:
+    name: pose_estimate
+    type: geometry_msgs/msg/PoseStamped
+    qos: stream
+    frame: world
+    units: 'position m; orientation quaternion (x, y, z, w)'
+    description: 'Platform pose from forward kinematics of the strut feedback; only converged solutions are published.'
+    publishers: [fk_node]
+    subscribers: [monitor, demo]
+
+  twist_estimate:
+    name: twist_estimate
+    type: geometry_msgs/msg/TwistStamped
+    qos: stream
+    frame: world
+    units: 'linear: velocity of p_o in W [m/s]; angular: omega in W [rad/s]'
+    description: 'Platform twist J1 * l_dot from the strut-rate feedback.'
+    publishers: [fk_node]
+    subscribers: [monitor]
+
+  joint_forces:
+    name: feedforward/joint_forces
+    type: sensor_msgs/msg/JointState
+    qos: stream
+    joints: struts
+    units: 'effort = actuator (ballscrew-on-nut) force f_i [N], (70); position/velocity = strut setpoint l [m], l_dot [m/s]'
+    description: 'Computed-torque feedforward: inverse dynamics at the setpoint, enabled terms only.'
+    publishers: [feedforward_node]
+    subscribers: [monitor, user]
+
+  feedforward_terms:
+    # one topic per term: feedforward/terms/rigid_inertial, .../gravity, ...
+    name: feedforward/terms/{term}
+    type: sensor_msgs/msg/JointState
+    qos: stream
+    joints: struts
+    terms: [rigid_inertial, actuator_inertial, coriolis, damping, gravity, friction]
+    units: 'effort = the term as a motor-side force [N] (motor torque / K_a); all six terms sum to the motor torque / K_a'
+    description: 'Per-term breakdown of the feedforward (the paper Fig. 8); disabled terms publish 0.'
+    publishers: [feedforward_node]
+    subscribers: [monitor, record]
+
+  motor_voltages:
+    name: motor_voltages
+    type: std_msgs/msg/Float64MultiArray
+    qos: stream
+    units: 'six motor voltages [V], strut order, clamped to the machine voltage limit (the shape of ros2_control forward command controllers)'
+    description: 'Motor voltage command: feedforward + joint-space PD(+I) through the DC-motor model (94)-(96).'
+    publishers: [feedforward_node]
+    subscribers: [plant_node, monitor]
+
+  true_pose:
+    name: plant/true_pose
+    type: geometry_msgs/msg/PoseStamped
+    qos: stream
+    frame: world
+    units: 'position m; orientation quaternion (x, y, z, w)'
+    description: 'The simulated machine true pose, for evaluation only.'
+    publishers: [plant_node]
+    subscribers: [demo, monitor]
+
+  markers:
+    name: visualization
+    type: visualization_msgs/msg/MarkerArray
+    qos: stream
+    frame: world
+    units: 'm'
+    description: 'Struts and platform for RViz / Foxglove (published at a reduced rate).'
+    publishers: [plant_node]
+    subscribers: [user]
+
+  diagnostics:
+    name: /diagnostics
+    type: diagnostic_msgs/msg/DiagnosticArray
+    qos: diagnostics
+    units: 'level OK/WARN/ERROR/STALE; values as key/value strings with units in the key'
+    description: 'Health of every node: iterations, residuals, watchdogs, rejected inputs.'
+    publishers: [ik_node, fk_node, feedforward_node, plant_node]
+    subscribers: [monitor]
+
+  clock:
+    name: /clock
+    type: rosgraph_msgs/msg/Clock
+    qos: clock
+    units: 's (simulated time)'
+    description: 'Simulated time, published by plant_node in lockstep mode (nodes run with use_sim_time).'
+    publishers: [plant_node]
+    subscribers: [ik_node, fk_node, feedforward_node]
