@@ -1,0 +1,203 @@
+"""Coulomb friction in the spherical joints (EQUATIONS.md §10, (97)–(111)), numpy only.
+
+The ball of a spherical joint is fixed to the strut, the socket to the
+platform (joint aᵢ) or the base (joint bᵢ).  The reaction R on the ball splits
+into a normal part N and a friction part F with |F| = μ|N| (99)–(101); F is
+normal to the instantaneous screw axis s of the relative rotation ω_r (97) and
+normal to N, and the friction torque is τ_f = −(r/|N|) R × F (102), of
+magnitude r|F|, opposing ω_r.
+
+Two independent constructions of F are implemented and tested against each
+other:
+
+* :func:`coulomb_torque` (used): no auxiliary frame.  With R⊥ = R − (R·s)s,
+  ρ = |R⊥|, ê₁ = R⊥/ρ, ê₂ = s × ê₁ and cos γ = |F|/ρ, the root of (105)
+  whose torque opposes ω_r is F = |F|(cos γ ê₁ + sin γ ê₂).
+* :func:`coulomb_torque_paper`: the paper's frame S = (u, v, s) of (103) and
+  the half-angle formula (106), both roots, keeping the one with τ_f·ω_r < 0.
+  It switches its reference axis from W's Z to W's X when s is within 0.1 rad
+  of Z (the paper's k × s vanishes there).
+
+Special cases (the paper is silent on both):
+
+* |ω_r| → 0: the Coulomb torque is multiplied by |ω_r| / √(|ω_r|² + ω_ε²)
+  (``omega_eps``, default 1e-3 rad/s), a smooth regularisation: exactly zero
+  torque at rest, full Coulomb torque once the joint slides faster than a few
+  ω_ε.  (Stiction is not modelled: inverse dynamics prescribes the motion.)
+* |F| > ρ, i.e. R within atan μ of the screw axis (a platform spinning about
+  a strut): (106) has no real root.  Reported in ``no_solution``; the torque
+  then used is the pivoting-friction limit −r|F|s (dissipative, same
+  magnitude), never the square root of a negative number.
+
+With spherical joints at both ends the axial component n·(τ_aᵢ + τ_bᵢ) of the
+friction torques is balanced by nothing in this model (a real strut would
+start to spin): it is dropped, as in the paper.  Universal joints are
+frictionless here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ['coulomb_torque', 'coulomb_torque_paper', 'joint_friction_torques',
+           'FrictionResult', 'solve_friction']
+
+OMEGA_EPS = 1e-3          # rad/s, regularisation of the direction reversal
+
+
+def _dot(a, b):
+    return np.einsum('...k,...k->...', a, b)
+
+
+def _cross(a, b):
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
+def _split(mu, R):
+    """(99)–(101): |F| and |N| from |R|.  R (..., 3) -> two (...) arrays [N]."""
+    Rn = np.sqrt(_dot(R, R))
+    k = 1.0 / np.sqrt(1.0 + mu * mu)
+    return mu * k * Rn, k * Rn
+
+
+def coulomb_torque(R, w_r, mu, radius, omega_eps=OMEGA_EPS):
+    """Friction torque on the ball of a spherical joint, (97)–(102).
+
+    R : (..., 3) reaction force on the ball [N], in W.
+    w_r : (..., 3) angular velocity of the ball relative to the socket [rad/s], in W.
+    mu : friction coefficient [-]; radius : ball radius r [m].
+    Returns (tau (..., 3) [N·m] in W, no_solution (...) bool).
+    """
+    R = np.asarray(R, dtype=float)
+    w_r = np.asarray(w_r, dtype=float)
+    speed = np.sqrt(_dot(w_r, w_r))
+    moving = speed > 0.0
+    s = w_r / np.where(moving, speed, 1.0)[..., None]                  # (97)
+    F_mag, N_mag = _split(mu, R)                                       # (99)–(101)
+    Rs = _dot(R, s)
+    R_perp = R - Rs[..., None] * s
+    rho = np.sqrt(_dot(R_perp, R_perp))
+    no_sol = moving & (F_mag > rho * (1.0 + 1e-12)) & (F_mag > 0)
+    ok = moving & ~no_sol & (rho > 0)
+    rho_s = np.where(ok, rho, 1.0)
+    e1 = R_perp / rho_s[..., None]
+    e2 = _cross(s, e1)
+    cg = np.where(ok, F_mag / rho_s, 0.0)
+    sg = np.sqrt(np.clip(1.0 - cg * cg, 0.0, None))
+    F = F_mag[..., None] * (cg[..., None] * e1 + sg[..., None] * e2)   # root of (105) opposing ω_r
+    N_s = np.where(N_mag > 0, N_mag, 1.0)
+    tau = -(radius / N_s)[..., None] * _cross(R, F)                    # (102)
+    tau = np.where(no_sol[..., None], -(radius * F_mag)[..., None] * s, tau)
+    tau = np.where(moving[..., None], tau, 0.0)
+    reg = speed / np.sqrt(speed * speed + omega_eps * omega_eps)
+    return reg[..., None] * tau, no_sol
+
+
+def coulomb_torque_paper(R, w_r, mu, radius, omega_eps=OMEGA_EPS):
+    """The same torque by the paper's construction (103)–(106); same arguments
+    and returns as :func:`coulomb_torque`.  Kept as an independent check."""
+    R = np.asarray(R, dtype=float)
+    w_r = np.asarray(w_r, dtype=float)
+    speed = np.sqrt(_dot(w_r, w_r))
+    moving = speed > 0.0
+    s = w_r / np.where(moving, speed, 1.0)[..., None]                  # (97)
+    k = np.broadcast_to(np.array([0.0, 0.0, 1.0]), s.shape)
+    near = np.abs(s[..., 2]) > np.cos(0.1)                            # k ∥ s: use W's X instead
+    k = np.where(near[..., None], np.array([1.0, 0.0, 0.0]), k)
+    u = _cross(k, s)
+    u = u / np.sqrt(_dot(u, u))[..., None]                            # (103)
+    v = _cross(s, u)
+    F_mag, N_mag = _split(mu, R)
+    Ru, Rv = _dot(R, u), _dot(R, v)
+    disc = Ru * Ru + Rv * Rv - F_mag * F_mag
+    no_sol = moving & (disc < -1e-12 * (Ru * Ru + Rv * Rv)) & (F_mag > 0)
+    root = np.sqrt(np.clip(disc, 0.0, None))
+    N_s = np.where(N_mag > 0, N_mag, 1.0)
+    best = None
+    for sign in (1.0, -1.0):
+        den = Ru + F_mag
+        den = np.where(np.abs(den) < 1e-300, 1e-300, den)
+        phi = 2.0 * np.arctan((Rv + sign * root) / den)               # (106)
+        F = F_mag[..., None] * (np.cos(phi)[..., None] * u + np.sin(phi)[..., None] * v)   # (104)
+        tau = -(radius / N_s)[..., None] * _cross(R, F)               # (102)
+        if best is None:
+            best = tau
+        else:                                                          # keep τ·ω_r < 0
+            best = np.where((_dot(best, w_r) <= _dot(tau, w_r))[..., None], best, tau)
+    best = np.where(no_sol[..., None], -(radius * F_mag)[..., None] * s, best)
+    best = np.where(moving[..., None], best, 0.0)
+    reg = speed / np.sqrt(speed * speed + omega_eps * omega_eps)
+    return reg[..., None] * best, no_sol
+
+
+def joint_friction_torques(model, sm, reaction_a, reaction_b, omega_eps=OMEGA_EPS):
+    """Friction torques on each strut at its spherical joints.
+
+    sm : kinematics.StrutMotion; reaction_a / reaction_b : (..., 6, 3) forces
+    on strut i at aᵢ (from the platform) and at bᵢ (from the base) [N] in W.
+    Returns (tau_a, tau_b (..., 6, 3) [N·m] in W, no_solution (..., 6, 2) bool
+    for the [a, b] joints).  A universal joint end gets zero torque.
+    """
+    mu, r = model.friction.coefficient, model.friction.ball_radius
+    zeros = np.zeros_like(sm.omega_s)
+    nos = np.zeros(sm.l.shape + (2,), bool)
+    tau_a = tau_b = zeros
+    if model.joints.platform == 'spherical':                          # ω_r = ωᵢ − ω at aᵢ
+        tau_a, nos[..., 0] = coulomb_torque(reaction_a, sm.omega_s - sm.omega[..., None, :],
+                                            mu, r, omega_eps)
+    if model.joints.base == 'spherical':                              # ω_r = ωᵢ at bᵢ
+        tau_b, nos[..., 1] = coulomb_torque(reaction_b, sm.omega_s, mu, r, omega_eps)
+    return tau_a, tau_b, nos
+
+
+@dataclass(frozen=True)
+class FrictionResult:
+    """Consistent reactions and friction torques (batch shape ``...``).
+
+    tau_a, tau_b : (..., 6, 3) friction torques on the struts at aᵢ, bᵢ [N·m], W.
+    reactions : dynamics.Reactions of the final Newton-Euler solve.
+    converged : (...) bool; iterations : (...) int fixed-point updates used;
+    change : (...) last change of the strut forces [N];
+    no_solution : (..., 6, 2) joints where (106) had no real root.
+    """
+    tau_a: np.ndarray
+    tau_b: np.ndarray
+    reactions: object
+    converged: np.ndarray
+    iterations: np.ndarray
+    change: np.ndarray
+    no_solution: np.ndarray
+
+
+def solve_friction(model, sm, tol=1e-8, max_iter=50, omega_eps=OMEGA_EPS, gravity=None,
+                   reactions=None) -> FrictionResult:
+    """Fixed-point iteration of §10: frictionless reactions → torques →
+    reactions … until the strut forces change by less than ``tol`` [N]
+    (relative to 1 + |f|).  Non-convergence is reported in ``converged``,
+    not raised.  sm : kinematics.StrutMotion at (q, q̇, q̈).
+    """
+    from .dynamics import newton_euler  # late: dynamics imports this module lazily too
+    react = newton_euler(model, sm, gravity=gravity) if reactions is None else reactions
+    shape = sm.l.shape[:-1]
+    iters = np.zeros(shape, int)
+    conv = np.zeros(shape, bool)
+    change = np.full(shape, np.inf)
+    tau_a = tau_b = np.zeros_like(sm.omega_s)
+    nos = np.zeros(sm.l.shape + (2,), bool)
+    for _ in range(max_iter):
+        tau_a, tau_b, nos = joint_friction_torques(model, sm, react.reaction_a, react.reaction_b,
+                                                   omega_eps)
+        new = newton_euler(model, sm, gravity=gravity, tau_a=tau_a, tau_b=tau_b)
+        d = np.abs(new.strut_forces - react.strut_forces)
+        with np.errstate(invalid='ignore'):
+            change = np.max(d / (1.0 + np.abs(new.strut_forces)), axis=-1)
+        iters = np.where(conv, iters, iters + 1)
+        react = new
+        conv = conv | (change < tol)
+        if np.all(conv):
+            break
+    return FrictionResult(tau_a=tau_a, tau_b=tau_b, reactions=react, converged=conv,
+                          iterations=iters, change=change, no_solution=nos)
