@@ -217,36 +217,67 @@ def _rot_single(phi, theta, psi):
                      (st * sp, cp * st, ct)))
 
 
-def _lengths_jacobian_single(model, q, want_j=True):
-    """Single-pose fast path: (l (6,), J⁻¹ (6, 6) or None).
+_ONES3 = np.ones(3)
 
-    Works in the transposed (3, 6) layout so that every operation is on a
-    contiguous 6-vector; ~10 µs instead of ~40 µs for the batched code.
+
+@functools.lru_cache(maxsize=64)
+def _platform_cross(model):
+    """S (6, 3, 3) with S[i] @ w = ᴾaᵢ × w (constant in P)."""
+    S = np.array([[[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
+                  for a in model.platform_points])
+    S.setflags(write=False)
+    return S
+
+
+def _single_lengths(model, q, x):
+    """Single-pose (6)–(8) in P: (l (6,), ᴾL (6, 3), R (3, 3)); q a list of
+    six floats, x = q[:3] as an array.
+
+    With dᵢ = x − bᵢ, ᴾLᵢ = ᴾaᵢ + Rᵀdᵢ and lᵢ = |ᴾLᵢ|: the platform points
+    stay constant, which saves work (a fast path, ~6 µs).
     """
-    X, Y, Z, phi, theta, psi = q.tolist()
-    R = _rot_single(phi, theta, psi)
-    Rt = R @ model.platform_points.T                      # Rᵢ as columns (3, 6)
-    Lt = Rt + (np.array(((X,), (Y,), (Z,))) - model.base_points.T)   # (6), (7)
-    l = np.sqrt(np.einsum('ki,ki->i', Lt, Lt))           # (8)
-    if not want_j:
-        return l, None
-    inv_l = 1.0 / l
-    nt = Lt * inv_l                                       # (9)
-    r0, r1, r2 = Rt
-    n0, n1, n2 = nt
-    ct0 = r1 * n2 - r2 * n1                               # Rᵢ × nᵢ
-    ct1 = r2 * n0 - r0 * n2
-    ct2 = r0 * n1 - r1 * n0
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
+    R = _rot_single(q[3], q[4], q[5])
+    LP = (x - model.base_points) @ R + model.platform_points
+    return np.sqrt((LP * LP) @ _ONES3), LP, R
+
+
+def _single_jacobian(model, l, LP, R, theta, psi):
+    """Single-pose J⁻¹ (6, 6) from :func:`_single_lengths`: the angular part of
+    row i is (Rᵢ × nᵢ)ᵀE = (ᴾaᵢ × ᴾnᵢ)ᵀ(RᵀE), with RᵀE the z-x-z rate matrix in P."""
+    nP = LP / l[:, None]                                                  # (9) in P
+    st, ct = math.sin(theta), math.cos(theta)
+    sp, cp = math.sin(psi), math.cos(psi)
+    EP = np.array(((st * sp, cp, 0.0), (st * cp, -sp, 0.0), (ct, 0.0, 1.0)))   # RᵀE
     J = np.empty((6, 6))
-    J[:, 0] = n0
-    J[:, 1] = n1
-    J[:, 2] = n2
-    J[:, 3] = ct2                                         # (Rᵢ × nᵢ)ᵀ E, E columns (4)
-    J[:, 4] = ct0 * cf + ct1 * sf
-    J[:, 5] = ct0 * (sf * st) - ct1 * (cf * st) + ct2 * ct
-    return l, J
+    J[:, :3] = nP @ R.T                                                   # nᵢ in W
+    J[:, 3:] = np.matmul(_platform_cross(model), nP[:, :, None])[:, :, 0] @ EP   # (14)–(16)
+    return J
+
+
+def _lengths_jacobian_single(model, q, want_j=True):
+    """Single-pose fast path: (l (6,), J⁻¹ (6, 6) or None); ~12 µs instead of
+    ~40 µs for the batched code."""
+    ql = q.tolist()
+    l, LP, R = _single_lengths(model, ql, q[:3])
+    return l, (_single_jacobian(model, l, LP, R, ql[4], ql[5]) if want_j else None)
+
+
+try:  # the gufunc behind np.linalg.solve, without its ~5 µs of Python checks
+    from numpy.linalg import _umath_linalg as _ul
+    _solve1 = _ul.solve1
+except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
+    _solve1 = None
+
+
+def _solve_small(A, b):
+    """x = A⁻¹b for one (6, 6) system; non-finite x when A is singular."""
+    if _solve1 is not None:
+        with np.errstate(all='ignore'):
+            return _solve1(A, b)
+    try:
+        return np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        return np.full(b.shape, np.nan)
 
 
 def strut_lengths(model: HexapodModel, q):
@@ -652,40 +683,39 @@ def forward_kinematics(model: HexapodModel, lengths, q0, tol: float = 1e-6, max_
 def _fk_single(model, lg, q0, tol, max_iter, max_step, min_sin_theta, check_range):
     """Fast path of :func:`forward_kinematics` for one pose with the paper's
     q-update (29).  Returns None to hand over to the general code when
-    anything unusual happens (bad input, |sin θ| small, singular J⁻¹)."""
-    if not (np.all(np.isfinite(lg)) and np.all(np.isfinite(q0))):
+    anything unusual happens (bad input, |sin θ| small, singular J⁻¹, no
+    convergence), which then also diagnoses the failure."""
+    if not math.isfinite(float(lg.sum()) + float(q0.sum())):
         return None
     if check_range:
         lo, hi = model.strut.length_range
         if lg.min() < lo or lg.max() > hi:
             return None
-    i, j, d_a, d_b = _pair_geometry(model)
-    if np.any(np.abs(lg[i] - lg[j]) > d_a + d_b + 1e-12):
-        return None
-    q = q0.copy()
-    history = [q0.copy()]
+    # no triangle pre-check: a converged solve proves the lengths consistent
+    q = q0
+    q_list = q0.tolist()
+    q0_list = q_list
+    history = [q0]
     r0 = None
     for k in range(max_iter + 1):
-        if abs(math.sin(q[4])) < min_sin_theta:
+        if abs(math.sin(q_list[4])) < min_sin_theta:
             return None
-        l, J = _lengths_jacobian_single(model, q)
+        l, LP, R = _single_lengths(model, q_list, q[:3])
         r = l - lg                                                        # (27)
-        ra = float(np.abs(r).max())
+        ra = max(map(abs, r.tolist()))
         if r0 is None:
             r0 = max(ra, tol)
         if ra < tol:
-            return FKResult(q=q, converged=np.bool_(True), iterations=k, residual=ra,
-                            reason=FK_OK, history=np.array(history))
+            return FKResult(q=q.copy() if k == 0 else q, converged=np.bool_(True), iterations=k,
+                            residual=ra, reason=FK_OK, history=np.array(history))
         if k == max_iter or ra > 10.0 * r0:
             return None
-        try:
-            dq = np.linalg.solve(J, r)                                    # (29)
-        except np.linalg.LinAlgError:
-            return None
+        dq = _solve_small(_single_jacobian(model, l, LP, R, q_list[4], q_list[5]), r)   # (29)
         q = q - dq
-        if not (np.all(np.isfinite(q)) and float(np.abs(q - q0).max()) <= max_step):
+        q_list = q.tolist()
+        if not all(abs(a - b) <= max_step for a, b in zip(q_list, q0_list)):   # also NaN
             return None
-        history.append(q.copy())
+        history.append(q)
     return None
 
 
