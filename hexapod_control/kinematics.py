@@ -30,15 +30,33 @@ __all__ = [
 ]
 
 
+_P1 = np.array([1, 2, 0])
+_P2 = np.array([2, 0, 1])
+
+
 def _cross(a, b):
-    """Cross product over the last axis, faster than np.cross for small arrays."""
+    """Cross product over the last axis, 3-4× faster than np.cross here."""
+    if a.size + b.size <= 96:                       # a few vectors: fewest numpy calls
+        return a[..., _P1] * b[..., _P2] - a[..., _P2] * b[..., _P1]
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
 
 
 def _dot(a, b):
+    """Dot product over the last axis."""
+    if a.size + b.size <= 96:
+        return (a * b).sum(-1)
     return np.einsum('...k,...k->...', a, b)
+
+
+def _mv(A, x):
+    """Matrix-vector product over leading dimensions: A (..., m, k), x (..., k) -> (..., m)."""
+    return np.matmul(A, x[..., None])[..., 0]
 
 
 def skew(w):
@@ -72,6 +90,8 @@ def rotation_zxz(euler):
     euler: (..., 3) [φ, θ, ψ] rad  ->  (..., 3, 3); columns are P's axes in W.
     """
     euler = np.asarray(euler, dtype=float)
+    if euler.shape == (3,):
+        return _rot_single(*euler.tolist())
     c = np.cos(euler)
     s = np.sin(euler)
     cf, ct, cp = c[..., 0], c[..., 1], c[..., 2]
@@ -124,6 +144,10 @@ def euler_zxz_from_rotation(R, reference=None):
 def euler_rate_matrix(euler):
     """(4) E(φ, θ): ω = E·(φ̇, θ̇, ψ̇).  euler: (..., 3) rad -> (..., 3, 3)."""
     euler = np.asarray(euler, dtype=float)
+    if euler.shape == (3,):
+        f, t = float(euler[0]), float(euler[1])
+        cf, sf, ct, st = math.cos(f), math.sin(f), math.cos(t), math.sin(t)
+        return np.array(((0.0, cf, sf * st), (0.0, sf, -cf * st), (1.0, 0.0, ct)))
     cf, sf = np.cos(euler[..., 0]), np.sin(euler[..., 0])
     ct, st = np.cos(euler[..., 1]), np.sin(euler[..., 1])
     E = np.zeros(euler.shape[:-1] + (3, 3))
@@ -140,6 +164,13 @@ def euler_rate_matrix_dot(euler, euler_rate):
     """(5) Ė(φ, θ, φ̇, θ̇).  euler, euler_rate: (..., 3) -> (..., 3, 3)."""
     euler = np.asarray(euler, dtype=float)
     euler_rate = np.asarray(euler_rate, dtype=float)
+    if euler.shape == (3,) and euler_rate.shape == (3,):
+        f, t = float(euler[0]), float(euler[1])
+        fd, td = float(euler_rate[0]), float(euler_rate[1])
+        cf, sf, ct, st = math.cos(f), math.sin(f), math.cos(t), math.sin(t)
+        return np.array(((0.0, -fd * sf, fd * cf * st + td * sf * ct),
+                         (0.0, fd * cf, fd * sf * st - td * cf * ct),
+                         (0.0, 0.0, -td * st)))
     cf, sf = np.cos(euler[..., 0]), np.sin(euler[..., 0])
     ct, st = np.cos(euler[..., 1]), np.sin(euler[..., 1])
     fd, td = euler_rate[..., 0], euler_rate[..., 1]
@@ -405,8 +436,8 @@ def universal_axes_world(model: HexapodModel, R):
     u = model.joints.universal_axes
     if u is None:
         raise ValueError('the model has no universal joints')
-    if model.joints.base == 'universal':
-        return np.broadcast_to(u, np.shape(R)[:-2] + (6, 3)).copy()
+    if model.joints.base == 'universal':                  # read-only, no copy
+        return u if np.ndim(R) == 2 else np.broadcast_to(u, np.shape(R)[:-2] + (6, 3))
     return _rotate_points(np.asarray(R), u)
 
 
@@ -470,8 +501,8 @@ def strut_motion(model: HexapodModel, q, qd, qdd) -> StrutMotion:
     n, l, Ri = ip.n, ip.l, ip.Ri
     E = euler_rate_matrix(e)
     Ed = euler_rate_matrix_dot(e, ed)
-    w = np.einsum('...ij,...j->...i', E, ed)                                   # (4)
-    al = np.einsum('...ij,...j->...i', E, edd) + np.einsum('...ij,...j->...i', Ed, ed)   # (5)
+    w = _mv(E, ed)                                                             # (4)
+    al = _mv(E, edd) + _mv(Ed, ed)                                             # (5)
     xd, xdd = qd[..., :3], qdd[..., :3]
     W = w[..., None, :]
     A = al[..., None, :]
@@ -490,20 +521,19 @@ def strut_motion(model: HexapodModel, q, qd, qdd) -> StrutMotion:
     else:
         u = universal_axes_world(model, ip.R)
         v = _cross(u, n)
-        v = v / np.linalg.norm(v, axis=-1, keepdims=True)                      # (37)
+        v = v / np.sqrt(_dot(v, v))[..., None]                                 # (37)
         c = _cross(u, v)                                                       # (41)
         cn = _dot(c, n)
-        if model.joints.base == 'universal':                                   # u fixed in W
-            wc = np.zeros_like(cn)
-            ud = np.zeros_like(u)
-        else:                                                                  # u fixed in P
-            wc = _dot(W, c)
-            ud = _cross(W, u)
+        base_u = model.joints.base == 'universal'
+        # spin from ωᵢ·cᵢ = w_c: 0 for u fixed in W (38), ω·cᵢ for u fixed in P (47)
+        wc = 0.0 if base_u else _dot(W, c)
         s = (wc - _dot(w_perp, c)) / cn                                        # spin ωᵢ·nᵢ
         omega_s = w_perp + s[..., None] * n                                    # (38) / (47)
         vd = _cross(omega_s, v)                                                # v fixed in the strut
-        cd = _cross(ud, v) + _cross(u, vd)
-        wcd = np.zeros_like(cn) if model.joints.base == 'universal' else _dot(A, c) + _dot(W, cd)
+        cd = _cross(u, vd)                                                     # ċ = u̇ × v + u × v̇
+        if not base_u:
+            cd = cd + _cross(_cross(W, u), v)                                  # u̇ = ω × u
+        wcd = 0.0 if base_u else _dot(A, c) + _dot(W, cd)
         sd = (wcd - _dot(omega_s, cd) - _dot(a_perp, c) - s * _dot(nd, c)) / cn
         alpha_s = a_perp + sd[..., None] * n + s[..., None] * nd               # (43) / (48)
         extra = dict(u=u, v=v, c=c, c_dot_n=cn,

@@ -1,0 +1,139 @@
+#!/usr/bin/env python3
+"""Benchmarks of the numpy core: per-call µs and batch throughput.
+
+    make bench                    # everything below
+    python bench/run.py kinematics dynamics plant   # chosen sections
+
+Numbers, not tests: they depend on the machine (2 cores here) and its load.
+Each figure is the best of several repeats (the least disturbed run).
+The ROS closed-loop benchmark is bench/ros_loop.py (started by make bench).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+import timeit
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from hexapod_control import kinematics as kin  # noqa: E402
+from hexapod_control.model import load_model  # noqa: E402
+
+ROWS = []
+
+
+def per_call(label, fn, target_us=None, number=None):
+    """Best-of-5 mean time of fn() in µs."""
+    fn()
+    if number is None:
+        t = timeit.timeit(fn, number=10)
+        number = max(10, int(0.2 / max(t / 10, 1e-7)))
+    us = min(timeit.repeat(fn, number=number, repeat=5)) / number * 1e6
+    ROWS.append((label, f'{us:10.2f} µs/call', target_us and f'≤ {target_us} µs',
+                 None if target_us is None else us <= target_us))
+
+
+def throughput(label, fn, n, target=None, repeat=3):
+    """Best-of-repeat items per second of fn() processing n items."""
+    fn()
+    best = min(_timed(fn) for _ in range(repeat))
+    rate = n / best
+    ROWS.append((label, f'{rate:10.3g} /s ({n} in {best * 1e3:.1f} ms)',
+                 target and f'≥ {target:.0e} /s', None if target is None else rate >= target))
+
+
+def _timed(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def poses(model, n, seed=0):
+    rng = np.random.default_rng(seed)
+    q = model.home_pose + rng.uniform(-1, 1, (n, 6)) * np.array([0.2] * 3 + [0.2] * 3)
+    return q
+
+
+def bench_kinematics(model):
+    q = model.poses['paper_example']
+    l = kin.strut_lengths(model, q)
+    step = np.array([2e-4, -1e-4, 1e-4, 1e-4, -2e-4, 1e-4])   # one 1 kHz servo cycle at 0.2 m/s
+    per_call('strut_lengths (one pose)', lambda: kin.strut_lengths(model, q), 10)
+    per_call('inverse_jacobian (one pose)', lambda: kin.inverse_jacobian(model, q), 15)
+    per_call('forward_kinematics, warm start (previous servo cycle)',
+             lambda: kin.forward_kinematics(model, l, q + step), 40)
+    per_call("forward_kinematics from the paper's guess (Table III)",
+             lambda: kin.forward_kinematics(model, l, model.poses['paper_fk_guess']))
+    per_call('strut_motion (one state)',
+             lambda: kin.strut_motion(model, q, np.full(6, 0.1), np.full(6, 0.5)))
+    Q = poses(model, 100_000)
+    L = kin.strut_lengths(model, Q)
+    throughput('strut_lengths batch', lambda: kin.strut_lengths(model, Q), len(Q), 3e6)
+    throughput('inverse_jacobian batch', lambda: kin.inverse_jacobian(model, Q), len(Q))
+    throughput('forward_kinematics batch (warm, 1e-3 off)',
+               lambda: kin.forward_kinematics(model, L, Q + 1e-3), len(Q), 1e5)
+
+
+def bench_dynamics(model):
+    from hexapod_control import dynamics as dyn
+    q = model.poses['paper_example']
+    qd, qdd = np.full(6, 0.05), np.full(6, 0.3)
+    frictionless = dyn.inverse_dynamics.__module__ and model
+    per_call('inverse_dynamics (one state, friction off)',
+             lambda: dyn.inverse_dynamics(model, q, qd, qdd, friction=False), 100)
+    per_call('inverse_dynamics (one state, friction on)',
+             lambda: dyn.inverse_dynamics(model, q, qd, qdd, friction=True))
+    per_call('mass_matrix (one pose)', lambda: dyn.mass_matrix(model, q))
+    n = 20_000
+    Q = poses(model, n, seed=1)
+    rng = np.random.default_rng(2)
+    Qd, Qdd = rng.uniform(-0.1, 0.1, (n, 6)), rng.uniform(-1, 1, (n, 6))
+    throughput('inverse_dynamics batch (friction off)',
+               lambda: dyn.inverse_dynamics(frictionless, Q, Qd, Qdd, friction=False), n, 2e5)
+    throughput('inverse_dynamics batch (friction on)',
+               lambda: dyn.inverse_dynamics(model, Q, Qd, Qdd, friction=True), n)
+    throughput('mass_matrix batch', lambda: dyn.mass_matrix(model, Q), n)
+
+
+def bench_plant(model):
+    from hexapod_control import plant
+    q = model.home_pose
+    tau = np.zeros(6)
+    per_call('forward_dynamics (one state)', lambda: plant.forward_dynamics(model, q, np.zeros(6), tau))
+    s = plant.PlantState(t=0.0, q=q.copy(), qd=np.zeros(6), i=np.zeros(6))
+    v = np.full(6, 1.0)
+    number = 2000
+    us = min(timeit.repeat(lambda: plant.step(model, s, v, 1e-3), number=number, repeat=5)) / number * 1e6
+    ROWS.append(('plant step (RK4, dt = 1 ms)', f'{us:10.2f} µs/call', '≤ 50 µs (20× real time at 1 kHz)',
+                 us <= 50))
+    ROWS.append(('plant real-time factor at 1 kHz', f'{1000.0 / us:10.1f} ×', '≥ 20 ×', 1000.0 / us >= 20))
+    n = 20_000
+    Q = poses(model, n, seed=3)
+    throughput('forward_dynamics batch', lambda: plant.forward_dynamics(model, Q, np.zeros((n, 6)),
+                                                                       np.zeros((n, 6))), n)
+
+
+SECTIONS = {'kinematics': bench_kinematics, 'dynamics': bench_dynamics, 'plant': bench_plant}
+
+
+def main(argv=None):
+    names = (argv if argv is not None else sys.argv[1:]) or list(SECTIONS)
+    model = load_model()
+    for name in names:
+        try:
+            SECTIONS[name](model)
+        except ImportError as e:
+            ROWS.append((f'{name}: not available ({e})', '', None, None))
+    w = max(len(r[0]) for r in ROWS)
+    print(f'{"benchmark":{w}s}  {"result":>36s}  target')
+    for label, res, target, ok in ROWS:
+        mark = '' if ok is None else ('  ok' if ok else '  MISSED')
+        print(f'{label:{w}s}  {res:>36s}  {target or ""}{mark}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
