@@ -1,0 +1,506 @@
+"""Plumbing shared by the nodes: parameters, diagnostics, watchdogs, main loop.
+
+Parameters are declared once, declaratively, as :class:`ParamSpec` entries
+(name, default, description, unit, range, read-only, array length, choices,
+extra check).  :func:`declare_parameters` declares them with descriptors,
+validates every later change in an on-set callback that answers
+``SetParametersResult(successful=False, reason=...)``, and keeps a
+:class:`Params` bag of the current values for the hot path.  A bad value at
+start-up (params file or ``-p``) raises :class:`ParameterError`: the node
+logs the reason and exits with status 2.
+
+:class:`HexapodNode` is the base of every node: contract, parameters
+(``machine_file`` first, then the node's ``PARAMS``), the machine model,
+diagnostics on ``/diagnostics`` and input rejection bookkeeping.
+
+:func:`run` is every node's ``main``: ``rclpy.init`` → node → the
+EventsExecutor spun with a *finite* timeout (its untimed spin never fires
+timers and ignores SIGTERM in this rclpy build) until SIGINT/SIGTERM or an
+external shutdown → ``destroy_node`` → ``rclpy.try_shutdown``.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+import traceback
+from collections import Counter
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+from diagnostic_msgs.msg import DiagnosticStatus
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+
+from .. import conversions as cv
+from ..contract import ContractError, load_contract
+from ..model import ModelError, default_machine_file, load_model
+
+__all__ = [
+    'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
+    'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'run',
+    'INTERNAL_ERROR',
+]
+
+OK = int.from_bytes(DiagnosticStatus.OK, 'little')
+WARN = int.from_bytes(DiagnosticStatus.WARN, 'little')
+ERROR = int.from_bytes(DiagnosticStatus.ERROR, 'little')
+STALE = int.from_bytes(DiagnosticStatus.STALE, 'little')
+INTERNAL_ERROR = 'INTERNAL_ERROR'
+
+_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER, float: Parameter.Type.DOUBLE,
+          str: Parameter.Type.STRING}
+
+
+# ----------------------------------------------------------- parameters ----
+
+class ParameterError(ValueError):
+    """A parameter value was refused at start-up (name + reason)."""
+
+    def __init__(self, name: str, reason: str):
+        super().__init__(f'parameter {name!r}: {reason}')
+        self.name = name
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter, declared once.
+
+    default: bool, int, float, str, or a list/tuple of floats (DOUBLE_ARRAY;
+    6×3 tables travel flat, row-major, with ``length=18``); or a callable
+    ``default(model)`` for values that follow the machine file (home pose).  unit: SI unit
+    shown in the description.  range: inclusive (lo, hi) for numbers, per
+    element for arrays (None: unbounded; use ``positive`` for > 0).
+    length: required array length.  choices: allowed strings.  check:
+    callable(value) -> None or a reason string, for anything else.
+    """
+    name: str
+    default: Any
+    description: str
+    unit: str = ''
+    range: tuple | None = None
+    read_only: bool = False
+    length: int | None = None
+    choices: tuple | None = None
+    positive: bool = False
+    check: Callable[[Any], str | None] | None = None
+
+    def resolved(self, model) -> 'ParamSpec':
+        """This spec with a callable default evaluated for ``model``."""
+        if callable(self.default):
+            return replace(self, default=self.default(model))
+        return self
+
+    @property
+    def type(self) -> Parameter.Type:
+        if isinstance(self.default, (list, tuple)):
+            return Parameter.Type.DOUBLE_ARRAY
+        return _TYPES[type(self.default)]
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor()
+        d.description = self.description + (f' [{self.unit}]' if self.unit else '')
+        d.read_only = self.read_only
+        notes = []
+        if self.range is not None:
+            lo, hi = self.range
+            notes.append(f'range [{lo}, {hi}]' + (' per element' if self.length else ''))
+            if self.type == Parameter.Type.DOUBLE and math.isfinite(lo) and math.isfinite(hi):
+                d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi),
+                                                             step=0.0)]
+            elif self.type == Parameter.Type.INTEGER:
+                d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        if self.positive:
+            notes.append('> 0')
+        if self.length is not None:
+            notes.append(f'length {self.length}')
+        if self.choices:
+            notes.append('one of ' + ', '.join(self.choices))
+        d.additional_constraints = '; '.join(notes)
+        return d
+
+    def validate(self, value) -> str | None:
+        """None if ``value`` is acceptable, else the reason."""
+        t = self.type
+        if t == Parameter.Type.DOUBLE_ARRAY:
+            vals = list(value)
+            if self.length is not None and len(vals) != self.length:
+                return f'expected {self.length} values, got {len(vals)}'
+        elif t in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER):
+            vals = [value]
+        else:
+            vals = []
+        for v in vals:
+            if not math.isfinite(v):
+                return f'non-finite value {v}'
+            if self.positive and not v > 0:
+                return f'must be > 0 (got {v})'
+            if self.range is not None and not self.range[0] <= v <= self.range[1]:
+                return f'{v} outside [{self.range[0]}, {self.range[1]}]'
+        if self.choices is not None and value not in self.choices:
+            return f'{value!r} is not one of {list(self.choices)}'
+        if self.check is not None:
+            return self.check(value)
+        return None
+
+
+class Params:
+    """Attribute bag of current parameter values (``p.kp``); arrays as tuples."""
+
+    def __init__(self, values: Mapping[str, Any]):
+        self.__dict__.update(values)
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _plain(value):
+    return tuple(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') else value
+
+
+def declare_parameters(node: Node, specs: Sequence[ParamSpec],
+                       cross_check: Callable[[dict], str | None] | None = None,
+                       on_change: Callable[[Params, set], None] | None = None,
+                       bag: Params | None = None) -> Params:
+    """Declare ``specs`` on ``node`` and return their :class:`Params`.
+
+    Every later set is validated per parameter (:meth:`ParamSpec.validate`)
+    and, with the others' current values, by ``cross_check(values) ->
+    reason | None``; refused sets answer ``successful=False`` with the
+    reason.  ``on_change(params, names)`` runs after an accepted set.
+    ``bag``: an existing Params to add the values to (declaring in stages).
+    Raises :class:`ParameterError` when an override is refused at start-up.
+    """
+    by_name = {s.name: s for s in specs}
+    values = {}
+    declaring = [True]
+    bag = Params({}) if bag is None else bag
+
+    def on_set(params: list) -> SetParametersResult:
+        proposal = dict(values)
+        for prm in params:
+            spec = by_name.get(prm.name)
+            if spec is None:
+                continue            # use_sim_time and friends: rclpy's business
+            if prm.type_ != spec.type:
+                hint = ' (write doubles with a dot, e.g. 1.0)' if spec.type in (
+                    Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY) else ''
+                return SetParametersResult(successful=False, reason=(
+                    f'{prm.name}: expected {spec.type.name}, got {prm.type_.name}{hint}'))
+            reason = spec.validate(prm.value)
+            if reason is not None:
+                return SetParametersResult(successful=False, reason=f'{prm.name}: {reason}')
+            proposal[prm.name] = _plain(prm.value)
+        if cross_check is not None and not declaring[0]:
+            reason = cross_check({**bag.as_dict(), **proposal})
+            if reason is not None:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def post_set(params: list) -> None:
+        changed = set()
+        for prm in params:
+            if prm.name in by_name:
+                values[prm.name] = _plain(prm.value)
+                changed.add(prm.name)
+        if changed and not declaring[0]:
+            bag.__dict__.update({k: values[k] for k in changed})
+            if on_change is not None:
+                on_change(bag, changed)
+
+    node.add_on_set_parameters_callback(on_set)
+    node.add_post_set_parameters_callback(post_set)
+    for spec in specs:
+        default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        try:
+            p = node.declare_parameter(spec.name, default, spec.descriptor())
+        except InvalidParameterTypeException as e:
+            hint = ' (write doubles with a dot, e.g. 1.0)' if spec.type in (
+                Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY) else ''
+            raise ParameterError(spec.name, f'{e}{hint}') from None
+        except InvalidParameterValueException as e:
+            raise ParameterError(spec.name, str(e)) from None
+        values[spec.name] = _plain(p.value)
+    declaring[0] = False
+    bag.__dict__.update(values)
+    if cross_check is not None:
+        reason = cross_check(bag.as_dict())
+        if reason is not None:
+            raise ParameterError('<combination>', reason)
+    return bag
+
+
+def machine_file_spec() -> ParamSpec:
+    """``machine_file``: the one machine description every node loads."""
+    return ParamSpec('machine_file', default_machine_file(),
+                     'machine description YAML (geometry, masses, drives, motors, limits); '
+                     'default: the installed share/hexapod_control/config/hexapod.yaml',
+                     read_only=True)
+
+
+COMMON_PARAMS = (
+    ParamSpec('diagnostics_period', 0.5, 'period of the /diagnostics report (wall clock)', 's',
+              range=(0.01, 60.0)),
+    ParamSpec('log_throttle', 2.0, 'shortest interval between two log lines of the same error '
+              '(the count of suppressed ones is logged with the next)', 's', range=(0.0, 3600.0)),
+)
+
+
+# ------------------------------------------------------------- helpers ----
+
+class ThrottledLog:
+    """At most one log line per key per ``period`` seconds (steady clock); the
+    next line says how many were suppressed."""
+
+    def __init__(self, logger, period: float = 2.0):
+        self.logger = logger
+        self.period = period
+        self._last: dict = {}
+        self._suppressed: Counter = Counter()
+
+    def __call__(self, level: str, key: str, message: str) -> bool:
+        now = time.monotonic()
+        last = self._last.get(key)
+        if last is not None and now - last < self.period:
+            self._suppressed[key] += 1
+            return False
+        self._last[key] = now
+        n = self._suppressed.pop(key, 0)
+        getattr(self.logger, level)(message + (f' ({n} similar suppressed)' if n else ''))
+        return True
+
+    def error(self, key: str, message: str) -> bool:
+        return self('error', key, message)
+
+    def warn(self, key: str, message: str) -> bool:
+        return self('warning', key, message)
+
+
+class Watchdog:
+    """Time since the last ``feed()`` on the steady clock: ``expired`` once
+    ``timeout`` [s] passed without one (never expired before the first feed
+    unless ``armed``)."""
+
+    def __init__(self, timeout: float, armed: bool = False):
+        self.timeout = timeout
+        self.last = time.monotonic() if armed else None
+        self.tripped = False      # latched by the owner when it acted on expiry
+
+    def feed(self) -> None:
+        self.last = time.monotonic()
+        self.tripped = False
+
+    @property
+    def fed(self) -> bool:
+        return self.last is not None
+
+    def age(self) -> float:
+        return math.inf if self.last is None else time.monotonic() - self.last
+
+    @property
+    def expired(self) -> bool:
+        return self.last is not None and self.age() > self.timeout
+
+
+class Diagnostics:
+    """One ``DiagnosticStatus`` per node on /diagnostics.
+
+    ``status_fn() -> (level, message, values)`` gives the node's own state;
+    added to it: counts of refused inputs per topic and code
+    (``rejected.<topic>.<CODE>``), their total and the last reason.  The
+    level is raised to WARN for ``recent`` seconds after a refusal.  Published
+    every ``period`` s (steady timer) and, at most every 0.1 s, right after a
+    refusal or a fault.
+    """
+
+    def __init__(self, node: 'HexapodNode', status_fn, period: float, hardware_id: str,
+                 recent: float = 5.0):
+        self.node = node
+        self.status_fn = status_fn
+        self.hardware_id = hardware_id
+        self.recent = recent
+        self.rejections: Counter = Counter()
+        self.last_rejection = ''
+        self._last_reject_t = -math.inf
+        self._last_pub_t = -math.inf
+        c = node.contract
+        self.pub = node.create_publisher(c.msg_type('diagnostics'), c.name('diagnostics'),
+                                         c.qos('diagnostics'))
+        self.timer = node.steady_timer(period, self.publish)
+
+    def set_period(self, period: float) -> None:
+        self.timer.cancel()
+        self.node.destroy_timer(self.timer)
+        self.timer = self.node.steady_timer(period, self.publish)
+
+    def reject(self, topic: str, code: str, reason: str) -> None:
+        self.rejections[f'rejected.{topic}.{code}'] += 1
+        self.last_rejection = f'{topic}: {reason}'
+        self._last_reject_t = time.monotonic()
+        self.soon()
+
+    def soon(self) -> None:
+        if time.monotonic() - self._last_pub_t > 0.1:
+            self.publish()
+
+    def publish(self) -> None:
+        self._last_pub_t = time.monotonic()
+        level, message, values = self.status_fn()
+        vals = dict(values)
+        if self.rejections:
+            vals['rejected_total'] = sum(self.rejections.values())
+            vals.update(sorted(self.rejections.items()))
+            vals['last_rejection'] = self.last_rejection
+            if time.monotonic() - self._last_reject_t < self.recent:
+                if level < WARN:
+                    level = WARN
+                    message = f'{message}; input refused: {self.last_rejection}'
+        st = cv.diagnostic_status(self.node.get_fully_qualified_name(), level, message,
+                                  self.hardware_id, vals)
+        self.pub.publish(cv.diagnostic_array(self.node.get_clock().now().nanoseconds, [st]))
+
+
+# ---------------------------------------------------------------- node ----
+
+class HexapodNode(Node):
+    """Base of the four nodes: contract, parameters, model, diagnostics.
+
+    Subclasses set ``PARAMS`` (tuple of ParamSpec), may override
+    ``check_params(values) -> reason | None`` (combinations),
+    ``params_changed(params, names)`` and ``diagnostic_status() -> (level,
+    message, values)``.
+    """
+
+    PARAMS: tuple = ()
+
+    def __init__(self, name: str, **kwargs):
+        super().__init__(name, **kwargs)
+        self.contract = load_contract()
+        # stage 1: the machine file (other defaults may follow from it)
+        self.p = declare_parameters(self, (machine_file_spec(), *COMMON_PARAMS),
+                                    on_change=self._params_changed)
+        try:
+            self.model = load_model(self.p.machine_file)
+        except ModelError as e:
+            raise ParameterError('machine_file', f'{self.p.machine_file}: {e}') from None
+        # stage 2: the node's own parameters
+        declare_parameters(self, tuple(s.resolved(self.model) for s in self.PARAMS),
+                           cross_check=self.check_params, on_change=self._params_changed,
+                           bag=self.p)
+        self.log = ThrottledLog(self.get_logger(), self.p.log_throttle)
+        self.faults: Counter = Counter()
+        self.diag = Diagnostics(self, self.diagnostic_status, self.p.diagnostics_period,
+                                hardware_id=self.model.name)
+
+    # -- parameters
+    def check_params(self, values: dict) -> str | None:
+        return None
+
+    def params_changed(self, params: Params, names: set) -> None:
+        pass
+
+    def _params_changed(self, params: Params, names: set) -> None:
+        if 'log_throttle' in names:
+            self.log.period = params.log_throttle
+        if 'diagnostics_period' in names:
+            self.diag.set_period(params.diagnostics_period)
+        self.params_changed(params, names)
+
+    # -- endpoints from the contract
+    def publisher(self, key: str, **fields):
+        c = self.contract
+        return self.create_publisher(c.msg_type(key), c.name(key, **fields), c.qos(key))
+
+    def subscription(self, key: str, callback, raw_errors: bool = False):
+        """Subscription of contract topic ``key``; ``callback(msg)`` is guarded:
+        an InputError is counted and reported, any other exception is logged
+        with its traceback (throttled) and reported as INTERNAL_ERROR; the
+        node keeps running either way."""
+        c = self.contract
+
+        def guarded(msg):
+            try:
+                callback(msg)
+            except cv.InputError as e:
+                self.reject(key, e.code, e.reason)
+            except Exception as e:  # noqa: BLE001 - a control node must survive its own bugs
+                self.fault(key, e)
+
+        return self.create_subscription(c.msg_type(key), c.name(key, **{}), guarded, c.qos(key))
+
+    def steady_timer(self, period: float, callback):
+        """Timer on the steady clock (fires in wall time also with use_sim_time)."""
+        def guarded():
+            try:
+                callback()
+            except Exception as e:  # noqa: BLE001
+                self.fault('timer', e)
+        return self.create_timer(period, guarded, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    # -- reporting
+    def reject(self, topic: str, code: str, reason: str) -> None:
+        """Count, log (throttled) and report a refused input."""
+        self.log.error(f'{topic}.{code}', f'{topic}: refused ({code}): {reason}')
+        self.diag.reject(topic, code, reason)
+
+    def fault(self, where: str, exc: BaseException) -> None:
+        self.faults[where] += 1
+        self.log.error(f'fault.{where}', f'{where}: internal error {type(exc).__name__}: {exc}\n'
+                       + ''.join(traceback.format_exception(exc)))
+        self.diag.reject(where, INTERNAL_ERROR, f'{type(exc).__name__}: {exc}')
+
+    def diagnostic_status(self):
+        return OK, 'ok', {}
+
+
+# ---------------------------------------------------------------- main ----
+
+def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
+        spin_timeout: float = 0.2) -> int:
+    """init → node → EventsExecutor loop → clean shutdown; returns the exit status
+    (0, or 2 when the node refused its parameters or machine file)."""
+    from rclpy.experimental import EventsExecutor
+    from rclpy.task import Future
+
+    rclpy.init(args=sys.argv if args is None else list(args))
+    node = None
+    status = 0
+    try:
+        try:
+            node = node_factory()
+        except (ParameterError, ContractError) as e:
+            rclpy.logging.get_logger(getattr(node_factory, 'NODE_NAME', 'hexapod_control')).fatal(
+                f'refusing to start: {e}')
+            return 2
+        executor = EventsExecutor()
+        executor.add_node(node)
+        stop = Future()
+
+        def on_sigterm(signum, frame):
+            if not stop.done():
+                stop.set_result(signum)
+            executor.wake()
+
+        previous = signal.signal(signal.SIGTERM, on_sigterm)
+        try:
+            while rclpy.ok() and not stop.done():
+                executor.spin_until_future_complete(stop, timeout_sec=spin_timeout)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+            executor.remove_node(node)
+            executor.shutdown()
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
