@@ -1,0 +1,336 @@
+"""feedforward_node: computed torque + joint-space PD(+I) -> motor voltages.
+
+Inputs: ``setpoint/cartesian`` (q, q̇, q̈ at the servo rate) and
+``strut_feedback`` (l, l̇).  One control cycle:
+
+1. ``dynamics.inverse_dynamics(model, q, q̇, q̈)`` — rigid body, drive
+   inertia and damping (82), and joint friction (§10) when the machine file
+   has μ > 0 — split into its six terms, each with an ``enable_<term>``
+   parameter.  Published: ``feedforward/joint_forces`` (effort = actuator force
+   fᵢ (70) of the enabled rigid-body terms [N]; position/velocity = the strut
+   setpoint) and ``feedforward/terms/<term>`` (motor torque / K_a [N]).
+2. Feedback on the strut error e = l_set − l, ė = l̇_set − l̇:
+   F_fb = Kp e + Kd ė + Ki ∫e (∫ clamped: |Ki ∫e| ≤ integral_limit).
+3. τ_m = K_a (Σ enabled terms + F_fb); i = τ_m / K_t (94);
+   v = R i + K_b θ̇_m(l̇_set) (95), (96) [+ L di/dt with di/dt the change of i
+   over one control period, ``inductance_compensation``], clamped to the
+   machine's voltage limit, published on ``motor_voltages``.
+
+Synchronisation (``sync``): ``stamp`` computes a cycle only when it holds a
+feedback message and a setpoint with the *same* stamp (the lockstep loop is
+then deterministic whatever order messages arrive in) and computes each stamp
+once; ``latest`` computes on every setpoint with the latest feedback (real
+time); ``auto`` = stamp with use_sim_time, else latest.  Voltages wait
+until the voltage topic has a subscriber (never lost to discovery).
+
+Default gains follow from the drive model (see :func:`default_gains`).
+Safety: refused inputs (non-finite, wrong names or lengths, wrong frame,
+stamps going back, a setpoint jump beyond the step bound or outside the
+stroke) are counted and reported and never reach the output; no feedback for
+``feedback_timeout`` s → zero voltage, integrator reset, ERROR on
+/diagnostics; the output is always finite and within ±voltage_limit.
+"""
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from .. import conversions as cv
+from .. import drives
+from .. import dynamics as dyn
+from .. import kinematics as kin
+from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, Watchdog, run
+
+NODE_NAME = 'feedforward_node'
+
+SETPOINT_JUMP = 'SETPOINT_JUMP'
+SETPOINT_OUT_OF_RANGE = 'SETPOINT_OUT_OF_RANGE'
+F_TERMS = ('rigid_inertial', 'coriolis', 'gravity', 'friction')    # parts of fᵢ (70)
+
+# Gain design (default_gains): closed-loop bandwidth, damping ratio, integral corner.
+DESIGN_BANDWIDTH_HZ = 25.0
+DESIGN_DAMPING = 0.8
+DESIGN_INTEGRAL_RATIO = 0.125
+
+
+@functools.lru_cache(maxsize=8)
+def default_gains(model) -> dict:
+    """PD+I gains [N/m, N·s/m, N/(m·s)] from the drive model.
+
+    Per strut the error dynamics are M ë + B ė + Kp e + Ki ∫e = 0 with
+    M = mean diag(JᵀMJ) at home (the rigid body seen by one strut, (79)) +
+    M_a/K_a (rotor and screw inertia reflected to the strut, (83), (85)):
+    about 700 kg for the shipped machine, half of it the rotors.  The voltage's
+    back-emf part uses l̇_set, so the motor's own back-emf acts on the error
+    rate: the current gains K_b θ̇_m(ė)/R, a force B_e ė with
+    B_e = K_t K_b (2πn/p) / (R K_a) ≈ 1.4e5 N·s/m — damping for free.  For a
+    natural frequency ω = 2π·25 Hz and damping ratio 0.8: Kp = M ω²
+    (≈ 1.7e7 N/m), Kd = max(0, 2ζMω − B_e) (≈ 3.4e4 N·s/m), and the
+    integral corner at ω/8: Ki = Kp ω/8 (≈ 3.4e8 N/(m·s)).  25 Hz keeps the
+    loop below the electrical pole R/L = 500 rad/s (80 Hz) and 40× below the
+    1 kHz servo rate (the one-period delay costs ≈ 9° of phase).
+    """
+    d, mo = model.drive, model.motor
+    J = np.linalg.inv(kin.inverse_jacobian(model, model.home_pose))
+    Mj = J.T @ dyn.mass_matrix(model, model.home_pose) @ J                 # (79)
+    M = float(np.mean(np.diag(Mj))) + d.M_a / d.K_a
+    B_e = mo.torque_constant * mo.back_emf_constant * d.motor_rate_per_strut_rate / (
+        mo.resistance * d.K_a)
+    w = 2 * math.pi * DESIGN_BANDWIDTH_HZ
+    kp = M * w * w
+    return {'kp': float(f'{kp:.4g}'),
+            'kd': float(f'{max(0.0, 2 * DESIGN_DAMPING * M * w - B_e):.4g}'),
+            'ki': float(f'{kp * w * DESIGN_INTEGRAL_RATIO:.4g}'),
+            'mass': M, 'back_emf_damping': B_e}
+
+
+class FeedforwardNode(HexapodNode):
+    NODE_NAME = NODE_NAME
+    PARAMS = (
+        ParamSpec('world_frame', 'world', 'frame_id of the Cartesian setpoint (W)', read_only=True),
+        ParamSpec('sync', 'auto', 'cycle trigger: stamp (feedback and setpoint of the same stamp; '
+                  'lockstep), latest (every setpoint with the newest feedback; real time), auto '
+                  '(stamp with use_sim_time, else latest)', choices=('auto', 'stamp', 'latest'),
+                  read_only=True),
+        ParamSpec('control_period', 0.001, 'control period: integrator step and the di/dt '
+                  'difference', 's', range=(1e-4, 0.1), read_only=True),
+        *(ParamSpec(f'enable_{t}', True, f'include the {t.replace("_", " ")} term in the '
+                    'feedforward' + (' (only when the machine file has friction.coefficient > 0)'
+                                     if t == 'friction' else ''))
+          for t in dyn.TERM_KEYS),
+        ParamSpec('kp', lambda model: default_gains(model)['kp'], 'proportional gain on the strut '
+                  'length error (default from the drive model: 25 Hz, see docs/nodes.md)', 'N/m',
+                  range=(0.0, 1e10)),
+        ParamSpec('kd', lambda model: default_gains(model)['kd'], 'derivative gain on the strut '
+                  'rate error (on top of the back-emf damping)', 'N*s/m', range=(0.0, 1e9)),
+        ParamSpec('ki', lambda model: default_gains(model)['ki'], 'integral gain on the strut '
+                  'length error', 'N/(m*s)', range=(0.0, 1e12)),
+        ParamSpec('integral_limit', 2000.0, 'anti-windup: largest |Ki * integral of e| per strut',
+                  'N', range=(0.0, 1e6)),
+        ParamSpec('inductance_compensation', True, 'add L di/dt, di/dt = change of the commanded '
+                  'current over one control period'),
+        ParamSpec('feedback_timeout', 0.5, 'watchdog: no strut_feedback for this long -> zero '
+                  'voltage and an ERROR on /diagnostics (wall clock)', 's', range=(0.001, 60.0)),
+        ParamSpec('max_setpoint_step', 0.005, 'step bound: largest change of X, Y or Z between '
+                  'two setpoints', 'm', range=(0.0, 1.0)),
+        ParamSpec('max_setpoint_rotation', 0.02, 'step bound: largest change of an Euler angle '
+                  'between two setpoints', 'rad', range=(0.0, math.pi)),
+        ParamSpec('terms_decimation', 1, 'publish the per-term topics every N-th cycle', '',
+                  range=(1, 100000)),
+    )
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        c = self.contract
+        self.pose_names = c.joints('setpoint_cartesian')
+        self.strut_names = c.joints('strut_feedback')
+        self.terms = c.terms()
+        sim = self.get_parameter('use_sim_time').value
+        self.stamp_sync = self.p.sync == 'stamp' or (self.p.sync == 'auto' and sim)
+        self.sp_guard = cv.StampGuard()
+        self.fb_guard = cv.StampGuard()
+        self.setpoints = {}                # stamp -> (q, qd, qdd, l, ld)
+        self.last_sp = None                # last accepted (q, qd, qdd, l, ld)
+        self.fb = None                     # (stamp, l, ld)
+        self.done_stamp = None
+        self.pending = None                # voltages computed before the plant subscribed
+        self.integral = np.zeros(6)
+        self.i_prev = None
+        self.watchdog = Watchdog(self.p.feedback_timeout)
+        self.cycles = 0
+        self.zero_outputs = 0
+        self.clamped = 0
+        self.last_v = np.zeros(6)
+        self.last_output_zero = True
+        self.friction_on = False
+        self.params_changed(self.p, set())
+
+        self.pub_v = self.publisher('motor_voltages')
+        self.pub_f = self.publisher('joint_forces')
+        self.pub_terms = {t: self.publisher('feedforward_terms', term=t) for t in self.terms}
+        self.subscription('setpoint_cartesian', self.on_setpoint)
+        self.subscription('strut_feedback', self.on_feedback)
+        self.steady_timer(0.02, self.on_watchdog_timer)
+        g = default_gains(self.model)
+        self.get_logger().info(
+            f'ready: sync={"stamp" if self.stamp_sync else "latest"}, kp={self.p.kp:.4g} N/m, '
+            f'kd={self.p.kd:.4g} N*s/m, ki={self.p.ki:.4g} N/(m*s) (strut mass {g["mass"]:.0f} kg, '
+            f'back-emf damping {g["back_emf_damping"]:.3g} N*s/m), friction '
+            f'{"on" if self.friction_on else "off"}')
+
+    def params_changed(self, params, names):
+        p = params
+        self.enabled = {t: bool(getattr(p, f'enable_{t}')) for t in dyn.TERM_KEYS}
+        self.friction_on = self.enabled['friction'] and self.model.friction.enabled
+        self.all_enabled = all(self.enabled.values())
+        self.watchdog.timeout = p.feedback_timeout
+
+    # -------------------------------------------------------------- inputs --
+    def on_setpoint(self, msg):
+        stamp = cv.header_stamp_ns(msg)
+        self.sp_guard.check(stamp)
+        q, qd, qdd = cv.trajectory_from_msg(msg, self.pose_names, self.p.world_frame)
+        if self.last_sp is not None:
+            dx = float(np.max(np.abs(q[:3] - self.last_sp[0][:3])))
+            da = float(np.max(np.abs(q[3:] - self.last_sp[0][3:])))
+            if dx > self.p.max_setpoint_step or da > self.p.max_setpoint_rotation:
+                raise cv.InputError(SETPOINT_JUMP, f'setpoint moved {dx:.6f} m / {da:.6f} rad in one '
+                                    f'step (bounds {self.p.max_setpoint_step} m / '
+                                    f'{self.p.max_setpoint_rotation} rad); holding the last one')
+        l = kin.strut_lengths(self.model, q)
+        lo, hi = self.model.strut.length_range
+        if l.min() < lo or l.max() > hi:
+            raise cv.InputError(SETPOINT_OUT_OF_RANGE, f'setpoint strut lengths '
+                                f'{np.round(l, 4).tolist()} outside [{lo}, {hi}] m')
+        self.sp_guard.accept(stamp)
+        sp = (q, qd, qdd, l, kin.strut_rates(self.model, q, qd))
+        self.last_sp = sp
+        if self.stamp_sync:
+            self.setpoints[stamp] = sp
+            if len(self.setpoints) > 64:
+                for k in sorted(self.setpoints)[:-64]:
+                    del self.setpoints[k]
+            self.try_cycle()
+        else:
+            self.latest_cycle(stamp, sp)
+
+    def on_feedback(self, msg):
+        stamp = cv.header_stamp_ns(msg)
+        self.fb_guard.check(stamp)
+        l, ld, _ = cv.joint_state_from_msg(msg, self.strut_names, velocity=True)
+        self.fb_guard.accept(stamp)
+        self.fb = (stamp, l, ld)
+        self.watchdog.feed()
+        if self.stamp_sync:
+            self.try_cycle()
+
+    # -------------------------------------------------------------- cycles --
+    def try_cycle(self):
+        """stamp sync: compute once per stamp held by both feedback and setpoint."""
+        if self.fb is None:
+            return
+        t = self.fb[0]
+        if t == self.done_stamp:
+            self.flush()
+            return
+        sp = self.setpoints.get(t)
+        if sp is None:
+            return
+        for k in [k for k in self.setpoints if k <= t]:
+            del self.setpoints[k]
+        self.done_stamp = t
+        self.cycle(t, sp)
+
+    def latest_cycle(self, stamp, sp):
+        if self.fb is None:
+            return
+        if self.watchdog.expired:
+            self.output_zero()
+            return
+        self.cycle(stamp, sp)
+
+    def cycle(self, stamp, sp):
+        """One control cycle: inverse dynamics -> PD+I -> DC motor model -> publish."""
+        q, qd, qdd, l_set, ld_set = sp
+        _, l, ld = self.fb
+        model, p = self.model, self.p
+        res = dyn.inverse_dynamics(model, q, qd, qdd, friction=self.friction_on, terms=True)
+        terms = res.terms
+        if self.all_enabled:
+            f = res.strut_forces
+            ff = res.motor_torques / model.drive.K_a
+        else:
+            f = sum(terms[t] for t in F_TERMS if self.enabled[t]) + np.zeros(6)
+            ff = sum(terms[t] for t in dyn.TERM_KEYS if self.enabled[t]) + np.zeros(6)
+        e = l_set - l
+        T = p.control_period
+        if p.ki > 0:
+            self.integral += e * T
+            lim = p.integral_limit / p.ki
+            np.clip(self.integral, -lim, lim, out=self.integral)
+        F_fb = p.kp * e + p.kd * (ld_set - ld) + p.ki * self.integral
+        tau_m = model.drive.K_a * (ff + F_fb)                                  # (82)
+        i = drives.motor_current_from_torque(model, tau_m)                     # (94)
+        di = (i - self.i_prev) / T if (p.inductance_compensation and self.i_prev is not None) \
+            else np.zeros(6)
+        self.i_prev = i
+        v = drives.motor_voltage(model, i, di, ld_set)                         # (95), (96)
+        if not np.all(np.isfinite(v)):
+            raise FloatingPointError(f'non-finite voltage {v.tolist()} at stamp {stamp}')
+        vc = drives.clamp_voltage(model, v)
+        if np.any(vc != v):
+            self.clamped += 1
+        self.send(vc)
+        self.cycles += 1
+        self.pub_f.publish(cv.joint_state_to_msg(self.strut_names, l_set, ld_set, f, stamp))
+        if self.cycles % p.terms_decimation == 0:
+            for t, pub in self.pub_terms.items():
+                val = terms[t] if self.enabled[t] else np.zeros(6)
+                pub.publish(cv.joint_state_to_msg(self.strut_names, effort=val, stamp_ns=stamp))
+
+    def send(self, v):
+        self.last_v = v
+        self.last_output_zero = not np.any(v)
+        msg = cv.float_array_to_msg(v)
+        if self.pub_v.get_subscription_count() == 0:
+            self.pending = msg                     # sent once the plant has subscribed
+            return
+        self.pending = None
+        self.pub_v.publish(msg)
+
+    def flush(self):
+        if self.pending is not None and self.pub_v.get_subscription_count() > 0:
+            msg, self.pending = self.pending, None
+            self.pub_v.publish(msg)
+
+    def output_zero(self):
+        self.integral[:] = 0.0
+        self.i_prev = None
+        self.zero_outputs += 1
+        self.send(np.zeros(6))
+
+    def on_watchdog_timer(self):
+        self.flush()
+        if self.watchdog.expired and not self.watchdog.tripped:
+            self.watchdog.tripped = True
+            self.log.error('watchdog', f'no strut_feedback for {self.watchdog.age():.3f} s '
+                           f'(timeout {self.p.feedback_timeout} s): zero voltage')
+            if not self.last_output_zero:
+                self.output_zero()
+            else:
+                self.integral[:] = 0.0
+                self.i_prev = None
+            self.diag.soon()
+
+    # --------------------------------------------------------- diagnostics --
+    def diagnostic_status(self):
+        vals = {'sync': 'stamp' if self.stamp_sync else 'latest', 'cycles': self.cycles,
+                'zero_outputs': self.zero_outputs, 'clamped_cycles': self.clamped,
+                'friction': self.friction_on,
+                'feedback_age_s': self.watchdog.age(),
+                'last_voltages_V': np.round(self.last_v, 6).tolist(),
+                'integral_force_N': np.round(self.p.ki * self.integral, 6).tolist(),
+                'kp': self.p.kp, 'kd': self.p.kd, 'ki': self.p.ki}
+        if self.fb is not None and self.last_sp is not None:
+            vals['strut_error_m'] = (self.last_sp[3] - self.fb[1]).tolist()
+        level, msg = OK, 'running'
+        if not self.watchdog.fed:
+            level, msg = WARN, 'waiting for strut_feedback'
+        elif self.watchdog.expired:
+            level, msg = ERROR, (f'no strut_feedback for {self.watchdog.age():.3f} s: '
+                                 f'zero voltage')
+        elif self.last_sp is None:
+            level, msg = WARN, 'waiting for setpoint/cartesian'
+        if self.faults:
+            level, msg = ERROR, f'{msg}; internal errors: {dict(self.faults)}'
+        return level, msg, vals
+
+
+def main(args=None):
+    return run(FeedforwardNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,264 @@
+"""plant_node: the simulated machine (voltage in, strut feedback out).
+
+Integrates the voltage-driven third-order model of ``hexapod_control.plant``
+(``plant.step``, RK4) with a fixed internal step ``integration_step`` and
+publishes ``strut_feedback`` (JointState: encoder position [m], velocity
+[m/s], effort = actuator force on the nut (82) [N]), ``plant/true_pose``
+(PoseStamped, for evaluation) and, every ``marker_period`` s of wall time,
+``visualization`` (MarkerArray of struts, platform and base).
+
+Encoder model: position rounded to ``encoder_resolution`` plus Gaussian
+noise ``encoder_noise``; velocity plus ``velocity_noise`` (seeded).
+
+Modes (``mode``):
+
+* ``realtime`` — a timer at ``control_period`` advances the plant by one
+  period with the newest voltage command; feedback is stamped with the node
+  clock.  Watchdog: no valid command for ``command_timeout`` s → zero
+  voltage (the drives coast) and a WARN on /diagnostics.
+* ``lockstep`` — every valid ``motor_voltages`` message advances the plant by
+  exactly one ``control_period``; the plant then publishes feedback and true
+  pose stamped with the new simulated time and ``/clock`` (the other nodes run
+  with ``use_sim_time``).  At start, and whenever no command arrived for
+  ``republish_period`` s (or a new subscriber matched), the current feedback
+  and clock are published again with the same stamp, so the loop starts and
+  late joiners are never stuck.  Time does not advance without a command.
+
+Refused commands (non-finite, wrong length or layout) are counted, reported
+and ignored (realtime: the previous command stays until the watchdog
+expires); voltages beyond the rail are clamped by the plant (counted).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import conversions as cv
+from .. import kinematics as kin
+from .. import plant
+from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, Watchdog, run
+
+NODE_NAME = 'plant_node'
+
+
+def _actuator_force(model, state, friction):
+    """Force of the screw on the nut fᵢ [N] at a plant state, (82) solved for F:
+    K_a F = τ_m − M_a l̈ − V_a l̇ with τ_m = K_t i and l̈ from the plant's own
+    forward dynamics (plant.py exposes no such output)."""
+    d = model.drive
+    tau_m = model.motor.torque_constant * state.i                                     # (94)
+    qdd = plant.forward_dynamics(model, state.q, state.qd, tau_m, friction=friction)  # (90)
+    ld = kin.strut_rates(model, state.q, state.qd)                                    # (15)
+    ldd = kin.strut_accelerations(model, state.q, state.qd, qdd)                      # (23)
+    return (tau_m - d.M_a * ldd - d.V_a * ld) / d.K_a                                 # (82)
+
+
+class PlantNode(HexapodNode):
+    NODE_NAME = NODE_NAME
+    PARAMS = (
+        ParamSpec('mode', 'realtime', 'realtime (wall-clock timer) or lockstep (one control period '
+                  'per voltage command, publishes /clock)', choices=('realtime', 'lockstep'),
+                  read_only=True),
+        ParamSpec('world_frame', 'world', 'frame_id of the true pose and the markers (W)',
+                  read_only=True),
+        ParamSpec('control_period', 0.001, 'time advanced per control cycle (realtime: timer period; '
+                  'lockstep: per voltage command)', 's', range=(1e-4, 0.1), read_only=True),
+        ParamSpec('integration_step', 0.001, 'fixed RK4 step; control_period must be a whole '
+                  'multiple of it', 's', range=(1e-6, 0.1), read_only=True),
+        ParamSpec('initial_pose', lambda model: model.home_pose.tolist(),
+                  'pose at start [X, Y, Z, phi, theta, psi], at rest with the currents that hold it '
+                  '(default: the machine home pose)', 'm, rad', length=6, read_only=True),
+        ParamSpec('friction', False, 'simulate the joint friction of the machine file (when '
+                  'friction.coefficient > 0); ~10x the cost of a step', read_only=True),
+        ParamSpec('effort', 'actuator', 'JointState effort: actuator (force of the screw on the nut '
+                  '(82), one more forward-dynamics call) or motor (K_t i / K_a, free)',
+                  choices=('actuator', 'motor'), read_only=True),
+        ParamSpec('encoder_resolution', 1e-8, 'strut encoder quantum (0: ideal)', 'm',
+                  range=(0.0, 1e-3)),
+        ParamSpec('encoder_noise', 0.0, 'standard deviation of the encoder position noise', 'm',
+                  range=(0.0, 1e-3)),
+        ParamSpec('velocity_noise', 0.0, 'standard deviation of the strut velocity noise', 'm/s',
+                  range=(0.0, 1.0)),
+        ParamSpec('noise_seed', 0, 'seed of the encoder noise', '', range=(0, 2 ** 31 - 1),
+                  read_only=True),
+        ParamSpec('command_timeout', 0.1, 'watchdog: realtime coasts (zero voltage) after this '
+                  'long without a valid command; lockstep reports waiting (wall clock)', 's',
+                  range=(0.001, 60.0)),
+        ParamSpec('republish_period', 0.25, 'lockstep: publish the current feedback and /clock '
+                  'again after this long without a command (wall clock)', 's', range=(0.01, 60.0)),
+        ParamSpec('marker_period', 0.1, 'period of the MarkerArray (wall clock; 0: off)', 's',
+                  range=(0.0, 60.0), read_only=True),
+    )
+
+    def check_params(self, values):
+        n = values['control_period'] / values['integration_step']
+        if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+            return (f'control_period ({values["control_period"]} s) must be a whole multiple of '
+                    f'integration_step ({values["integration_step"]} s)')
+        return None
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        p = self.p
+        c = self.contract
+        self.strut_names = c.joints('strut_feedback')
+        self.lockstep = p.mode == 'lockstep'
+        self.substeps = int(round(p.control_period / p.integration_step))
+        self.period_ns = int(round(p.control_period * 1e9))
+        self.friction = bool(p.friction and self.model.friction.enabled)
+        q0 = np.array(p.initial_pose, dtype=float)
+        self.state = plant.initial_state(self.model, q0)
+        self.rng = np.random.default_rng(p.noise_seed)
+        self.t_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
+        self.v = np.zeros(6)
+        self.watchdog = Watchdog(p.command_timeout, armed=True)
+        self.steps = 0
+        self.commands = 0
+        self.clamped = 0
+        self.coasting = not self.lockstep
+        self.step_time_max = 0.0
+        self.step_time_sum = 0.0
+        self.late = 0
+        self.last_tick = None
+        self.last_pub = -np.inf
+        self.matched = (0, 0)
+        self.last_fb_msg = None
+
+        self.pub_fb = self.publisher('strut_feedback')
+        self.pub_pose = self.publisher('true_pose')
+        self.pub_clock = self.publisher('clock') if self.lockstep else None
+        self.pub_markers = self.publisher('markers')
+        self.subscription('motor_voltages', self.on_voltages)
+        if self.lockstep:
+            self.steady_timer(0.05, self.on_republish_timer)
+        else:
+            self.create_timer(p.control_period, self.on_timer)
+        if p.marker_period > 0:
+            self.steady_timer(p.marker_period, self.publish_markers)
+        self.publish_state()
+        self.get_logger().info(
+            f'ready: {p.mode}, {p.control_period * 1e3:g} ms per cycle in {self.substeps} RK4 '
+            f'step(s), friction {"on" if self.friction else "off"}, start '
+            f'{np.round(q0, 6).tolist()}')
+
+    # ------------------------------------------------------------ commands --
+    def on_voltages(self, msg):
+        v = cv.float_array_from_msg(msg, 6)
+        lim = self.model.motor.voltage_limit
+        if np.any(np.abs(v) > lim):
+            self.clamped += 1
+            self.log.warn('clamp', f'motor_voltages beyond the ±{lim} V rail: clamped '
+                                   f'({np.round(v, 3).tolist()})')
+            v = np.clip(v, -lim, lim)
+        self.v = v
+        self.commands += 1
+        self.watchdog.feed()
+        self.coasting = False
+        if self.lockstep:
+            self.advance(v)
+            self.t_ns += self.period_ns
+            self.publish_state()
+
+    def on_timer(self):
+        now = time.monotonic()
+        if self.last_tick is not None and now - self.last_tick > 1.5 * self.p.control_period:
+            self.late += 1
+        self.last_tick = now
+        if self.watchdog.expired:
+            if not self.coasting:
+                self.coasting = True
+                self.log.warn('coast', f'no motor_voltages for {self.watchdog.age():.3f} s: '
+                                       'coasting at zero voltage')
+                self.diag.soon()
+            self.v = np.zeros(6)
+        self.advance(self.v)
+        self.t_ns = self.get_clock().now().nanoseconds
+        self.publish_state()
+
+    def advance(self, v):
+        t0 = time.perf_counter()
+        s = self.state
+        for _ in range(self.substeps):
+            s = plant.step(self.model, s, v, self.p.integration_step, friction=self.friction)
+        self.state = s
+        self.steps += 1
+        dt = time.perf_counter() - t0
+        self.step_time_sum += dt
+        self.step_time_max = max(self.step_time_max, dt)
+
+    # ------------------------------------------------------------- outputs --
+    def feedback_msg(self):
+        p, s, model = self.p, self.state, self.model
+        l = kin.strut_lengths(model, s.q)
+        ld = kin.strut_rates(model, s.q, s.qd)
+        if p.encoder_noise > 0:
+            l = l + self.rng.normal(0.0, p.encoder_noise, 6)
+        if p.encoder_resolution > 0:
+            l = np.round(l / p.encoder_resolution) * p.encoder_resolution
+        if p.velocity_noise > 0:
+            ld = ld + self.rng.normal(0.0, p.velocity_noise, 6)
+        if p.effort == 'actuator':
+            f = _actuator_force(model, s, self.friction)
+        else:
+            f = model.motor.torque_constant * s.i / model.drive.K_a
+        return cv.joint_state_to_msg(self.strut_names, l, ld, f, self.t_ns)
+
+    def publish_state(self):
+        if not (np.all(np.isfinite(self.state.q)) and np.all(np.isfinite(self.state.qd))):
+            raise FloatingPointError('plant state is not finite')
+        self.last_fb_msg = self.feedback_msg()
+        self.pub_fb.publish(self.last_fb_msg)
+        self.pub_pose.publish(cv.pose_stamped_to_msg(self.state.q, self.t_ns, self.p.world_frame))
+        if self.pub_clock is not None:
+            self.pub_clock.publish(cv.clock_to_msg(self.t_ns))
+        self.last_pub = time.monotonic()
+
+    def on_republish_timer(self):
+        """lockstep: publish the current state again when nobody moved the loop on."""
+        matched = (self.pub_fb.get_subscription_count(), self.pub_clock.get_subscription_count())
+        waited = time.monotonic() - self.last_pub
+        if matched != self.matched or waited > self.p.republish_period:
+            self.matched = matched
+            self.pub_fb.publish(self.last_fb_msg)
+            self.pub_pose.publish(cv.pose_stamped_to_msg(self.state.q, self.t_ns,
+                                                         self.p.world_frame))
+            self.pub_clock.publish(cv.clock_to_msg(self.t_ns))
+            self.last_pub = time.monotonic()
+
+    def publish_markers(self):
+        ip = kin.inverse_position(self.model, self.state.q)
+        self.pub_markers.publish(cv.strut_markers(self.model.base_points, ip.a, self.t_ns,
+                                                  self.p.world_frame))
+
+    def diagnostic_status(self):
+        s = self.state
+        vals = {'mode': self.p.mode, 'time_s': self.t_ns * 1e-9, 'steps': self.steps,
+                'commands': self.commands, 'clamped_commands': self.clamped,
+                'command_age_s': self.watchdog.age(), 'coasting': self.coasting,
+                'step_time_mean_ms': 1e3 * self.step_time_sum / max(1, self.steps),
+                'step_time_max_ms': 1e3 * self.step_time_max,
+                'pose': np.round(s.q, 9).tolist(), 'currents_A': np.round(s.i, 6).tolist(),
+                'friction': self.friction}
+        level, msg = OK, 'running'
+        if self.lockstep:
+            if self.commands == 0:
+                level, msg = OK, 'waiting for the first motor_voltages'
+            elif self.watchdog.expired:
+                level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: time stopped'
+        else:
+            vals['late_cycles'] = self.late
+            if self.coasting:
+                level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: coasting ' \
+                                   'at zero voltage'
+        if self.faults:
+            level, msg = ERROR, f'{msg}; internal errors: {dict(self.faults)}'
+        return level, msg, vals
+
+
+def main(args=None):
+    return run(PlantNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
