@@ -832,6 +832,8 @@ def mass_matrix(model: HexapodModel, q):
     σᵢ = 0 with spherical joints at both ends.
     """
     q, = _states(q)
+    if q.shape == (6,):
+        return _mass_matrix_single(model, q)
     K = _consts(model)
     ip = kin.inverse_position(model, q)
     E = kin.euler_rate_matrix(q[..., 3:])
@@ -867,6 +869,87 @@ def mass_matrix(model: HexapodModel, q):
             c = (mu[..., None] * u - n) / rho[..., None]                              # (41)
             sig[..., 3:] += (c @ E) / cn[..., None]
         M += K['Iaa'] * (np.swapaxes(sig, -1, -2) @ sig)
+    return M
+
+
+def _mass_matrix_single(model, q):
+    """:func:`mass_matrix` for one pose: the per-strut rows on Python floats."""
+    K = _consts(model)
+    X, Y, Z, phi, theta, psi = q.tolist()
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    R, _, e3, _ = _platform(cf, sf, ct, st, cp, sp, q, (0.0,) * 6, (0.0,) * 6)
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = R
+    m1, l1, m2, l2, Inn, mp = K['m1'], K['l1'], K['m2'], K['l2'], K['Inn'], K['mp']
+    lay = K['layout']
+    spin = lay != 'SS' and K['Iaa'] != 0.0
+    U = K['U'] or [None] * 6
+    px, py, pz = K['rP']
+    rx, ry, rz = R00 * px + R01 * py + R02 * pz, R10 * px + R11 * py + R12 * pz, R20 * px + R21 * py + R22 * pz
+    ksum = mp
+    S1 = [mp * rx, mp * ry, mp * rz]                                          # m_p r̄ + Σ kᵢRᵢ
+    rr = rx * rx + ry * ry + rz * rz
+    S2 = [mp * (rr - rx * rx), -mp * rx * ry, -mp * rx * rz,                  # m_p(|r̄|²I − r̄r̄ᵀ) + Σ …
+          mp * (rr - ry * ry), -mp * ry * rz, mp * (rr - rz * rz)]
+    jrows, w, srows = [], [], []
+    for (ax, ay, az), b, u in zip(K['Pa'], K['B'], U):
+        Rx, Ry, Rz = R00 * ax + R01 * ay + R02 * az, R10 * ax + R11 * ay + R12 * az, R20 * ax + R21 * ay + R22 * az
+        Lx, Ly, Lz = X + Rx - b[0], Y + Ry - b[1], Z + Rz - b[2]
+        l = (Lx * Lx + Ly * Ly + Lz * Lz) ** 0.5
+        nx, ny, nz = Lx / l, Ly / l, Lz / l
+        e1 = l - l1
+        k = (m1 * e1 * e1 + m2 * l2 * l2 + Inn) / (l * l)
+        ksum += k
+        S1[0] += k * Rx
+        S1[1] += k * Ry
+        S1[2] += k * Rz
+        RR = Rx * Rx + Ry * Ry + Rz * Rz
+        S2[0] += k * (RR - Rx * Rx)
+        S2[1] -= k * Rx * Ry
+        S2[2] -= k * Rx * Rz
+        S2[3] += k * (RR - Ry * Ry)
+        S2[4] -= k * Ry * Rz
+        S2[5] += k * (RR - Rz * Rz)
+        a, bb, c = Ry * nz - Rz * ny, Rz * nx - Rx * nz, Rx * ny - Ry * nx    # Rᵢ × nᵢ
+        jrows.append((nx, ny, nz, c, a * cf + bb * sf, a * e3[0] + bb * e3[1] + c * e3[2]))   # J⁻¹ (15)
+        w.append(m1 - k)
+        if spin:
+            ux, uy, uz = u
+            if lay == 'SU':
+                ux, uy, uz = (R00 * ux + R01 * uy + R02 * uz, R10 * ux + R11 * uy + R12 * uz,
+                              R20 * ux + R21 * uy + R22 * uz)
+            vx, vy, vz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx
+            rho = (vx * vx + vy * vy + vz * vz) ** 0.5
+            vx, vy, vz = vx / rho, vy / rho, vz / rho                           # (37)
+            mu = ux * nx + uy * ny + uz * nz
+            f = (mu / l) / rho                                                  # −(μ/l)/(c·n)
+            a, bb, c = Ry * vz - Rz * vy, Rz * vx - Rx * vz, Rx * vy - Ry * vx  # Rᵢ × vᵢ
+            row = [f * vx, f * vy, f * vz, f * c, f * (a * cf + bb * sf),
+                   f * (a * e3[0] + bb * e3[1] + c * e3[2])]
+            if lay == 'SU':                                                     # + cᵢᵀE / (c·n)
+                cx, cy, cz = (mu * ux - nx) / rho, (mu * uy - ny) / rho, (mu * uz - nz) / rho   # (41)
+                row[3] -= cz / rho
+                row[4] -= (cx * cf + cy * sf) / rho
+                row[5] -= (cx * e3[0] + cy * e3[1] + cz * e3[2]) / rho
+            srows.append(row)
+    J = np.array(jrows)
+    M = (J.T * np.array(w)) @ J                                               # Σ (m₁ − kᵢ) jᵢᵀjᵢ
+    if spin:
+        S = np.array(srows)
+        M += K['Iaa'] * (S.T @ S)
+    Rm = np.array(R).reshape(3, 3)
+    E = np.array(((0.0, cf, e3[0]), (0.0, sf, e3[1]), (1.0, 0.0, e3[2])))    # (4)
+    s0, s1, s2 = S1
+    top = -np.array(((0.0, -s2, s1), (s2, 0.0, -s0), (-s1, s0, 0.0))) @ E    # −[S1]× E
+    S2m = np.array(((S2[0], S2[1], S2[2]), (S2[1], S2[3], S2[4]), (S2[2], S2[4], S2[5])))
+    S2m += Rm @ model.platform.inertia @ Rm.T                                 # Ī_p (67)
+    M[0, 0] += ksum
+    M[1, 1] += ksum
+    M[2, 2] += ksum
+    M[:3, 3:] += top
+    M[3:, :3] += top.T
+    M[3:, 3:] += E.T @ S2m @ E
     return M
 
 

@@ -215,7 +215,8 @@ def test_mass_matrix_two_assemblies(spin_model):
     assert_allclose(M, Mc, rtol=0, atol=1e-10 * scale)
     assert_allclose(Mc, np.swapaxes(Mc, -1, -2), rtol=0, atol=1e-10 * scale)
     assert np.all(np.linalg.eigvalsh(M) > 0)
-    assert_allclose(dyn.mass_matrix(m, q[7]), M[7], rtol=1e-14, atol=1e-12)
+    for k in (0, 7, 59):                                                 # single-pose path
+        assert_allclose(dyn.mass_matrix(m, q[k]), M[k], rtol=0, atol=1e-13 * scale)
 
 
 def test_newton_euler_is_M_qdd_plus_h(spin_model):
