@@ -11,8 +11,8 @@ Two implementations of the same Newton-Euler solve (51)–(75):
   entry point of the friction iteration (``tau_a``, ``tau_b``, (110)).
 * :func:`inverse_dynamics` (without friction) uses a fused kinematics +
   dynamics path, written once in component form and run either on Python
-  floats (single pose, ~10× faster than numpy on 6-vectors) or on
-  structure-of-arrays chunks (batches).  It uses exact simplifications of
+  floats (single pose: cheaper than numpy calls on 6-vectors) or on
+  structure-of-arrays chunks (batches, in cache).  It uses exact simplifications of
   (51)–(61) that need no strut angular velocity: a₁ = (l − l₁)n̈ + 2l̇ṅ + l̈n,
   Nᵢ = nᵢ × (m₁(l − l₁)(a₁ − G) + m₂l₂(a₂ − G) + Ī_nn n̈) + Ī_aa(ṡn + sṅ),
   with s = ωᵢ·nᵢ the strut spin.  The tests hold it to :func:`newton_euler`.
@@ -75,7 +75,9 @@ class Reactions:
     reaction_b : (..., 6, 3) (111), force of the base on strut i at bᵢ [N].
     singular : (..., 6) bool, universal joint singular (|cᵢ·nᵢ| < SINGULAR_TOL).
         Where set, mᵢ, Nᵢ, Fᵢⁿ, a₁, a₂ of that strut and every platform-coupled
-        result of that pose (f, fᵃ, τ, both reactions) are NaN.
+        result of that pose (f, fᵃ, τ, both reactions) are NaN.  (An exactly
+        singular J₁⁻¹, a configuration singularity, also gives NaN, unflagged:
+        see ``kinematics.pose_margins``.)
     """
     strut_forces: np.ndarray
     cartesian_forces: np.ndarray
@@ -576,7 +578,10 @@ def _id_single(model, q, qd, qdd, g, terms):
     if terms:
         # rigid-body inertial set (q̇ = 0, q̈ = J l̈, G = 0): at q̇ = 0 the twist
         # acceleration (ẍ; α) is J₁ l̈ (13), (23).  Gravity set: q̇ = q̈ = 0.
-        tw = np.linalg.solve(J1, np.array([k[6] for k in ks])).tolist()
+        try:
+            tw = np.linalg.solve(J1, np.array([k[6] for k in ks])).tolist()
+        except np.linalg.LinAlgError:                                         # exactly singular J₁⁻¹
+            tw = [math.nan] * 6
         xl, al_l = tw[:3], tw[3:]
         rr = [_strut_rigid(K, xl, al_l, k) for k in ks]
         C.append(_platform_C(K, None, R, None, al_l, xl, *sums(rr), False, True))
@@ -586,29 +591,40 @@ def _id_single(model, q, qd, qdd, g, terms):
         sRF = [sum(x) for x in zip(*[r[2] for r in rg])]
         C.append(_platform_C(K, gt, R, None, None, None, sF, sRF, None, False, False))
         fparts.append([r[0] for r in rg])
-    fa = np.linalg.solve(J1T, np.array(C).T)                                  # (68), one column per set
-    F = np.array(fparts).T - fa                                               # (70)
+    try:
+        fa = np.linalg.solve(J1T, np.array(C).T).tolist()                     # (68), one column per set
+    except np.linalg.LinAlgError:                                             # exactly singular: NaN
+        fa = [[math.nan] * len(C)] * 6
+    m1, m2 = K['m1'], K['m2']
+    m12 = m1 + m2
+    M_a, V_a, K_a = K['M_a'], K['V_a'], K['K_a']
+    gx, gy, gz = gt
+    rows = []
+    for i, (k, r) in enumerate(zip(ks, out)):
+        (nx, ny, nz), Fn, a1, a2, ld, ldd = k[1], r[1], r[5], r[6], k[4], k[6]
+        fai = fa[i]
+        f = fparts[0][i] - fai[0]                                             # (70)
+        Ra = (Fn[0] + fai[0] * nx, Fn[1] + fai[0] * ny, Fn[2] + fai[0] * nz)  # Fⁿ + fᵃn (62)
+        row = Fn + r[4] + a1 + a2 + Ra + (                                    # (111)
+            m1 * a1[0] + m2 * a2[0] - Ra[0] - m12 * gx, m1 * a1[1] + m2 * a2[1] - Ra[1] - m12 * gy,
+            m1 * a1[2] + m2 * a2[2] - Ra[2] - m12 * gz,
+            ld, ldd, r[3], float(k[14]), fai[0], f, M_a * ldd + V_a * ld + K_a * f)   # (82)
+        if terms:
+            fr, fg = fparts[1][i] - fai[1], fparts[2][i] - fai[2]
+            row += (fr, M_a / K_a * ldd, f - fr - fg, V_a / K_a * ld, fg)
+        rows.append(row)
+    A = np.array(rows)                                                        # one array, then views
     J2T = np.array(((1.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0, 0.0, 0.0),
                     (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
                     (0.0, 0.0, 0.0, cf, sf, 0.0), (0.0, 0.0, 0.0) + e3))           # (J₂⁻¹)ᵀ (16)
-    tau = J2T @ (J1T @ F)                                                     # (74) τ = J₂⁻ᵀJ₁⁻ᵀF
-    m1, m2 = K['m1'], K['m2']
-    m12 = m1 + m2
-    gx, gy, gz = gt
-    rows = []
-    for k, r, f in zip(ks, out, fa[:, 0].tolist()):
-        (nx, ny, nz), Fn, a1, a2 = k[1], r[1], r[5], r[6]
-        Ra = (Fn[0] + f * nx, Fn[1] + f * ny, Fn[2] + f * nz)                 # Fⁿ + fᵃn (62)
-        rows.append(Fn + r[4] + a1 + a2 + Ra + (                              # (111)
-            m1 * a1[0] + m2 * a2[0] - Ra[0] - m12 * gx, m1 * a1[1] + m2 * a2[1] - Ra[1] - m12 * gy,
-            m1 * a1[2] + m2 * a2[2] - Ra[2] - m12 * gz, k[4], k[6], r[3], float(k[14])))
-    A = np.array(rows)                                                        # one array, then views
-    res = dict(strut_forces=F[:, 0], cartesian_forces=tau[:, 0], axial=fa[:, 0], normal=A[:, 0:3],
-               N=A[:, 3:6], a1=A[:, 6:9], a2=A[:, 9:12], reaction_a=A[:, 12:15],
-               reaction_b=A[:, 15:18], ld=A[:, 18], ldd=A[:, 19], universal_moments=A[:, 20],
-               singular=A[:, 21] != 0.0)
+    F = A[:, 23]
+    res = dict(strut_forces=F, cartesian_forces=J2T @ (J1T @ F),              # (74) τ = J₂⁻ᵀJ₁⁻ᵀF
+               axial=A[:, 22], normal=A[:, 0:3], N=A[:, 3:6], a1=A[:, 6:9], a2=A[:, 9:12],
+               reaction_a=A[:, 12:15], reaction_b=A[:, 15:18], ld=A[:, 18], ldd=A[:, 19],
+               universal_moments=A[:, 20], singular=A[:, 21] != 0.0, motor_torques=A[:, 24])
     if terms:
-        res['_F_rigid'], res['_F_grav'] = F[:, 1], F[:, 2]
+        res['_F_rigid'], res['_F_grav'] = A[:, 25], A[:, 29]
+        res['terms'] = dict(zip(TERM_KEYS[:5], (A[:, 25], A[:, 26], A[:, 27], A[:, 28], A[:, 29])))
     if any(k[14] for k in ks):
         _mask_singular(res)
     return res
@@ -622,11 +638,13 @@ def _mask_singular(res):
     for key in ('normal', 'N', 'a1', 'a2'):
         res[key] = np.where(sing[..., None], np.nan, res[key])
     for key in ('strut_forces', 'cartesian_forces', 'axial', 'reaction_a', 'reaction_b',
-                '_F_rigid', '_F_grav'):
+                '_F_rigid', '_F_grav', 'motor_torques'):
         if key in res:
             a = np.array(res[key], dtype=float)
             a[bad] = np.nan
             res[key] = a
+    if 'terms' in res:
+        res['terms'] = {k: np.where(bad[..., None], np.nan, v) for k, v in res['terms'].items()}
 
 
 def _finish(model, res, n, g, F):
@@ -786,18 +804,21 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
     F, ld, ldd = res['strut_forces'], res['ld'], res['ldd']
     K = _consts(model)
     M_a, V_a, K_a = K['M_a'], K['V_a'], K['K_a']
-    tm = M_a * ldd + V_a * ld + K_a * F                                       # (82)
+    tm = res['motor_torques'] if 'motor_torques' in res and not use_fr else \
+        M_a * ldd + V_a * ld + K_a * F                                        # (82)
     tt = None
     if terms:
         # by linearity of (76) in (q̈, G) at fixed (q, q̇):  F = M_j l̈ + N_j + G_j with
         # M_j l̈ = F(q, 0, J l̈, G = 0), G_j = F(q, 0, 0, G), so N_j is the rest
-        Fr, Fg = res['_F_rigid'], res['_F_grav']
-        tt = {'rigid_inertial': Fr,                                           # M_j l̈ (78), (79)
-              'actuator_inertial': (M_a / K_a) * ldd,
-              'coriolis': F_nofr - Fr - Fg,                                    # N_j (80)
-              'damping': (V_a / K_a) * ld,
-              'gravity': Fg,                                                   # G_j (81)
-              'friction': F - F_nofr if use_fr else np.zeros_like(F)}          # Jᵀ T_f (107)
+        tt = res.get('terms')
+        if tt is None:
+            Fr, Fg = res['_F_rigid'], res['_F_grav']
+            tt = {'rigid_inertial': Fr,                                       # M_j l̈ (78), (79)
+                  'actuator_inertial': (M_a / K_a) * ldd,
+                  'coriolis': F_nofr - Fr - Fg,                                # N_j (80)
+                  'damping': (V_a / K_a) * ld,
+                  'gravity': Fg}                                               # G_j (81)
+        tt['friction'] = F - F_nofr if use_fr else np.zeros_like(F)           # Jᵀ T_f (107)
     return InverseDynamicsResult(**{k: res[k] for k in _REACTION_FIELDS},
                                  ld=res['ld'], ldd=res['ldd'], motor_torques=tm, terms=tt,
                                  friction_converged=fr_conv, friction_iterations=fr_iter)
