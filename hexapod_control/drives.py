@@ -18,8 +18,12 @@ the trajectory, (τ_m(q + h q̇, q̇ + h q̈, q̈ + h q⃛) − τ_m(q − h q̇
 which is the exact time derivative dτ_m/dt = ∂τ/∂q·q̇ + ∂τ/∂q̇·q̈ + ∂τ/∂q̈·q⃛
 up to O(h²) (h = 1e-5 s by default: truncation ≈ 1e-10, round-off ≈ 1e-11
 relative).  It needs q⃛: the trajectory classes provide it (``jerk``); with
-``qddd=None`` the jerk is taken as zero (exact for a circle at constant speed
-only for the q̈-part, so pass it whenever known).  At the corners of a
+``qddd=None`` the jerk is taken as zero, which is right only where q̈ is
+constant (pass it whenever known: on the circle at constant speed q⃛ ≠ 0).
+Sampled as a zero-order hold, evaluate the feedforward at mid-step
+(t + dt/2), not at the step start: the start value lags by dt/2 (on a
+0.1 m move at 1 kHz the open-loop error drops from 0.10 mm to 0.017 mm).
+At the corners of a
 trapezoidal profile q̈ jumps, so i jumps and L di/dt is a Dirac impulse that
 no sampled voltage can represent: the feedforward there uses the regular part
 of the jerk only, and the current lags the step by about L/R.

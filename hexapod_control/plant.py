@@ -67,6 +67,9 @@ def _solve(A, b):
 
 
 def _mv(A, x):
+    """A (..., 6, 6) times x (..., 6)."""
+    if A.ndim == 2 and x.ndim == 1:
+        return A @ x                          # single state: skip einsum's parsing
     return np.einsum('...ij,...j->...i', A, x)
 
 
