@@ -769,12 +769,24 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
         ``friction.solve_friction(model, sm, **friction_kw)`` (tol, max_iter, …;
         a non-default ``gravity`` is passed on as ``gravity=``).  Off: the fast
         fused path (no StrutMotion is built).
-    terms : also return the split of the joint force into the terms (78)–(82).
+    terms : also return the split of the joint force into the terms (78)–(82)
+        (two more Newton-Euler sets and one more 6×6 solve: ~40 % more time;
+        control loops that need only the torques pass terms=False).
     gravity : None/True (model.gravity), False (none), or (3,) in W [m/s²].
 
     Returns
     -------
-    InverseDynamicsResult (see :class:`Reactions` and its own fields).
+    InverseDynamicsResult (see :class:`Reactions` and its own fields), arrays of
+    the broadcast batch shape of (q, qd, qdd).  A singular universal joint is
+    flagged in ``singular`` and gives NaN (never an exception).
+
+    Examples
+    --------
+    The shipped machine at rest at home: every drive pulls part 1 up (f < 0)
+
+    >>> r = inverse_dynamics(model, model.home_pose, np.zeros(6), np.zeros(6), friction=False)
+    >>> r.strut_forces.round(1)
+    array([-425.4, -489.3, -425.4, -489.3, -425.4, -489.3])
     """
     q, qd, qdd = _states(q, qd, qdd)
     g = _gravity(model, gravity)
@@ -850,7 +862,8 @@ def mass_matrix(model: HexapodModel, q):
     gives M_p = m_p BᵀB + [0, E]ᵀĪ_p[0, E], B = [I₃, −[r̄]×E].  The spin row
     from ωᵢ·cᵢ = κ·cᵢ (κ = 0 / ω for a base / platform universal joint):
     σᵢ = ([0, cᵢᵀE]·[SU] − (μᵢ/lᵢ)[vᵢᵀ, (Rᵢ × vᵢ)ᵀE]) / (cᵢ·nᵢ), μᵢ = uᵢ·nᵢ;
-    σᵢ = 0 with spherical joints at both ends.
+    σᵢ = 0 with spherical joints at both ends.  At a singular universal joint
+    (|cᵢ·nᵢ| < SINGULAR_TOL, with Ī_aa > 0) the spin, hence M, is undefined: NaN.
     """
     q, = _states(q)
     if q.shape == (6,):
@@ -882,6 +895,8 @@ def mass_matrix(model: HexapodModel, q):
         u = kin.universal_axes_world(model, R)
         v = _cross(u, n)
         rho = np.sqrt(_dot(v, v))
+        sing = ~(rho >= SINGULAR_TOL)                                                 # spin undefined there
+        rho = np.where(sing, np.nan, rho)
         v = v / rho[..., None]                                                        # (37)
         mu = _dot(u, n)
         cn = -rho                                                                     # cᵢ·nᵢ
@@ -942,6 +957,9 @@ def _mass_matrix_single(model, q):
                               R20 * ux + R21 * uy + R22 * uz)
             vx, vy, vz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx
             rho = (vx * vx + vy * vy + vz * vz) ** 0.5
+            if not rho >= SINGULAR_TOL:                                         # singular joint: spin undefined
+                srows.append([math.nan] * 6)
+                continue
             vx, vy, vz = vx / rho, vy / rho, vz / rho                           # (37)
             mu = ux * nx + uy * ny + uz * nz
             f = (mu / l) / rho                                                  # −(μ/l)/(c·n)

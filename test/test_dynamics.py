@@ -54,8 +54,8 @@ def potential_energy(m, q, g=None):
     ip = kin.inverse_position(m, q)
     p1, p2 = m.strut.moving_part, m.strut.fixed_part
     r_p = q[..., :3] + ip.R @ m.platform.center_of_mass                        # platform COM
-    r_1 = ip.a - p1.com_distance * ip.n                                        # part 1: l₁ below aᵢ
-    r_2 = m.base_points + p2.com_distance * ip.n                               # part 2: l₂ above bᵢ
+    r_1 = ip.a - p1.com_distance * ip.n                                        # part 1: l₁ from aᵢ towards bᵢ
+    r_2 = m.base_points + p2.com_distance * ip.n                               # part 2: l₂ from bᵢ towards aᵢ
     return -(m.platform.mass * (r_p @ g) + p1.mass * (r_1 @ g).sum(-1) + p2.mass * (r_2 @ g).sum(-1))
 
 
@@ -153,7 +153,7 @@ def test_paper_forms_of_the_strut_equations(spin_model):
                     p1.mass * r.a1 + p2.mass * r.a2, atol=1e-10 * np.abs(r.reaction_b).max())
 
 
-def test_newton_euler_without_q_uses_working_branch(model):
+def test_newton_euler_without_q_uses_working_branch():
     """Without q, E(φ, θ) is taken from W_R_P on the branch θ ≤ 0: the same τ there."""
     m = frictionless('US')
     q, qd, qdd = random_states(m, 10, seed=33)
@@ -182,7 +182,9 @@ def test_static_forces_equal_potential_energy_gradient(fmodel):
     # at home the struts hold the hanging platform symmetrically: every drive pulls
     # part 1 up, against +nᵢ (which points down, base to platform)
     z6 = np.zeros(6)
-    assert np.all(dyn.inverse_dynamics(m, m.home_pose, z6, z6).strut_forces < 0)
+    home = dyn.inverse_dynamics(m, m.home_pose, z6, z6).strut_forces
+    assert np.all(home < 0)
+    assert_allclose(home, [-425.4, -489.3] * 3, atol=0.05)                 # the docstring example
     # nothing moves: no spin, no universal moment, motor torque is K_a F
     assert_allclose(r.universal_moments, 0, atol=1e-9)
     assert_allclose(r.motor_torques, m.drive.K_a * r.strut_forces, rtol=1e-14)
@@ -448,6 +450,11 @@ def test_universal_joint_singularity_is_reported():
             assert np.all(np.isfinite(getattr(r, f)[:-1])), f
     assert np.all(np.isnan(fast.motor_torques[-1])) and np.all(np.isfinite(fast.motor_torques[:-1]))
     assert one.singular[0] and np.all(np.isnan(one.strut_forces))
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        Ms = dyn.mass_matrix(m, Q)
+        M1 = dyn.mass_matrix(m, Q[-1])
+    assert np.all(np.isnan(Ms[-1])) and np.all(np.isnan(M1)) and np.all(np.isfinite(Ms[:-1]))
     assert_allclose(fast.strut_forces[:-1], ref.strut_forces[:-1], rtol=1e-11)
     assert_allclose(fast.universal_moments[-1, 1:], ref.universal_moments[-1, 1:], rtol=1e-8, atol=1e-10)
 
