@@ -506,7 +506,7 @@ def _platform_C(K, g, R, w, al, xdd, sF, sRF, sM, vel, acc):
          mp * (ry * dz - rz * dy) - Ix - sRF[0],
          mp * (rz * dx - rx * dz) - Iy - sRF[1],
          mp * (rx * dy - ry * dx) - Iz - sRF[2]]
-    if sM is not None:                                                        # universal joint at the platform
+    if sM is not None:                                                        # universal joint at P
         C[3], C[4], C[5] = C[3] - sM[0], C[4] - sM[1], C[5] - sM[2]
     return C
 
@@ -574,7 +574,7 @@ def _id_single(model, q, qd, qdd, g, terms):
     fparts = [[r[0] for r in out]]
     J1 = np.array([n + (Ri[1] * n[2] - Ri[2] * n[1], Ri[2] * n[0] - Ri[0] * n[2],
                         Ri[0] * n[1] - Ri[1] * n[0]) for Ri, n in ((k[0], k[1]) for k in ks)])
-    J1T = J1.T                                                                # row i of J₁⁻¹: [nᵢ, Rᵢ × nᵢ] (14)
+    J1T = J1.T                                                                # J₁⁻¹ rows [nᵢ, Rᵢ × nᵢ] (14)
     if terms:
         # rigid-body inertial set (q̇ = 0, q̈ = J l̈, G = 0): at q̇ = 0 the twist
         # acceleration (ẍ; α) is J₁ l̈ (13), (23).  Gravity set: q̇ = q̈ = 0.
@@ -922,7 +922,8 @@ def _mass_matrix_single(model, q):
     spin = lay != 'SS' and K['Iaa'] != 0.0
     U = K['U'] or [None] * 6
     px, py, pz = K['rP']
-    rx, ry, rz = R00 * px + R01 * py + R02 * pz, R10 * px + R11 * py + R12 * pz, R20 * px + R21 * py + R22 * pz
+    rx, ry, rz = (R00 * px + R01 * py + R02 * pz, R10 * px + R11 * py + R12 * pz,
+                  R20 * px + R21 * py + R22 * pz)
     ksum = mp
     S1 = [mp * rx, mp * ry, mp * rz]                                          # m_p r̄ + Σ kᵢRᵢ
     rr = rx * rx + ry * ry + rz * rz
@@ -930,7 +931,8 @@ def _mass_matrix_single(model, q):
           mp * (rr - ry * ry), -mp * ry * rz, mp * (rr - rz * rz)]
     jrows, w, srows = [], [], []
     for (ax, ay, az), b, u in zip(K['Pa'], K['B'], U):
-        Rx, Ry, Rz = R00 * ax + R01 * ay + R02 * az, R10 * ax + R11 * ay + R12 * az, R20 * ax + R21 * ay + R22 * az
+        Rx, Ry, Rz = (R00 * ax + R01 * ay + R02 * az, R10 * ax + R11 * ay + R12 * az,
+                      R20 * ax + R21 * ay + R22 * az)
         Lx, Ly, Lz = X + Rx - b[0], Y + Ry - b[1], Z + Rz - b[2]
         l = (Lx * Lx + Ly * Ly + Lz * Lz) ** 0.5
         nx, ny, nz = Lx / l, Ly / l, Lz / l
@@ -957,7 +959,7 @@ def _mass_matrix_single(model, q):
                               R20 * ux + R21 * uy + R22 * uz)
             vx, vy, vz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx
             rho = (vx * vx + vy * vy + vz * vz) ** 0.5
-            if not rho >= SINGULAR_TOL:                                         # singular joint: spin undefined
+            if not rho >= SINGULAR_TOL:                                         # singular: no spin
                 srows.append([math.nan] * 6)
                 continue
             vx, vy, vz = vx / rho, vy / rho, vz / rho                           # (37)

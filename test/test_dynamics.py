@@ -67,7 +67,8 @@ def kinetic_energy(m, q, qd):
     rbar = sm.R @ m.platform.center_of_mass
     vg = qd[..., :3] + np.cross(sm.omega, rbar)
     Ip = sm.R @ m.platform.inertia @ np.swapaxes(sm.R, -1, -2)
-    T = 0.5 * m.platform.mass * _dot(vg, vg) + 0.5 * _dot(sm.omega, np.einsum('...ij,...j->...i', Ip, sm.omega))
+    T = (0.5 * m.platform.mass * _dot(vg, vg)
+         + 0.5 * _dot(sm.omega, np.einsum('...ij,...j->...i', Ip, sm.omega)))
     v1 = sm.ad - p1.com_distance * sm.nd                                       # d/dt (aᵢ − l₁nᵢ)
     v2 = p2.com_distance * sm.nd                                               # d/dt (bᵢ + l₂nᵢ)
     ws_n = _dot(sm.omega_s, sm.n)
@@ -276,7 +277,9 @@ def test_power_balance_along_trajectory(spin_model, gravity):
     q, qd, qdd = _trajectory(m, seed=61)
     g = m.gravity if gravity else np.zeros(3)
     t = np.linspace(0.0, 1.0, 41)
-    E = lambda s: kinetic_energy(m, q(s[:, None]), qd(s[:, None])) + potential_energy(m, q(s[:, None]), g)  # noqa: E731
+    def E(s):
+        return kinetic_energy(m, q(s[:, None]), qd(s[:, None])) + potential_energy(m, q(s[:, None]), g)
+
     h = 1e-4
     dE = (-E(t + 2 * h) + 8 * E(t + h) - 8 * E(t - h) + E(t - 2 * h)) / (12 * h)
     Q, QD, QDD = q(t[:, None]), qd(t[:, None]), qdd(t[:, None])
@@ -355,7 +358,8 @@ def test_terms_split(fmodel):
     assert_allclose(dr.K_a * total, r.motor_torques, rtol=0, atol=1e-12 * np.abs(r.motor_torques).max())
     M_j, N_j, G_j = dyn.joint_space_dynamics(m, q, qd)
     fs = np.abs(r.strut_forces).max()
-    assert_allclose(r.terms['rigid_inertial'], np.einsum('...ij,...j->...i', M_j, r.ldd), rtol=0, atol=1e-10 * fs)
+    assert_allclose(r.terms['rigid_inertial'], np.einsum('...ij,...j->...i', M_j, r.ldd), rtol=0,
+                    atol=1e-10 * fs)
     assert_allclose(r.terms['coriolis'], N_j, rtol=0, atol=1e-10 * fs)
     assert_allclose(r.terms['gravity'], G_j, rtol=0, atol=1e-10 * fs)
     z = np.zeros_like(q)
@@ -434,7 +438,7 @@ def test_universal_joint_singularity_is_reported():
     Q = np.concatenate((q, q_s[None]))
     QD = np.concatenate((qd, qd[:1]))
     QDD = np.concatenate((qdd, qdd[:1]))
-    with np.errstate(all='ignore'):                                       # kinematics' own 0/0 at the singularity
+    with np.errstate(all='ignore'):                                       # kinematics' own 0/0 there
         sm = kin.strut_motion(m, Q, QD, QDD)
     with warnings.catch_warnings():
         warnings.simplefilter('error')
@@ -550,5 +554,6 @@ def test_inverse_dynamics_with_friction():
     assert np.abs(r.terms['friction']).max() > 1e-3
     for key in ('rigid_inertial', 'coriolis', 'gravity'):
         assert_allclose(r.terms[key], r0.terms[key], rtol=1e-14, err_msg=key)
-    assert_allclose(r.cartesian_forces, np.einsum('...ij,...i->...j', kin.inverse_jacobian(m, q), r.strut_forces),
+    J_inv = kin.inverse_jacobian(m, q)
+    assert_allclose(r.cartesian_forces, np.einsum('...ij,...i->...j', J_inv, r.strut_forces),
                     rtol=1e-12, atol=1e-9)
