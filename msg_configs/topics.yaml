@@ -30,6 +30,8 @@ qos_profiles:
   command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
   # latest state that a late joiner must still see
   latched: {reliability: reliable, durability: transient_local, history: keep_last, depth: 1}
+  # a stream of state changes: none lost to a live subscriber, the last ones kept for late joiners
+  events: {reliability: reliable, durability: transient_local, history: keep_last, depth: 10}
   diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 20}
   clock: {reliability: best_effort, durability: volatile, history: keep_last, depth: 1}
 
@@ -47,9 +49,9 @@ topics:
   motion_status:
     name: motion_status
     type: diagnostic_msgs/msg/DiagnosticStatus
-    qos: latched
-    units: 'level OK/WARN/ERROR; values: state (idle|moving|done|rejected), reason (code), target_stamp (s), remaining (s)'
-    description: 'State of the current motion of ik_node: accepted, done, or rejected with a reason code.'
+    qos: events
+    units: 'level OK/WARN; values: state (idle|moving|queued|done|rejected), reason (code, empty unless rejected), target_stamp (s, the header.stamp of the target), target_seq (count of targets received), remaining (s, of the running and queued moves)'
+    description: 'One message per event of ik_node (target accepted, queued behind the running move, done, or rejected with a reason code), refreshed while moving; the last 10 are kept for late joiners.'
     publishers: [ik_node]
     subscribers: [target, monitor, demo]
 
@@ -140,7 +142,7 @@ topics:
     name: motor_voltages
     type: std_msgs/msg/Float64MultiArray
     qos: stream
-    units: 'six motor voltages [V], strut order, clamped to the machine voltage limit (the shape of ros2_control forward command controllers)'
+    units: 'six motor voltages [V], strut order, clamped to the machine voltage limit (the shape of ros2_control forward command controllers); layout one dimension labelled strut of size 6, data_offset 0; no header: nothing else is encoded (latency is measured by arrival time); in lockstep each message advances the plant by one control period'
     description: 'Motor voltage command: feedforward + joint-space PD(+I) through the DC-motor model (94)-(96).'
     publishers: [feedforward_node]
     subscribers: [plant_node, monitor]
