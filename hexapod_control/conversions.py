@@ -320,12 +320,13 @@ def float_array_to_msg(values, label: str = 'strut'):
 def float_array_from_msg(msg, n: int = 6, label: str = 'strut') -> np.ndarray:
     """(n,) from a Float64MultiArray; an empty layout (``ros2 topic pub``) is
     accepted, otherwise it must be one dimension ``label`` of size n."""
+    v = _vector(msg.data, n, 'data')
     dims = msg.layout.dim
     if dims and (len(dims) != 1 or dims[0].size != n or dims[0].label not in (label, '')
                  or msg.layout.data_offset != 0):
         raise InputError(BAD_LAYOUT, f'array layout {[(d.label, d.size) for d in dims]} '
                                      f'offset {msg.layout.data_offset}: expected [({label!r}, {n})]')
-    return _vector(msg.data, n, 'data')
+    return v
 
 
 # -------------------------------------------------------------- clock ----

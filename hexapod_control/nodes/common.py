@@ -343,7 +343,7 @@ class Diagnostics:
 
     def reject(self, topic: str, code: str, reason: str) -> None:
         self.rejections[f'rejected.{topic}.{code}'] += 1
-        self.last_rejection = f'{topic}: {reason}'
+        self.last_rejection = f'{topic}: {code}: {reason}'
         self._last_reject_t = time.monotonic()
         self.soon()
 
@@ -480,6 +480,12 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
             rclpy.logging.get_logger(getattr(node_factory, 'NODE_NAME', 'hexapod_control')).fatal(
                 f'refusing to start: {e}')
             return 2
+        except (KeyboardInterrupt, ExternalShutdownException):
+            return 0
+        except Exception:
+            if not rclpy.ok():          # SIGINT/SIGTERM while starting: a clean stop
+                return 0
+            raise
         executor = EventsExecutor()
         executor.add_node(node)
         stop = Future()

@@ -169,8 +169,6 @@ class FeedforwardNode(HexapodNode):
 
     # -------------------------------------------------------------- inputs --
     def on_setpoint(self, msg):
-        stamp = cv.header_stamp_ns(msg)
-        self.sp_guard.check(stamp)
         q, qd, qdd = cv.trajectory_from_msg(msg, self.pose_names, self.p.world_frame)
         if self.last_sp is not None:
             dx = float(np.max(np.abs(q[:3] - self.last_sp[0][:3])))
@@ -184,6 +182,8 @@ class FeedforwardNode(HexapodNode):
         if l.min() < lo or l.max() > hi:
             raise cv.InputError(SETPOINT_OUT_OF_RANGE, f'setpoint strut lengths '
                                 f'{np.round(l, 4).tolist()} outside [{lo}, {hi}] m')
+        stamp = cv.header_stamp_ns(msg)
+        self.sp_guard.check(stamp)
         self.sp_guard.accept(stamp)
         sp = (q, qd, qdd, l, kin.strut_rates(self.model, q, qd))
         self.last_sp = sp
@@ -197,9 +197,9 @@ class FeedforwardNode(HexapodNode):
             self.latest_cycle(stamp, sp)
 
     def on_feedback(self, msg):
+        l, ld, _ = cv.joint_state_from_msg(msg, self.strut_names, velocity=True)
         stamp = cv.header_stamp_ns(msg)
         self.fb_guard.check(stamp)
-        l, ld, _ = cv.joint_state_from_msg(msg, self.strut_names, velocity=True)
         self.fb_guard.accept(stamp)
         self.fb = (stamp, l, ld)
         self.watchdog.feed()

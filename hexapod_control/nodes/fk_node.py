@@ -64,9 +64,9 @@ class FkNode(HexapodNode):
         self.get_logger().info('ready')
 
     def on_setpoint(self, msg):
+        q, _, _ = cv.trajectory_from_msg(msg, self.pose_names, self.p.world_frame)
         stamp = cv.header_stamp_ns(msg)
         self.sp_guard.check(stamp)
-        q, _, _ = cv.trajectory_from_msg(msg, self.pose_names, self.p.world_frame)
         self.sp_guard.accept(stamp)
         self.commanded = q
 
@@ -76,9 +76,9 @@ class FkNode(HexapodNode):
                                       max_step=p.max_step)
 
     def on_feedback(self, msg):
+        l, ld, _ = cv.joint_state_from_msg(msg, self.strut_names, velocity=True)
         stamp = cv.header_stamp_ns(msg)
         self.fb_guard.check(stamp)
-        l, ld, _ = cv.joint_state_from_msg(msg, self.strut_names, velocity=True)
         self.fb_guard.accept(stamp)
         guess = self.commanded if (self.reseed and self.commanded is not None) else self.guess
         r = self.solve(l, guess)

@@ -125,11 +125,11 @@ class IkNode(HexapodNode):
 
     # ------------------------------------------------------------ targets --
     def on_target(self, msg):
-        stamp = cv.header_stamp_ns(msg)
-        self.target_guard.check(stamp)
         start = self.queue_start()
         goal = cv.pose_from_msg(msg, self.p.world_frame, reference=start,
                                 tolerance=self.p.quaternion_tolerance)
+        stamp = cv.header_stamp_ns(msg)
+        self.target_guard.check(stamp)
         self.target_guard.accept(stamp)
         self.seq += 1
         motion, code, text = self.plan(start, goal, stamp)
