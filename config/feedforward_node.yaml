@@ -1,0 +1,27 @@
+# feedforward_node parameters (ros2 run hexapod_control feedforward_node --ros-args --params-file <this file>).
+# Units SI; write doubles with a dot.  Omitted: machine_file, and the gains
+# kp, kd, ki, whose defaults are derived from the machine file (drive model,
+# 25 Hz closed-loop bandwidth, damping ratio 0.8, integral corner at 1/8 of
+# it; see docs/nodes.md).  For the shipped machine they are:
+#   kp: 1.724e7    # N/m
+#   kd: 3.349e4    # N*s/m (plus ≈ 1.42e5 N*s/m of back-emf damping)
+#   ki: 3.385e8    # N/(m*s)
+/**:
+  ros__parameters:
+    world_frame: world
+    sync: auto                     # stamp (lockstep) | latest (real time) | auto (by use_sim_time)
+    control_period: 0.001          # s
+    enable_rigid_inertial: true
+    enable_actuator_inertial: true
+    enable_coriolis: true
+    enable_damping: true
+    enable_gravity: true
+    enable_friction: true          # effective only when the machine file has friction.coefficient > 0
+    integral_limit: 2000.0         # N, anti-windup bound of |ki * integral|
+    inductance_compensation: true  # add L di/dt
+    feedback_timeout: 0.5          # s, watchdog -> zero voltage
+    max_setpoint_step: 0.005       # m per setpoint
+    max_setpoint_rotation: 0.02    # rad per setpoint
+    terms_decimation: 1            # publish the per-term topics every N-th cycle
+    diagnostics_period: 0.5        # s
+    log_throttle: 2.0              # s

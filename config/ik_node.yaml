@@ -1,0 +1,19 @@
+# ik_node parameters (ros2 run hexapod_control ik_node --ros-args --params-file <this file>).
+# Units SI; write doubles with a dot.  Omitted: machine_file (default: the
+# installed config/hexapod.yaml) and start_pose (default: its home pose).
+/**:
+  ros__parameters:
+    world_frame: world
+    control_period: 0.001          # s, servo period (timer without sim time; sampling grid)
+    linear_speed: 0.2              # m/s, 12 m/min as in the paper (§9.1)
+    linear_acceleration: 1.0       # m/s^2, our choice (≈ 0.1 g, 0.2 s ramps)
+    angular_speed: 0.5             # rad/s
+    angular_acceleration: 2.0      # rad/s^2
+    max_target_distance: 0.5       # m, step bound of a target from the start of its move
+    max_target_rotation: 1.0       # rad, same for the rotation
+    path_samples: 200              # poses of the planned path checked (one batched call)
+    sample_block: 64               # setpoints per vectorised trajectory call
+    quaternion_tolerance: 0.001    # largest | |q| - 1 | of a target quaternion
+    status_period: 0.2             # s, motion_status refresh while moving
+    diagnostics_period: 0.5        # s
+    log_throttle: 2.0              # s

@@ -1,0 +1,21 @@
+# plant_node parameters (ros2 run hexapod_control plant_node --ros-args --params-file <this file>).
+# Units SI; write doubles with a dot.  Omitted: machine_file and
+# initial_pose (default: the machine's home pose).
+# Lockstep: add -p mode:=lockstep here and -p use_sim_time:=true to the other nodes.
+/**:
+  ros__parameters:
+    mode: realtime                 # realtime | lockstep
+    world_frame: world
+    control_period: 0.001          # s per control cycle
+    integration_step: 0.001        # s, RK4 step (control_period must be a multiple)
+    friction: false                # simulate joint friction (~10x the cost of a step)
+    effort: actuator               # actuator (82) | motor (K_t i / K_a)
+    encoder_resolution: 1.0e-8     # m
+    encoder_noise: 0.0             # m (std)
+    velocity_noise: 0.0            # m/s (std)
+    noise_seed: 0
+    command_timeout: 0.1           # s, realtime: coast after this without a command
+    republish_period: 0.25         # s, lockstep: re-publish feedback and /clock while waiting
+    marker_period: 0.1             # s, MarkerArray period (0: off)
+    diagnostics_period: 0.5        # s
+    log_throttle: 2.0              # s
