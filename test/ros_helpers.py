@@ -178,15 +178,19 @@ class Probe:
         self._pubs = {}
 
     # -- endpoints
-    def sub(self, key: str, maxlen: int = 200000, **fields) -> deque:
+    def sub(self, key: str, maxlen: int = 200000, depth: int = 1000, **fields) -> deque:
+        """Record ``key``; the reader keeps ``depth`` samples (the contract's QoS
+        otherwise), so a test busy computing loses nothing."""
         topic = self.contract.name(key, **fields)
         if topic in self.msgs:
             return self.msgs[topic]
         q = deque(maxlen=maxlen)
         self.msgs[topic] = q
         c = self.contract
+        qos = c.qos(key)
+        qos.depth = max(qos.depth, depth)
         self._subs[topic] = self.node.create_subscription(
-            c.msg_type(key), topic, lambda m, q=q: q.append((time.monotonic(), m)), c.qos(key))
+            c.msg_type(key), topic, lambda m, q=q: q.append((time.monotonic(), m)), qos)
         return q
 
     def pub(self, key: str, **fields):
@@ -213,9 +217,10 @@ class Probe:
             self.executor.spin_once(timeout_sec=0.02)
 
     def wait_matched(self, key: str, timeout: float = 15.0, n: int = 1, **fields):
-        """Wait until our publisher of ``key`` has >= n subscribers."""
+        """Wait until our publisher of ``key`` has >= n subscribers besides our own."""
         p = self.pub(key, **fields)
-        self.wait_for(lambda: p.get_subscription_count() >= n, timeout,
+        own = 1 if self.contract.name(key, **fields) in self.msgs else 0
+        self.wait_for(lambda: p.get_subscription_count() >= n + own, timeout,
                       f'{n} subscriber(s) of {self.contract.name(key, **fields)}')
         return p
 

@@ -1,0 +1,182 @@
+"""Watchdogs, clamps, start-up refusals, path checks and clean stops of the nodes.
+
+Each test starts only the processes it needs (installed executables, like
+``ros2 run``) and drives them from a probe node.
+"""
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from hexapod_control import conversions as cv
+from hexapod_control import kinematics as kin
+from hexapod_control.model import load_model
+
+from ros_helpers import LIB, ROOT, SHARE, Launcher, Probe, diagnostics_of, launcher, probe, \
+    require_install  # noqa: F401 - fixtures
+
+NAMES = [f'strut_{i}' for i in range(1, 7)]
+POSE = ['x', 'y', 'z', 'phi', 'theta', 'psi']
+
+
+def pump(probe, seconds, fn, period=0.01):
+    """Call fn() every ``period`` s for ``seconds`` while spinning the probe."""
+    end = time.monotonic() + seconds
+    nxt = time.monotonic()
+    while time.monotonic() < end:
+        if time.monotonic() >= nxt:
+            fn()
+            nxt += period
+        probe.executor.spin_once(timeout_sec=0.002)
+
+
+def diag_where(probe, node, pred, timeout=5.0, what='diagnostics'):
+    """Wait for a DiagnosticStatus of ``node`` with pred(values) true; returns it."""
+    def find():
+        d = diagnostics_of(probe, node)
+        return d if d is not None and pred(cv.status_values(d)) else None
+    return probe.wait_for(find, timeout, what)
+
+
+def voltages_since(probe, t0):
+    return [np.array(m.data) for t, m in probe.sub('motor_voltages') if t >= t0]
+
+
+def test_feedforward_watchdog_zeroes_the_voltage_without_feedback(launcher, probe):
+    require_install('feedforward_node')
+    model = load_model()
+    ff = launcher.start('feedforward_node', params={'feedback_timeout': 0.3})
+    probe.sub('motor_voltages')
+    probe.sub('diagnostics')
+    pub_fb = probe.wait_matched('strut_feedback', timeout=20)
+    pub_sp = probe.wait_matched('setpoint_cartesian', timeout=20)
+    q = model.home_pose
+    l = kin.strut_lengths(model, q)
+    clock = [1_000_000_000]
+
+    def setpoint():
+        clock[0] += 10_000_000
+        pub_sp.publish(cv.trajectory_to_msg(POSE, q, np.zeros(6), np.zeros(6), clock[0], 'world'))
+
+    def both():
+        pub_fb.publish(cv.joint_state_to_msg(NAMES, l, np.zeros(6), np.zeros(6), clock[0]))
+        setpoint()
+
+    t0 = time.monotonic()
+    pump(probe, 1.0, both)
+    v = voltages_since(probe, t0)
+    assert len(v) > 20 and all(np.any(x != 0) for x in v[-5:])     # holding against gravity
+    np.testing.assert_allclose(v[-1], v[-2], rtol=1e-6)
+    # feedback stops, setpoints go on: zero voltage after the timeout, ERROR reported
+    t1 = time.monotonic()
+    pump(probe, 1.0, setpoint)
+    late = [x for t, m in probe.sub('motor_voltages') if t >= t1 + 0.5 for x in [np.array(m.data)]]
+    assert late and all(not np.any(x) for x in late), late[-1]
+    d = diagnostics_of(probe, 'feedforward_node')
+    assert cv.status_level(d) == 2 and 'no strut_feedback' in d.message, d.message
+    # feedback back: control resumes
+    t2 = time.monotonic()
+    pump(probe, 0.5, both)
+    v = voltages_since(probe, t2)
+    assert np.any(v[-1] != 0)
+    assert ff.alive()
+
+
+def test_plant_coasts_and_reports_without_commands(launcher, probe):
+    require_install('plant_node')
+    pl = launcher.start('plant_node', params={'command_timeout': 0.2, 'marker_period': 0.0})
+    fb = probe.sub('strut_feedback')
+    probe.sub('diagnostics')
+    pub = probe.wait_matched('motor_voltages', timeout=20)
+    probe.wait_for(lambda: len(fb) > 10, 20, 'feedback')
+    hold = [1.0] * 6
+    pump(probe, 0.5, lambda: pub.publish(cv.float_array_to_msg(hold)))
+    diag_where(probe, 'plant_node', lambda v: v.get('coasting') == 'false', what='commands taken')
+    n = len(fb)
+    probe.spin(1.0)                              # no more commands
+    d = diag_where(probe, 'plant_node', lambda v: v.get('coasting') == 'true', what='coasting')
+    assert cv.status_level(d) == 1 and 'coasting' in d.message
+    assert len(fb) > n + 100                     # real time goes on, feedback too
+    stamps = [cv.header_stamp_ns(m) for _, m in list(fb)[-50:]]
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    # beyond the rail: clamped, counted, still finite
+    pub.publish(cv.float_array_to_msg([1000.0] * 6))
+    diag_where(probe, 'plant_node', lambda v: int(v.get('clamped_commands', 0)) > 0,
+               what='the clamp counted')
+    probe.spin(0.3)
+    last = fb[-1][1]
+    assert np.all(np.isfinite(last.position)) and np.all(np.isfinite(last.effort))
+    assert pl.alive()
+
+
+def test_path_through_a_singularity_is_refused(launcher, probe, tmp_path):
+    """A target whose end pose is fine but whose straight path crosses the
+    Euler formulation singularity (a machine file with a wide |sin θ| margin)."""
+    require_install('ik_node')
+    with open(ROOT / 'config' / 'hexapod.yaml') as f:
+        d = yaml.safe_load(f)
+    d['joints'] = {'base': 'spherical', 'platform': 'spherical'}
+    d['strut']['length_range'] = [1.0, 6.0]
+    d['limits'] = {'min_sin_theta': 0.5, 'max_condition': 1e6}
+    machine = tmp_path / 'wide.yaml'
+    machine.write_text(yaml.safe_dump(d))
+    start = np.array([0.0, 0.3, 0.0, 0.0, -0.6, 0.0])
+    R_goal = kin.so3_exp(np.array([1.2, 0.0, 0.0])) @ kin.rotation_zxz(start[3:])   # through θ = 0
+    goal = np.concatenate((start[:3], kin.euler_zxz_from_rotation(R_goal, start[3:])))
+    from hexapod_control.model import HexapodModel
+    m = HexapodModel.from_yaml(machine)
+    assert kin.check_pose(m, start) == [] and kin.check_pose(m, goal) == []
+    launcher.start('ik_node', params={'machine_file': str(machine), 'start_pose': start.tolist(),
+                                      'max_target_rotation': 2.0})
+    probe.sub('motion_status')
+    pub = probe.wait_matched('pose_target', timeout=20)
+    t0 = time.monotonic()
+    pub.publish(cv.pose_stamped_to_msg(goal, 5_000_000_000, 'world'))
+    st = probe.wait_message('motion_status', lambda m: cv.status_values(m)['state'] == 'rejected',
+                            since=t0)
+    v = cv.status_values(st)
+    assert v['reason'] == 'PATH_FORMULATION_SINGULARITY' and v['target_stamp'] == '5.000000000', v
+    assert 'path leaves the workspace' in st.message
+
+
+def _bad_params_file(tmp_path):
+    p = tmp_path / 'bad_plant.yaml'
+    p.write_text('/**:\n  ros__parameters:\n    encoder_resolution: -1.0\n')
+    return p
+
+
+STARTUP_REFUSALS = [
+    ('plant_node', {'integration_step': 0.0007}, None, 'whole multiple'),
+    ('plant_node', {'mode': 'turbo'}, None, 'not one of'),
+    ('ik_node', {'linear_speed': 3}, None, 'write doubles with a dot'),
+    ('fk_node', {'initial_guess': [0.0, 0.3]}, None, 'expected 6'),
+    ('feedforward_node', {'machine_file': '/nonexistent/hexapod.yaml'}, None, 'machine_file'),
+    ('plant_node', {}, _bad_params_file, 'encoder_resolution'),
+]
+
+
+def test_bad_startup_parameters_are_refused_with_a_reason(launcher, tmp_path):
+    require_install('ik_node', 'fk_node', 'feedforward_node', 'plant_node')
+    procs = []
+    for exe, params, pfile, text in STARTUP_REFUSALS:          # all at once: one start-up time
+        files = [pfile(tmp_path)] if pfile else []
+        procs.append((launcher.start(exe, params=params, params_files=files), text))
+    for p, text in procs:
+        rc = p.wait(60)
+        out = p.output()
+        assert rc == 2, (p.args, rc, out[-2000:])
+        assert 'refusing to start' in out and text in out, (p.args, out[-2000:])
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_nodes_stop_cleanly_on_signals(launcher, probe, sig):
+    require_install('fk_node', 'plant_node')
+    procs = [launcher.start('fk_node'), launcher.start('plant_node', params={'mode': 'lockstep'})]
+    probe.wait_message('pose_estimate', timeout=30)          # both up: plant -> fk -> estimate
+    for p in procs:
+        p.proc.send_signal(sig)
+    for p in procs:
+        assert p.wait(10) == 0, p.output()[-2000:]

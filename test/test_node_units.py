@@ -1,0 +1,219 @@
+"""The ROS adapter layer without processes: contract, conversions, parameter specs."""
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexapod_control import conversions as cv
+from hexapod_control import kinematics as kin
+from hexapod_control.contract import Contract, ContractError, load_contract
+
+ROOT = Path(__file__).resolve().parents[1]
+NODES = ROOT / 'hexapod_control' / 'nodes'
+
+
+# --------------------------------------------------------------- contract ----
+
+def test_contract_loads_and_names_are_relative_snake_case():
+    c = load_contract()
+    assert c.name('setpoint_cartesian') == 'setpoint/cartesian'
+    assert c.name('feedforward_terms', term='gravity') == 'feedforward/terms/gravity'
+    assert c.terms() == ('rigid_inertial', 'actuator_inertial', 'coriolis', 'damping', 'gravity',
+                         'friction')
+    assert c.joints('strut_feedback') == tuple(f'strut_{i}' for i in range(1, 7))
+    for key, t in c.topics.items():
+        assert not t.name.startswith('/') or t.name in ('/diagnostics', '/clock'), key
+        c.msg_type(key)           # every type imports
+        c.qos(key)
+
+
+@pytest.mark.parametrize('broken, match', [
+    ({'name': '/abs/topic'}, 'relative'),
+    ({'name': 'CamelCase'}, 'snake_case'),
+    ({'qos': 'nope'}, 'unknown qos'),
+    ({'joints': 'nope'}, 'unknown joint list'),
+    ({'type': 'PoseStamped'}, 'pkg/msg/Type'),
+])
+def test_contract_refuses_malformed_entries(broken, match):
+    d = {'frames': {'world': 'world'}, 'joint_names': {'struts': ['a']},
+         'qos_profiles': {'stream': {'reliability': 'reliable', 'depth': 1}},
+         'topics': {'t': {'name': 'ok_name', 'type': 'std_msgs/msg/Empty', 'qos': 'stream', **broken}}}
+    with pytest.raises(ContractError, match=match):
+        Contract.from_dict(d)
+
+
+def test_no_topic_name_is_spelled_in_node_code():
+    """Topic names come from the contract only (ROS topic literals in code are a bug)."""
+    c = load_contract()
+    names = {t.name for t in c.topics.values()} | {c.name('feedforward_terms', term=t) for t in c.terms()}
+    for path in list(NODES.glob('*.py')) + [ROOT / 'hexapod_control' / 'conversions.py']:
+        text = path.read_text()
+        literals = set(re.findall(r"""['"]([a-z_/{}]+)['"]""", text))
+        clash = {n for n in names if n in literals and '/' in n or n.startswith('/') and n in literals}
+        assert not clash, f'{path.name} spells topic names {clash}'
+
+
+# ------------------------------------------------------------ conversions ----
+
+def test_pose_round_trip_and_quaternion(model):
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        q = model.home_pose + rng.uniform(-0.5, 0.5, 6)
+        msg = cv.pose_stamped_to_msg(q, 123_456_789_012, 'world')
+        assert cv.header_stamp_ns(msg) == 123_456_789_012
+        np.testing.assert_allclose(cv.pose_from_msg(msg, 'world', reference=q), q, atol=1e-12)
+        o = msg.pose.orientation
+        R = cv.rotation_from_quaternion([o.x, o.y, o.z, o.w])
+        np.testing.assert_allclose(R, kin.rotation_zxz(q[3:]), atol=1e-12)
+
+
+def _pose_msg(model, **mod):
+    msg = cv.pose_stamped_to_msg(model.home_pose, 1, 'world')
+    for k, v in mod.items():
+        obj, attr = k.split('_')
+        setattr(getattr(msg.pose, {'p': 'position', 'o': 'orientation'}[obj]), attr, v)
+    return msg
+
+
+@pytest.mark.parametrize('mod, frame, code', [
+    ({'p_x': math.nan}, 'world', cv.NON_FINITE),
+    ({'o_w': math.inf}, 'world', cv.NON_FINITE),
+    ({'o_x': 0.0, 'o_y': 0.0, 'o_z': 0.0, 'o_w': 0.0}, 'world', cv.BAD_QUATERNION),
+    ({'o_w': 2.0}, 'world', cv.BAD_QUATERNION),
+    ({}, 'base', cv.BAD_FRAME),
+])
+def test_pose_from_msg_refuses(model, mod, frame, code):
+    msg = _pose_msg(model, **mod)
+    with pytest.raises(cv.InputError) as e:
+        cv.pose_from_msg(msg, frame)
+    assert e.value.code == code
+
+
+def test_joint_state_and_trajectory_validation():
+    names = [f'strut_{i}' for i in range(1, 7)]
+    msg = cv.joint_state_to_msg(names, np.arange(6.0), np.ones(6), None, 5)
+    pos, vel, eff = cv.joint_state_from_msg(msg, names)
+    np.testing.assert_array_equal(pos, np.arange(6.0))
+    assert eff is None
+    with pytest.raises(cv.InputError, match=cv.BAD_JOINT_NAMES):
+        cv.joint_state_from_msg(msg, names[::-1])
+    msg.position = [1.0] * 5
+    with pytest.raises(cv.InputError, match=cv.BAD_LENGTH):
+        cv.joint_state_from_msg(msg, names)
+    tr = cv.trajectory_to_msg(names, np.ones(6), np.zeros(6), np.zeros(6), 7, 'world')
+    p, v, a = cv.trajectory_from_msg(tr, names, 'world')
+    np.testing.assert_array_equal(p, np.ones(6))
+    tr.points[0].velocities = [math.nan] * 6
+    with pytest.raises(cv.InputError, match=cv.NON_FINITE):
+        cv.trajectory_from_msg(tr, names, 'world')
+
+
+def test_float_array_layout():
+    msg = cv.float_array_to_msg(np.arange(6.0))
+    assert [(d.label, d.size) for d in msg.layout.dim] == [('strut', 6)]
+    np.testing.assert_array_equal(cv.float_array_from_msg(msg), np.arange(6.0))
+    from std_msgs.msg import Float64MultiArray
+    assert cv.float_array_from_msg(Float64MultiArray(data=[1.0] * 6)).shape == (6,)  # topic pub
+    with pytest.raises(cv.InputError, match=cv.BAD_LENGTH):
+        cv.float_array_from_msg(Float64MultiArray(data=[1.0] * 7))
+
+
+def test_stamp_guard():
+    g = cv.StampGuard()
+    g.check(5)
+    g.accept(5)
+    g.check(5)                     # a re-published message
+    with pytest.raises(cv.InputError, match=cv.STAMP_BACKWARDS):
+        g.check(4)
+    z = cv.StampGuard(allow_zero=True)
+    z.accept(10)
+    z.check(0)                     # unstamped
+
+
+# ------------------------------------------------------------- parameters ----
+
+@pytest.fixture
+def ros_context():
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def _node(ctx, overrides=()):
+    import rclpy
+    from rclpy.parameter import Parameter
+    return rclpy.create_node('spec_test', context=ctx,
+                             parameter_overrides=[Parameter(k, value=v) for k, v in overrides])
+
+
+def _specs():
+    from hexapod_control.nodes.common import ParamSpec
+    return (ParamSpec('gain', 1.0, 'a gain', 'N/m', range=(0.0, 10.0)),
+            ParamSpec('rate', 0.5, 'a rate', 's', positive=True),
+            ParamSpec('table', [0.0] * 18, 'a flat 6x3 table', 'm', length=18),
+            ParamSpec('mode', 'a', 'a mode', choices=('a', 'b')),
+            ParamSpec('fixed', 2, 'read-only', read_only=True))
+
+
+@pytest.mark.parametrize('name, value, pattern', [
+    ('gain', 11.0, 'out of range|outside'),         # rclpy's range check answers first
+    ('gain', math.nan, 'out of range|non-finite'),
+    ('rate', 0.0, '> 0'),
+    ('table', [0.0] * 17, 'expected 18'),
+    ('table', [math.inf] * 18, 'non-finite'),
+    ('mode', 'c', 'not one of'),
+    ('gain', 3, 'Wrong parameter type|write doubles with a dot'),
+    ('fixed', 3, 'read-only'),
+])
+def test_parameter_set_refused_with_reason(ros_context, name, value, pattern):
+    from rclpy.parameter import Parameter
+
+    from hexapod_control.nodes.common import declare_parameters
+    node = _node(ros_context)
+    try:
+        p = declare_parameters(node, _specs())
+        before = getattr(p, name)
+        res = node.set_parameters([Parameter(name, value=value)])[0]
+        assert not res.successful
+        assert re.search(pattern, res.reason), res.reason
+        assert getattr(p, name) == before
+        ok = node.set_parameters([Parameter('gain', value=2.5)])[0]
+        assert ok.successful and p.gain == 2.5
+        desc = node.describe_parameter('gain')
+        assert '[N/m]' in desc.description and 'range [0.0, 10.0]' in desc.additional_constraints
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('override, fragment', [
+    (('gain', 20.0), 'gain'),
+    (('table', [1.0, 2.0]), 'expected 18'),
+    (('rate', 1), 'write doubles with a dot'),
+])
+def test_bad_override_refused_at_startup(ros_context, override, fragment):
+    from hexapod_control.nodes.common import ParameterError, declare_parameters
+    node = _node(ros_context, [override])
+    try:
+        with pytest.raises(ParameterError, match=fragment):
+            declare_parameters(node, _specs())
+    finally:
+        node.destroy_node()
+
+
+def test_default_gains_follow_the_drive_model(model):
+    from hexapod_control.nodes.feedforward_node import default_gains
+    g = default_gains(model)
+    d, mo = model.drive, model.motor
+    assert 600 < g['mass'] < 800                         # ≈ 700 kg per strut, half of it rotors
+    assert g['mass'] > d.M_a / d.K_a
+    w = 2 * math.pi * 25.0
+    np.testing.assert_allclose(g['kp'], g['mass'] * w * w, rtol=1e-3)
+    np.testing.assert_allclose(g['back_emf_damping'], mo.torque_constant * mo.back_emf_constant
+                               * d.motor_rate_per_strut_rate / (mo.resistance * d.K_a))
+    np.testing.assert_allclose(g['kd'] + g['back_emf_damping'], 2 * 0.8 * g['mass'] * w, rtol=1e-3)
+    np.testing.assert_allclose(g['ki'], g['kp'] * w / 8, rtol=1e-3)
