@@ -531,6 +531,10 @@ def test_friction_hook_power_and_paper_form(spin_model):
 
 def test_friction_module_missing_is_a_clear_error(monkeypatch):
     m = make_model('US')                                                        # μ = 0.1: friction on
+    # block the import even after another test imported it: `from . import friction`
+    # finds the package attribute first, so remove that too (both restored afterwards)
+    import hexapod_control
+    monkeypatch.delattr(hexapod_control, 'friction', raising=False)
     monkeypatch.setitem(sys.modules, 'hexapod_control.friction', None)
     with pytest.raises(ImportError, match='solve_friction'):
         dyn.inverse_dynamics(m, m.home_pose, np.zeros(6), np.zeros(6))
