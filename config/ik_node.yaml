@@ -12,7 +12,7 @@
     max_target_distance: 0.5       # m, step bound of a target from the start of its move
     max_target_rotation: 1.0       # rad, same for the rotation
     path_samples: 200              # poses of the planned path checked (one batched call)
-    sample_block: 64               # setpoints per vectorised trajectory call
+    sample_block: 256              # setpoints per vectorised trajectory call
     quaternion_tolerance: 0.001    # largest | |q| - 1 | of a target quaternion
     status_period: 0.2             # s, motion_status refresh while moving
     diagnostics_period: 0.5        # s

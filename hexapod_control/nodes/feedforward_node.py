@@ -107,7 +107,7 @@ class FeedforwardNode(HexapodNode):
                   'rate error (on top of the back-emf damping)', 'N*s/m', range=(0.0, 1e9)),
         ParamSpec('ki', lambda model: default_gains(model)['ki'], 'integral gain on the strut '
                   'length error', 'N/(m*s)', range=(0.0, 1e12)),
-        ParamSpec('integral_limit', 2000.0, 'anti-windup: largest |Ki * integral of e| per strut',
+        ParamSpec('integral_limit', 2000.0, 'anti-windup: bound on Ki times the integral of e, per strut',
                   'N', range=(0.0, 1e6)),
         ParamSpec('inductance_compensation', True, 'add L di/dt, di/dt = change of the commanded '
                   'current over one control period'),

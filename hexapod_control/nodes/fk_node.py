@@ -27,7 +27,8 @@ class FkNode(HexapodNode):
     NODE_NAME = NODE_NAME
     PARAMS = (
         ParamSpec('world_frame', 'world', 'frame_id of the estimates (W)', read_only=True),
-        ParamSpec('tolerance', 1e-9, 'convergence: largest |l(q) - l_measured| of a solution', 'm',
+        ParamSpec('tolerance', 1e-9, 'convergence: largest strut length residual l(q) - l_measured of a '
+                  'solution', 'm',
                   range=(1e-14, 1e-3), positive=True),
         ParamSpec('max_iterations', 20, 'Newton-Raphson iteration limit per feedback message', '',
                   range=(1, 1000)),

@@ -74,10 +74,11 @@ class IkNode(HexapodNode):
                   'the start of its move is refused', 'rad', range=(0.0, math.pi)),
         ParamSpec('path_samples', 200, 'poses of the planned path checked for reachability '
                   '(one batched call)', '', range=(2, 100000)),
-        ParamSpec('sample_block', 64, 'setpoints sampled per vectorised trajectory call', '',
-                  range=(1, 10000)),
-        ParamSpec('quaternion_tolerance', 1e-3, 'largest | |quaternion| - 1 | accepted in a '
-                  'target (normalised within it)', '', range=(1e-9, 0.5)),
+        ParamSpec('sample_block', 256, 'setpoints sampled per vectorised trajectory call (the '
+                  'first block when the target is accepted, the next ones as the move goes)', '',
+                  range=(1, 100000)),
+        ParamSpec('quaternion_tolerance', 1e-3, 'largest deviation of the target quaternion norm '
+                  'from 1 (normalised within it)', '', range=(1e-9, 0.5)),
         ParamSpec('status_period', 0.2, 'period of motion_status while moving (wall clock)', 's',
                   range=(0.01, 60.0)),
         ParamSpec('start_pose', lambda model: model.home_pose.tolist(),
@@ -180,7 +181,9 @@ class IkNode(HexapodNode):
             return None, PATH_PREFIX + code, (
                 f'path leaves the workspace at t = {t[k]:.3f} s of {move.duration:.3f} s: '
                 + '; '.join(x.message for x in v[:3]))
-        return _Motion(move, stamp, self.seq, goal), '', ''
+        motion = _Motion(move, stamp, self.seq, goal)
+        self.sample(motion, 0)          # the first block now, not in a servo tick
+        return motion, '', ''
 
     # -------------------------------------------------------------- ticks --
     def on_clock(self, msg):
@@ -238,14 +241,21 @@ class IkNode(HexapodNode):
                 return self.advance(0)
             return self.hold_setpoint
         if m.block is None or not m.block_k0 <= k < m.block_k0 + len(m.block[0]):
-            ks = k + np.arange(self.p.sample_block)
-            q, qd, qdd = m.move.sample(ks * T)                 # one vectorised call
-            model = self.model
-            m.block_k0 = k
-            m.block = (q, qd, qdd, kin.strut_lengths(model, q), kin.strut_rates(model, q, qd),
-                       kin.strut_accelerations(model, q, qd, qdd))
+            self.sample(m, k)
         j = k - m.block_k0
         return tuple(a[j] for a in m.block)
+
+    def sample(self, m: _Motion, k0: int):
+        """Setpoints of ticks k0 … k0 + sample_block − 1 of a move, in one vectorised call:
+        (q, q̇, q̈) and the strut setpoints l (8), l̇ (15), l̈ (23)."""
+        T = self.p.control_period
+        ks = k0 + np.arange(self.p.sample_block)
+        ks = ks[ks * T < m.move.duration + T]
+        q, qd, qdd = m.move.sample(ks * T)
+        model = self.model
+        m.block_k0 = k0
+        m.block = (q, qd, qdd, kin.strut_lengths(model, q), kin.strut_rates(model, q, qd),
+                   kin.strut_accelerations(model, q, qd, qdd))
 
     def set_hold(self, q):
         self.hold = np.array(q, dtype=float)
