@@ -217,3 +217,40 @@ def test_default_gains_follow_the_drive_model(model):
                                * d.motor_rate_per_strut_rate / (mo.resistance * d.K_a))
     np.testing.assert_allclose(g['kd'] + g['back_emf_damping'], 2 * 0.8 * g['mass'] * w, rtol=1e-3)
     np.testing.assert_allclose(g['ki'], g['kp'] * w / 8, rtol=1e-3)
+
+
+def test_docs_list_every_parameter_and_topic():
+    """docs/nodes.md documents every declared parameter and every topic of the contract."""
+    from hexapod_control.nodes import feedforward_node, fk_node, ik_node, plant_node
+    from hexapod_control.nodes.common import COMMON_PARAMS, machine_file_spec
+    text = (ROOT / 'docs' / 'nodes.md').read_text()
+    specs = [machine_file_spec(), *COMMON_PARAMS]
+    for mod in (ik_node, fk_node, feedforward_node, plant_node):
+        cls = next(v for v in vars(mod).values() if isinstance(v, type) and hasattr(v, 'PARAMS')
+                   and v.__module__ == mod.__name__)
+        specs += cls.PARAMS
+    missing = sorted({s.name for s in specs if f'`{s.name}`' not in text})
+    assert not missing, f'parameters missing from docs/nodes.md: {missing}'
+    c = load_contract()
+    topics = [t.name.replace('{term}', '<term>') for t in c.topics.values()]
+    assert not [t for t in topics if f'`{t}`' not in text]
+
+
+@pytest.mark.parametrize('node', ['ik_node', 'fk_node', 'feedforward_node', 'plant_node'])
+def test_params_file_names_only_declared_parameters(node):
+    """config/<node>.yaml sets only parameters the node declares, with the declared types."""
+    import yaml
+    from importlib import import_module
+
+    from hexapod_control.model import load_model
+    from hexapod_control.nodes.common import COMMON_PARAMS
+    mod = import_module(f'hexapod_control.nodes.{node}')
+    cls = next(v for v in vars(mod).values() if isinstance(v, type) and hasattr(v, 'PARAMS')
+               and v.__module__ == mod.__name__)
+    specs = {s.name: s.resolved(load_model()) for s in (*COMMON_PARAMS, *cls.PARAMS)}
+    with open(ROOT / 'config' / f'{node}.yaml') as f:
+        params = yaml.safe_load(f)['/**']['ros__parameters']
+    for k, v in params.items():
+        assert k in specs, f'{node}.yaml: {k} is not a parameter of {node}'
+        assert type(v) is type(specs[k].default), (k, v, specs[k].default)
+        assert specs[k].validate(v) is None, (k, v, specs[k].validate(v))
