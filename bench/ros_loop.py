@@ -1,0 +1,243 @@
+#!/usr/bin/env python3
+"""The ROS closed loop in real time: rate, late cycles, latency, CPU per node.
+
+    source scripts/env.sh && python bench/ros_loop.py                # 500 Hz and 1 kHz, 10 s each
+    python bench/ros_loop.py --rates 250 500 --duration 5 --friction
+
+The four installed executables run as separate processes exactly as
+``ros2 run`` starts them (plant_node in ``realtime`` mode, every node with
+``control_period`` = 1/rate; feedforward_node with ``sync: latest``), in a
+fresh DDS domain (LOCALHOST discovery, logs in a temp dir).  A monitor node
+(own Context, rclpy.experimental.EventsExecutor spun with finite timeouts)
+sends a target every second (±30 mm, back and forth) and records:
+
+* achieved rate: strut_feedback, setpoint and voltage messages per second;
+* late cycles: intervals between consecutive plant feedback stamps (and
+  ik setpoint stamps) longer than 1.5 control periods, in % of intervals;
+* setpoint -> voltage latency: arrival of each motor_voltages message minus
+  the header stamp of the newest setpoint received before it (ik stamps it
+  when it publishes; includes the monitor's own receive delay), median / p99;
+* CPU per node: utime + stime from /proc/<pid>/stat over the window, in %
+  of one core.
+
+Numbers, not a test: they depend on the machine and its load.  Defaults keep
+the loop lean: joint friction off in the feedforward (``--friction`` turns
+it on, ~2 ms per cycle) and in the plant, plant effort = K_t i / K_a, the
+per-term topics every 10th cycle, no markers.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+LIB = ROOT / 'install' / 'hexapod_control' / 'lib' / 'hexapod_control'
+NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
+
+
+def node_args(rate: float, friction: bool) -> dict:
+    T = repr(1.0 / rate)
+    common = [f'control_period:={T}']
+    return {
+        'plant_node': common + [f'integration_step:={T}', 'mode:=realtime', 'marker_period:=0.0',
+                                'effort:=motor', 'command_timeout:=0.1'],
+        'ik_node': common,
+        'fk_node': [],
+        'feedforward_node': common + ['sync:=latest', f'enable_friction:={str(friction).lower()}',
+                                      'terms_decimation:=10'],
+    }
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')   # utime + stime
+
+
+def start(exe: str, args: list, logdir: Path):
+    log = open(logdir / f'{exe}.log', 'wb')
+    cmd = [str(LIB / exe), '--ros-args'] + [a for p in args for a in ('-p', p)]
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True), log
+
+
+def stop(proc, log):
+    for sig, t in ((signal.SIGINT, 5), (signal.SIGTERM, 3), (signal.SIGKILL, 3)):
+        if proc.poll() is not None:
+            break
+        proc.send_signal(sig)
+        try:
+            proc.wait(t)
+        except subprocess.TimeoutExpired:
+            pass
+    log.close()
+
+
+class Monitor:
+    """Monitor node in its own Context, spun by an EventsExecutor with finite timeouts."""
+
+    def __init__(self, model):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.experimental import EventsExecutor
+
+        from hexapod_control.contract import load_contract
+        self.rclpy = rclpy
+        self.ctx = Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node(f'bench_monitor_{os.getpid()}', context=self.ctx)
+        self.ex = EventsExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.c = c = load_contract()
+        self.model = model
+        self.recording = False
+        self.fb_stamps, self.sp_stamps, self.v_lat = [], [], []
+        self.n_fb = self.n_sp = self.n_v = 0
+        self.last_sp_stamp = None
+        self.targets = 0
+        from hexapod_control import conversions as cv
+        self.cv = cv
+
+        def on_fb(m):
+            if self.recording:
+                self.fb_stamps.append(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec)
+
+        def on_sp(m):
+            s = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+            self.last_sp_stamp = s
+            if self.recording:
+                self.sp_stamps.append(s)
+
+        def on_v(m):
+            now = time.time_ns()
+            if self.recording and self.last_sp_stamp is not None:
+                self.v_lat.append(now - self.last_sp_stamp)
+            self.n_v += 1
+
+        for key, cb in (('strut_feedback', on_fb), ('setpoint_cartesian', on_sp),
+                        ('motor_voltages', on_v)):
+            self.node.create_subscription(c.msg_type(key), c.name(key), cb, c.qos(key))
+        self.pub_target = self.node.create_publisher(c.msg_type('pose_target'), c.name('pose_target'),
+                                                     c.qos('pose_target'))
+        self.node.create_timer(1.0, self.send_target)
+
+    def send_target(self):
+        if not self.recording:
+            return
+        self.targets += 1
+        dx = 0.03 if self.targets % 2 else 0.0
+        q = self.model.home_pose + np.array([dx, 0.0, 0.0, 0.0, 0.0, 0.0])
+        self.pub_target.publish(self.cv.pose_stamped_to_msg(q, time.time_ns(), 'world'))
+
+    def spin(self, seconds: float):
+        from rclpy.task import Future
+        never = Future()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_until_future_complete(never, timeout_sec=min(0.1, end - time.monotonic()))
+
+    def wait(self, pred, timeout: float, what: str):
+        end = time.monotonic() + timeout
+        while not pred():
+            if time.monotonic() > end:
+                raise TimeoutError(what)
+            self.spin(0.05)
+
+    def close(self):
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.ctx)
+
+
+def late_pct(stamps, period_ns):
+    d = np.diff(np.asarray(stamps, dtype=np.int64))
+    return 100.0 * np.mean(d > 1.5 * period_ns) if d.size else float('nan')
+
+
+def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model) -> dict:
+    procs = {n: start(n, a, logdir) for n, a in node_args(rate, friction).items()}
+    mon = Monitor(model)
+    try:
+        mon.wait(lambda: mon.pub_target.get_subscription_count() > 0, 30, 'ik_node subscription')
+        mon.wait(lambda: mon.n_v > 50, 30, 'voltages flowing')
+        mon.spin(1.0)                                           # settle after start-up
+        cpu0 = {n: cpu_seconds(p.pid) for n, (p, _) in procs.items()}
+        t0 = time.monotonic()
+        mon.recording = True
+        mon.send_target()
+        mon.spin(duration)
+        mon.recording = False
+        wall = time.monotonic() - t0
+        cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / wall for n, (p, _) in procs.items()}
+        alive = {n: p.poll() is None for n, (p, _) in procs.items()}
+    finally:
+        mon.close()
+        for p, log in procs.values():
+            stop(p, log)
+    period = 1e9 / rate
+    lat = np.asarray(mon.v_lat, dtype=float) * 1e-6
+    return {
+        'rate': rate, 'wall': wall,
+        'fb_rate': len(mon.fb_stamps) / wall, 'sp_rate': len(mon.sp_stamps) / wall,
+        'v_rate': len(mon.v_lat) / wall,
+        'late_plant': late_pct(mon.fb_stamps, period), 'late_ik': late_pct(mon.sp_stamps, period),
+        'lat_med': float(np.median(lat)) if lat.size else float('nan'),
+        'lat_p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
+        'cpu': cpu, 'alive': alive,
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--rates', type=float, nargs='+', default=[500.0, 1000.0], help='Hz')
+    ap.add_argument('--duration', type=float, default=10.0, help='s per rate')
+    ap.add_argument('--friction', action='store_true', help='joint friction in the feedforward')
+    args = ap.parse_args(argv)
+    for n in NODES:
+        if not (LIB / n).is_file():
+            print(f'{LIB / n} missing: run scripts/setup.sh (make setup) first', file=sys.stderr)
+            return 1
+    tmp = Path(tempfile.mkdtemp(prefix='hexapod_bench_'))
+    os.environ['ROS_DOMAIN_ID'] = os.environ.get('HEXAPOD_BENCH_DOMAIN_ID', str(random.randint(1, 101)))
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_LOG_DIR'] = str(tmp / 'ros_log')
+    from hexapod_control.model import load_model
+    model = load_model()
+    rows = []
+    for rate in args.rates:
+        logdir = tmp / f'{int(rate)}Hz'
+        logdir.mkdir(parents=True)
+        r = run_rate(rate, args.duration, args.friction, logdir, model)
+        rows.append(r)
+    print(f'\nROS closed loop, real time, {args.duration:g} s per rate, {os.cpu_count()} cores, '
+          f'friction in feedforward: {"on" if args.friction else "off"} (logs: {tmp})')
+    hdr = (f'{"rate":>7s} {"plant Hz":>9s} {"ik Hz":>8s} {"volt Hz":>8s} {"late plant":>11s} '
+           f'{"late ik":>8s} {"sp->V med":>10s} {"sp->V p99":>10s}   CPU % of a core '
+           f'(plant / ik / fk / ff)')
+    print(hdr)
+    print('-' * len(hdr))
+    for r in rows:
+        c = r['cpu']
+        dead = [n for n, a in r['alive'].items() if not a]
+        print(f'{r["rate"]:7.0f} {r["fb_rate"]:9.1f} {r["sp_rate"]:8.1f} {r["v_rate"]:8.1f} '
+              f'{r["late_plant"]:10.2f}% {r["late_ik"]:7.2f}% {r["lat_med"]:8.3f}ms '
+              f'{r["lat_p99"]:8.3f}ms   {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
+              f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f}'
+              + (f'   DIED: {dead}' if dead else ''))
+    ok = [r for r in rows if r['rate'] >= 1000 and r['late_plant'] < 1.0 and r['lat_p99'] < 1.0]
+    print(f'\ntarget (1 kHz, < 1 % late cycles, setpoint->voltage p99 < 1 ms): '
+          f'{"met" if ok else "NOT met"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
