@@ -170,18 +170,45 @@ def make_parser():
     return p
 
 
-def _use_graph_clock(t, contract, timeout):
-    """Stamp targets on the graph's clock: if something publishes /clock
-    (simulation) and the user did not set use_sim_time, switch it on and wait
-    for the first clock message.  (ik_node refuses a target stamped before
-    the last one, so a wall-clock stamp would break later sim-time targets.)"""
+def _remote_use_sim_time(t, topic, timeout):
+    """use_sim_time of the node subscribed to ``topic`` (ik_node), asked
+    through its parameter service; None when it cannot be asked."""
+    from rcl_interfaces.srv import GetParameters
+    node = t.node
+    infos = node.get_subscriptions_info_by_topic(topic)
+    if not infos:
+        return None
+    ns = infos[0].node_namespace.rstrip('/')
+    client = node.create_client(GetParameters, f'{ns}/{infos[0].node_name}/get_parameters')
+    try:
+        if not t.spin_until(client.service_is_ready, timeout=timeout):
+            return None
+        future = client.call_async(GetParameters.Request(names=['use_sim_time']))
+        if not t.spin_until(future.done, timeout=timeout) or future.result() is None:
+            return None
+        values = future.result().values
+        return bool(values[0].bool_value) if values else None
+    finally:
+        node.destroy_client(client)
+
+
+def _use_graph_clock(t, contract, topic, timeout):
+    """Stamp targets on the receiving node's clock (ik_node refuses a target
+    stamped before the last one, so a wall-clock stamp would break later
+    sim-time targets and the other way round).  Unless the user set
+    use_sim_time, ask ik_node for its use_sim_time; if it cannot be asked,
+    follow /clock: switch sim time on when something publishes it.  With sim
+    time, wait for the first clock message."""
     from rclpy.parameter import Parameter
     node = t.node
     explicit = any('use_sim_time' in a for a in t.argv)
-    clock_topic = contract.name('clock')
     if not explicit:
-        t.spin_until(lambda: node.count_publishers(clock_topic) > 0, timeout=0.5)
-        if node.count_publishers(clock_topic) > 0:
+        sim = _remote_use_sim_time(t, topic, min(timeout, 5.0))
+        if sim is None:
+            clock_topic = contract.name('clock')
+            t.spin_until(lambda: node.count_publishers(clock_topic) > 0, timeout=2.0)
+            sim = node.count_publishers(clock_topic) > 0
+        if sim:
             node.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
     if node.get_parameter('use_sim_time').value:
         t.spin_until(lambda: node.get_clock().now().nanoseconds > 0, timeout=timeout)
@@ -255,7 +282,7 @@ def main(argv=None) -> int:
             print(f'target: no subscriber on {pub.topic_name} after {timeout:g} s '
                   '(is ik_node running in this namespace / ROS_DOMAIN_ID?)', file=sys.stderr)
             return _ros.EXIT_TIMEOUT
-        _use_graph_clock(t, c, timeout)
+        _use_graph_clock(t, c, pub.topic_name, timeout)
         # let the latched status of an earlier motion (and, with --wait, one
         # diagnostics report to compare refusal counts against) arrive first
         t.spin_for(0.2)
