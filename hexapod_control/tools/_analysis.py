@@ -1,0 +1,76 @@
+"""Figures of merit of a demo run, from arrays (numpy only).
+
+Contour error: the distance of the true platform position from the
+commanded *geometric* path (for the circle: the circle itself, wherever
+along it the platform is), which is what a machined part shows.  Tracking
+error: the distance from the setpoint of the same instant, which also
+counts a lag along the path.  Both are in metres here; the report prints µm.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ['circle_distance', 'segment_distance', 'stats', 'match_stamps', 'rotation_angle',
+           'peak_abs']
+
+
+def circle_distance(p, center, normal, radius):
+    """Distance (...,) [m] of points p (..., 3) from the circle (center (3,),
+    unit normal (3,), radius): √(h² + (ρ − r)²), h the height above the
+    circle's plane and ρ the distance from its axis."""
+    d = np.asarray(p, dtype=float) - np.asarray(center, dtype=float)
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    h = d @ n
+    rho = np.linalg.norm(d - h[..., None] * n, axis=-1)
+    return np.hypot(h, rho - float(radius))
+
+
+def segment_distance(p, a, b):
+    """Distance (...,) [m] of points p (..., 3) from the segment a-b."""
+    p = np.asarray(p, dtype=float)
+    a = np.asarray(a, dtype=float)
+    ab = np.asarray(b, dtype=float) - a
+    L2 = float(ab @ ab)
+    s = np.zeros(p.shape[:-1]) if L2 == 0 else np.clip((p - a) @ ab / L2, 0.0, 1.0)
+    return np.linalg.norm(p - (a + s[..., None] * ab), axis=-1)
+
+
+def stats(x):
+    """{'rms', 'max', 'mean', 'n'} of |x| (x (N,) or (N, k) rows as vectors norms)."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim > 1:
+        x = np.linalg.norm(x, axis=-1)
+    if x.size == 0:
+        return {'rms': None, 'max': None, 'mean': None, 'n': 0}
+    a = np.abs(x)
+    return {'rms': float(np.sqrt(np.mean(a * a))), 'max': float(a.max()), 'mean': float(a.mean()),
+            'n': int(a.size)}
+
+
+def match_stamps(ta, tb):
+    """Indices (ia, ib) of the samples with equal stamps in ta, tb (int ns arrays,
+    each strictly increasing or with repeats: the last of a repeat wins)."""
+    ta = np.asarray(ta, dtype=np.int64)
+    tb = np.asarray(tb, dtype=np.int64)
+    ua, ia = np.unique(ta[::-1], return_index=True)
+    ia = len(ta) - 1 - ia
+    ub, ib = np.unique(tb[::-1], return_index=True)
+    ib = len(tb) - 1 - ib
+    _, ja, jb = np.intersect1d(ua, ub, assume_unique=True, return_indices=True)
+    return ia[ja], ib[jb]
+
+
+def rotation_angle(Ra, Rb):
+    """Angle (...,) [rad] of Ra Rbᵀ for rotation matrices (..., 3, 3)."""
+    R = np.einsum('...ij,...kj->...ik', Ra, Rb)
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def peak_abs(x, axis=0):
+    """max |x| along ``axis`` (list), or None for no samples."""
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return None
+    return np.max(np.abs(x), axis=axis).tolist()

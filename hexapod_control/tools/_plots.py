@@ -1,0 +1,157 @@
+"""PNG figures of the demo (matplotlib, Agg backend; headless)."""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ['all_figures']
+
+_LABEL = {'feedforward': 'computed-torque feedforward', 'feedback_only': 'feedback only'}
+_COLOR = {'feedforward': 'tab:blue', 'feedback_only': 'tab:red'}
+
+
+def _plt():
+    os.environ.setdefault('MPLBACKEND', 'Agg')
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def path_figure(summary, out: Path) -> str:
+    plt = _plt()
+    s = summary['_series']
+    c = summary['circle']
+    center = np.array(c['center_m'])
+    tilt = math.radians(c['tilt_deg'])
+    e1 = np.array([1.0, 0.0, 0.0])
+    e2 = np.array([0.0, -math.sin(tilt), math.cos(tilt)])
+    r = c['radius_m']
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 5.5))
+    th = np.linspace(0, 2 * math.pi, 721)
+    a1.plot(r * np.cos(th), r * np.sin(th), 'k-', lw=0.8, label='commanded circle')
+    worst = max((float(np.max(v['contour'])) for v in s.values() if len(v['contour'])), default=0)
+    mag = 0.05 * r / worst if worst > 0 else 1.0
+    for run, v in s.items():
+        d = v['p_true'] - center
+        u, w = d @ e1, d @ e2
+        rho = np.hypot(u, w)
+        k = np.where(rho > 0, (r + (rho - r) * mag) / np.where(rho > 0, rho, 1), 1.0)
+        a1.plot(u * k, w * k, color=_COLOR[run], lw=1.2,
+                label=f'true path, {_LABEL[run]} (radial error ×{mag:.3g})')
+    a1.set_aspect('equal')
+    a1.set_xlabel('along X [m]')
+    a1.set_ylabel(f'along the tilted axis (Z rotated {c["tilt_deg"]:.0f}° about X) [m]')
+    a1.set_title('Path in the plane of the circle')
+    a1.legend(fontsize=8, loc='lower left')
+    for run, v in s.items():
+        a2.semilogy(np.degrees(v['angle']), np.maximum(v['contour'] * 1e6, 1e-4), color=_COLOR[run],
+                    lw=1.0, label=f'{_LABEL[run]}: RMS '
+                    f'{summary["runs"][run]["contour_error_um"]["rms"]:.3g} µm')
+    a2.set_xlabel('angle along the circle [deg]')
+    a2.set_ylabel('contour error [µm]')
+    a2.set_title('Contour error: distance of the true position from the circle')
+    a2.grid(True, which='both', alpha=0.3)
+    a2.legend(fontsize=8)
+    fig.suptitle(f'Tilted circle r = {r} m, {c["feed_m_per_min"]:g} m/min, trapezoidal profile '
+                 f'({summary["mode"]})')
+    fig.tight_layout()
+    fig.savefig(out / 'path.png', dpi=110)
+    plt.close(fig)
+    return 'path.png'
+
+
+def fig8(summary, out: Path) -> str:
+    plt = _plt()
+    run = 'feedforward' if 'feedforward' in summary['_series'] else next(iter(summary['_series']))
+    v = summary['_series'][run]
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
+    from ._report import TERM_LABEL, TERM_ORDER
+    for i, ax in enumerate(axes.flat):
+        total = None
+        for term in TERM_ORDER:
+            if term not in v['terms'] or not len(v['terms'][term]):
+                continue
+            e = v['terms'][term][:, i]
+            ax.plot(v['t_terms'][term], e, lw=1.0, label=TERM_LABEL[term])
+            total = e if total is None else total + e if len(total) == len(e) else total
+        if total is not None:
+            t0 = next(iter(v['t_terms'].values()))
+            ax.plot(t0[:len(total)], total, 'k--', lw=0.8, label='sum (motor torque / K_a)')
+        ax.set_title(f'strut {i + 1}')
+        ax.grid(True, alpha=0.3)
+        if i % 3 == 0:
+            ax.set_ylabel('motor-side force [N]')
+        if i >= 3:
+            ax.set_xlabel('time on the circle [s]')
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle(f'Feedforward terms per strut along the circle, as published by '
+                 f'feedforward_node ({_LABEL[run]} run; cf. the paper\'s Fig. 8)')
+    fig.tight_layout()
+    fig.savefig(out / 'fig8_feedforward_terms.png', dpi=110)
+    plt.close(fig)
+    return 'fig8_feedforward_terms.png'
+
+
+def fig10(summary, out: Path) -> str:
+    plt = _plt()
+    tc, f_fr, f_no = summary['_fig10']
+    mu = summary['fig10']['friction_coefficient']
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
+    s = summary['_series'].get('feedforward')
+    for i, ax in enumerate(axes.flat):
+        ax.plot(tc, f_no[:, i], 'k-', lw=1.0, label='without joint friction')
+        ax.plot(tc, f_fr[:, i], 'r--', lw=1.0, label=f'with joint friction (μ = {mu})')
+        if summary['friction_simulated'] and s is not None and len(s['Fj']):
+            ax.plot(s['tj'], s['Fj'][:, i], color='tab:orange', lw=0.6, alpha=0.7,
+                    label='feedforward_node joint_forces')
+        ax.set_title(f'strut {i + 1}')
+        ax.grid(True, alpha=0.3)
+        if i % 3 == 0:
+            ax.set_ylabel('actuator force f [N]')
+        if i >= 3:
+            ax.set_xlabel('time on the circle [s]')
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle('Actuator forces along the commanded circle with and without joint friction '
+                 '(inverse dynamics; cf. the paper\'s Fig. 10)')
+    fig.tight_layout()
+    fig.savefig(out / 'fig10_friction.png', dpi=110)
+    plt.close(fig)
+    return 'fig10_friction.png'
+
+
+def voltages_currents(summary, out: Path) -> str:
+    plt = _plt()
+    s = summary['_series']
+    fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
+    for run, v in s.items():
+        for i in range(6):
+            kw = dict(color=_COLOR[run], lw=0.7, alpha=0.4 + 0.1 * i,
+                      label=_LABEL[run] if i == 0 else None)
+            if len(v['V']):
+                axes[0].plot(v['tv'], v['V'][:, i], **kw)
+            if len(v['I']):
+                axes[1].plot(v['ti'], v['I'][:, i], **kw)
+    axes[0].set_ylabel('motor voltage [V]')
+    axes[1].set_ylabel('motor current [A] (through (95))')
+    axes[1].set_xlabel('time on the circle [s]')
+    for a in axes:
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle('Motor voltages and currents of the six struts along the circle')
+    fig.tight_layout()
+    fig.savefig(out / 'voltages_currents.png', dpi=110)
+    plt.close(fig)
+    return 'voltages_currents.png'
+
+
+def all_figures(summary, out: Path):
+    out = Path(out)
+    files = []
+    if summary.get('_series'):
+        files += [path_figure(summary, out), fig8(summary, out), voltages_currents(summary, out)]
+    files.append(fig10(summary, out))
+    return files

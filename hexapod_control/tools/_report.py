@@ -1,0 +1,362 @@
+"""The demo's results: figures of merit from its MCAP recording, the summary
+table, summary.json and the PNG figures.
+
+Everything is computed from what the graph published (the MCAP the
+``record`` tool wrote), except two things no topic carries, which are
+reconstructed and labelled as such:
+
+* motor currents: integrated from the recorded voltages and strut rates
+  through the motor's electrical equation (95), exactly discretised per
+  control period (i' = a i + (1 − a)(v − K_b θ̇_m)/R, a = e^(−R T/L)), from
+  the plant's holding currents at home, clipped at the current limit as the
+  plant does; checked against the currents plant_node reports on
+  /diagnostics at the end (``current_check_A``).
+* Fig. 10 (actuator forces with and without joint friction): along the
+  commanded circle with ``dynamics.inverse_dynamics(friction=True/False)``
+  — the paper's own computation; when the demo ran with ``--friction`` the
+  graph's feedforward (joint_forces and the friction term) is plotted too.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import _analysis as an
+
+__all__ = ['analyse', 'write_outputs', 'table', 'read_topics']
+
+TERM_ORDER = ('gravity', 'damping', 'rigid_inertial', 'actuator_inertial', 'coriolis', 'friction')
+TERM_LABEL = {'gravity': 'gravity', 'damping': 'damping', 'rigid_inertial': 'inertial (rigid body)',
+              'actuator_inertial': 'inertial (actuator)', 'coriolis': 'Coriolis/centripetal',
+              'friction': 'friction'}
+
+
+# ------------------------------------------------------------------ reading
+
+def read_topics(path, wanted: dict):
+    """{topic: (log_times (N,) int64, [messages])} for ``wanted`` = {topic: msg class},
+    read with the mcap reader and rclpy's deserialiser."""
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+    out = {t: ([], []) for t in wanted}
+    with open(path, 'rb') as f:
+        for _schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
+            lt, msgs = out[channel.topic]
+            lt.append(message.log_time)
+            msgs.append(deserialize_message(message.data, wanted[channel.topic]))
+    return {t: (np.array(lt, dtype=np.int64), m) for t, (lt, m) in out.items()}
+
+
+def _stamp(m):
+    s = m.header.stamp
+    return s.sec * 1_000_000_000 + s.nanosec
+
+
+def _poses(msgs):
+    """(stamps (N,), positions (N, 3), rotations (N, 3, 3)) of PoseStamped messages."""
+    from ..conversions import rotation_from_quaternion
+    n = len(msgs)
+    t = np.empty(n, dtype=np.int64)
+    p = np.empty((n, 3))
+    R = np.empty((n, 3, 3))
+    for k, m in enumerate(msgs):
+        t[k] = _stamp(m)
+        pp, o = m.pose.position, m.pose.orientation
+        p[k] = (pp.x, pp.y, pp.z)
+        R[k] = rotation_from_quaternion((o.x, o.y, o.z, o.w))
+    return t, p, R
+
+
+def _efforts(msgs):
+    t = np.array([_stamp(m) for m in msgs], dtype=np.int64)
+    e = np.array([list(m.effort) for m in msgs]).reshape(len(msgs), -1)
+    return t, e
+
+
+# ---------------------------------------------------------------- analysis
+
+def reconstruct_currents(model, v, ld_pairs, i0, period):
+    """Motor currents (N + 1, 6) [A] through (95) from voltages v (N, 6) held
+    for one period each and strut rates at both ends of each period (N, 2, 6)."""
+    mo = model.motor
+    a = math.exp(-mo.resistance * period / mo.inductance)
+    k = mo.back_emf_constant * model.drive.motor_rate_per_strut_rate
+    i = np.empty((len(v) + 1, 6))
+    i[0] = i0
+    emf = k * 0.5 * (ld_pairs[:, 0] + ld_pairs[:, 1])
+    for j in range(len(v)):
+        i[j + 1] = np.clip(a * i[j] + (1 - a) * (v[j] - emf[j]) / mo.resistance,
+                           -mo.current_limit, mo.current_limit)
+    return i
+
+
+def _window(t, t0, t1):
+    return (t >= t0) & (t <= t1)
+
+
+def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, period, friction,
+            tick_wall, plant_diag, ff_diag, wall, settings, fraction) -> dict:
+    from .. import dynamics as dyn
+    from .. import plant
+    c = contract
+    T = {k: c.name(k) for k in ('true_pose', 'pose_estimate', 'setpoint_cartesian', 'motor_voltages',
+                                'strut_feedback', 'joint_forces')}
+    full = {k: ('/' + v if not v.startswith('/') else v) for k, v in T.items()}
+    terms = c.terms()
+    wanted = {full[k]: c.msg_type(k) for k in T}
+    for term in terms:
+        wanted['/' + c.name('feedforward_terms', term=term)] = c.msg_type('feedforward_terms')
+    data = read_topics(mcap_path, wanted)
+
+    tt, pt, Rt = _poses(data[full['true_pose']][1])
+    te, pe, Re = _poses(data[full['pose_estimate']][1])
+    sp_msgs = data[full['setpoint_cartesian']][1]
+    ts = np.array([_stamp(m) for m in sp_msgs], dtype=np.int64)
+    qs = np.array([list(m.points[0].positions) for m in sp_msgs]).reshape(len(sp_msgs), 6)
+    fb_msgs = data[full['strut_feedback']][1]
+    tf = np.array([_stamp(m) for m in fb_msgs], dtype=np.int64)
+    ldf = np.array([list(m.velocity) for m in fb_msgs]).reshape(len(fb_msgs), 6)
+    v_lt, v_msgs = data[full['motor_voltages']]
+    V = np.array([list(m.data) for m in v_msgs]).reshape(len(v_msgs), 6)
+    tj, Fj = _efforts(data[full['joint_forces']][1])
+    term_data = {term: _efforts(data['/' + c.name('feedforward_terms', term=term)][1])
+                 for term in terms}
+
+    # motor_voltages has no header: feedforward_node publishes the voltages and
+    # joint_forces (stamped with the cycle's stamp) of a cycle together, so the
+    # k-th of one is the k-th of the other; else the recorder's log time
+    P = int(round(period * 1e9))
+    tv = tj.copy() if len(tj) == len(V) else v_lt
+    # real time: the voltage acts over the period after its stamp as well
+    # currents through (95): strut rates at the start and end of each voltage's period
+    uf, idx = np.unique(tf[::-1], return_index=True)
+    ld_by_t = dict(zip(uf.tolist(), ldf[len(tf) - 1 - idx]))
+    if sim and len(V) and len(tj) == len(V):
+        z = np.zeros(6)
+        pairs = np.array([[ld_by_t.get(int(t), z), ld_by_t.get(int(t) + P, z)] for t in tv])
+        i0 = plant.initial_state(model, model.home_pose).i
+        I = reconstruct_currents(model, V, pairs, i0, period)[1:]
+        ti = tv + P
+    else:
+        I = np.zeros((0, 6))
+        ti = np.zeros(0, dtype=np.int64)
+    current_check = None
+    if len(I) and 'currents_A' in plant_diag:
+        try:
+            reported = np.array(json.loads(plant_diag['currents_A']))
+            current_check = float(np.max(np.abs(reported - I[-1])))
+        except (ValueError, TypeError):
+            current_check = None
+
+    summary = {
+        'description': 'hexapod_control demo: the paper\'s tilted circle (Harib & Srinivasan 2003, '
+                       '§9.1) through the ROS graph, with computed-torque feedforward and with '
+                       'feedback only',
+        'mode': 'lockstep' if sim else 'realtime', 'control_period_s': period,
+        'friction_simulated': bool(friction),
+        'circle': {'radius_m': circle.radius, 'tilt_deg': math.degrees(circle.tilt),
+                   'feed_m_per_min': circle.feed * 60, 'accel_m_s2': circle.accel,
+                   'center_m': circle.center.tolist(), 'normal': circle.normal.tolist(),
+                   'orientation_rad': circle.orientation.tolist(), 'turns': circle.turns,
+                   'fraction': fraction, 'duration_s': circle.duration,
+                   'length_m': circle.length},
+        'phases': phases, 'runs': {}, 'wall_s': wall, 'settings_file': settings.get('_source'),
+        'currents_reconstructed': True, 'current_check_A': current_check,
+        'plant_final': {k: plant_diag.get(k) for k in ('steps', 'commands', 'time_s',
+                                                       'step_time_mean_ms', 'step_time_max_ms',
+                                                       'late_cycles', 'clamped_commands')},
+        'feedforward_final': {k: ff_diag.get(k) for k in ('cycles', 'clamped_cycles', 'kp', 'kd',
+                                                          'ki', 'zero_outputs')},
+    }
+    series = {}
+    P_ns = int(round(period * 1e9))
+    tick_wall = np.asarray(tick_wall, dtype=float).reshape(-1, 2)
+    for run in runs:
+        ph = {p['phase']: p for p in phases if p['run'] == run}
+        if 'circle' not in ph:
+            continue
+        t0, t1 = ph['circle']['t0_ns'], ph['circle']['t1_ns']
+        r0 = min(p['t0_ns'] for p in ph.values())
+        r1 = max(p['t1_ns'] for p in ph.values())
+        w = _window(tt, t0, t1)
+        p_true = pt[w]
+        contour = an.circle_distance(p_true, circle.center, circle.normal, circle.radius)
+        d = p_true - circle.center
+        ang = np.unwrap(np.arctan2(d @ circle.e2, d @ circle.e1)) - circle.start_angle
+        # time-matched setpoint (the demo's circle is what went out on setpoint/cartesian)
+        ia, ib = an.match_stamps(tt[w], ts)
+        track = np.linalg.norm(p_true[ia] - qs[ib, :3], axis=1)
+        from ..kinematics import rotation_zxz
+        ori = an.rotation_angle(Rt[w][ia], rotation_zxz(qs[ib, 3:]))
+        # FK estimate vs truth over the circle
+        we = _window(te, t0, t1)
+        ja, jb = an.match_stamps(te[we], tt)
+        fk_pos = np.linalg.norm(pe[we][ja] - pt[jb], axis=1)
+        fk_ang = an.rotation_angle(Re[we][ja], Rt[jb])
+        wv = _window(tv, t0, t1 - 1)
+        wi = _window(ti, t0, t1)
+        run_out = {
+            'circle_window_s': [t0 * 1e-9, t1 * 1e-9],
+            'contour_error_um': _um(an.stats(contour)),
+            'tracking_error_um': _um(an.stats(track)),
+            'orientation_error_arcsec': _scale(an.stats(ori), 180 / math.pi * 3600),
+            'fk_position_error_um': _um(an.stats(fk_pos)),
+            'fk_orientation_error_arcsec': _scale(an.stats(fk_ang), 180 / math.pi * 3600),
+            'peak_voltage_V': an.peak_abs(V[wv]),
+            'peak_current_A': an.peak_abs(I[wi]),
+            'peak_feedforward_N': {},
+            'samples': int(w.sum()),
+        }
+        for term, (tT, eT) in term_data.items():
+            run_out['peak_feedforward_N'][term] = an.peak_abs(eT[_window(tT, t0, t1)])
+        # the loop: ticks per wall second over the whole run, and ticks slower than real time
+        ticks = (r1 - r0) / P_ns
+        # wall time between the run's first and last tick (tick_wall: (t [ns], monotonic [s]))
+        sel = (tick_wall[:, 0] >= r0) & (tick_wall[:, 0] <= r1) if len(tick_wall) else np.zeros(0, bool)
+        wall_run = (float(tick_wall[sel][-1, 1] - tick_wall[sel][0, 1]) if sel.sum() > 1
+                    else sum(p['wall_s'] for p in ph.values()))
+        run_out['loop'] = {
+            'ticks': int(round(ticks)), 'wall_s': wall_run,
+            'rate_hz': ticks / wall_run if wall_run > 0 else None,
+            'real_time_factor': ticks * period / wall_run if wall_run > 0 else None,
+        }
+        if sim and sel.sum() > 2:
+            tw = tick_wall[sel]
+            dt = np.diff(tw[:, 1]) / np.maximum(1.0, np.diff(tw[:, 0]) / P_ns)
+            run_out['loop']['ticks_slower_than_period'] = int(np.sum(dt > period))
+            run_out['loop']['tick_wall_ms'] = {'median': float(np.median(dt) * 1e3),
+                                               'p99': float(np.percentile(dt, 99) * 1e3),
+                                               'max': float(dt.max() * 1e3)}
+            run_out['loop']['late_cycles'] = 0
+            run_out['loop']['late_cycles_note'] = ('lockstep: the loop waits for every command, '
+                                                   'so no cycle is late; ticks_slower_than_period '
+                                                   'counts the ticks that took longer than 1 ms '
+                                                   'of wall time')
+        else:
+            lc = plant_diag.get('late_cycles')
+            run_out['loop']['late_cycles'] = int(float(lc)) if lc is not None else None
+        summary['runs'][run] = run_out
+        series[run] = {'angle': ang, 'contour': contour, 'p_true': p_true,
+                       't_terms': {term: (tT[_window(tT, t0, t1)] - t0) * 1e-9
+                                   for term, (tT, _e) in term_data.items()},
+                       'terms': {term: eT[_window(tT, t0, t1)] for term, (tT, eT) in term_data.items()},
+                       'tv': (tv[wv] - t0) * 1e-9, 'V': V[wv], 'ti': (ti[wi] - t0) * 1e-9,
+                       'I': I[wi], 'tj': (tj[_window(tj, t0, t1)] - t0) * 1e-9,
+                       'Fj': Fj[_window(tj, t0, t1)]}
+    rs = summary['runs']
+    if 'feedforward' in rs and 'feedback_only' in rs:
+        a = rs['feedforward']['contour_error_um']['rms']
+        b = rs['feedback_only']['contour_error_um']['rms']
+        summary['contour_rms_ratio_feedback_over_feedforward'] = b / a if a else None
+    # Fig. 10: inverse dynamics along the commanded circle, with and without friction
+    tc = np.arange(0.0, circle.duration, 0.005)
+    q, qd, qdd = circle.sample(tc)
+    f_fr = dyn.inverse_dynamics(model, q, qd, qdd, friction=True).strut_forces
+    f_no = dyn.inverse_dynamics(model, q, qd, qdd, friction=False).strut_forces
+    summary['fig10'] = {'peak_force_with_friction_N': np.abs(f_fr).max(0).tolist(),
+                        'peak_force_without_friction_N': np.abs(f_no).max(0).tolist(),
+                        'peak_friction_contribution_N': np.abs(f_fr - f_no).max(0).tolist(),
+                        'friction_coefficient': model.friction.coefficient}
+    summary['_series'] = series
+    summary['_fig10'] = (tc, f_fr, f_no)
+    # the recording
+    try:
+        with open(stats_path, encoding='utf-8') as f:
+            summary['mcap'] = {'file': Path(mcap_path).name, **json.load(f)}
+        summary['mcap']['file'] = Path(mcap_path).name
+    except OSError:
+        summary['mcap'] = {'file': Path(mcap_path).name, 'counts': None}
+    summary['mcap']['unique_feedback_stamps'] = int(len(np.unique(tf)))
+    return summary
+
+
+def _um(s):
+    return _scale(s, 1e6)
+
+
+def _scale(s, k):
+    return {key: (val * k if isinstance(val, float) else val) for key, val in s.items()}
+
+
+# ------------------------------------------------------------------ output
+
+def _fmt(x, spec='.2f'):
+    return '—' if x is None else format(x, spec)
+
+
+def table(summary: dict) -> str:
+    rs = summary['runs']
+    runs = [r for r in ('feedforward', 'feedback_only') if r in rs]
+    label = {'feedforward': 'feedforward', 'feedback_only': 'feedback only'}
+    c = summary['circle']
+    lines = [f'Summary: circle r = {c["radius_m"]} m, tilt {c["tilt_deg"]:.0f}°, '
+             f'{c["feed_m_per_min"]:g} m/min, {c["turns"]:g} turn(s) ({c["duration_s"]:.2f} s), '
+             f'{summary["mode"]}, friction {"simulated" if summary["friction_simulated"] else "off"}']
+    w = 26
+    lines.append(f'{"":<34}' + ''.join(f'{label[r]:>{w}}' for r in runs))
+
+    def row(name, fn):
+        lines.append(f'{name:<34}' + ''.join(f'{fn(rs[r]):>{w}}' for r in runs))
+    row('contour error RMS / max [µm]', lambda r: f'{_fmt(r["contour_error_um"]["rms"])} / '
+                                                  f'{_fmt(r["contour_error_um"]["max"])}')
+    row('tracking error RMS / max [µm]', lambda r: f'{_fmt(r["tracking_error_um"]["rms"])} / '
+                                                   f'{_fmt(r["tracking_error_um"]["max"])}')
+    row('orientation error max [arcsec]', lambda r: _fmt(r['orientation_error_arcsec']['max']))
+    row('FK estimate error RMS / max [µm]', lambda r: f'{_fmt(r["fk_position_error_um"]["rms"], ".4f")} / '
+                                                      f'{_fmt(r["fk_position_error_um"]["max"], ".4f")}')
+    row('loop rate [Hz] (x real time)', lambda r: f'{_fmt(r["loop"]["rate_hz"], ".0f")} '
+                                                  f'({_fmt(r["loop"]["real_time_factor"], ".2f")})')
+    row('late cycles', lambda r: str(r['loop'].get('late_cycles')))
+    if 'contour_rms_ratio_feedback_over_feedforward' in summary:
+        lines.append(f'{"contour RMS ratio fb-only / ff":<34}'
+                     f'{_fmt(summary["contour_rms_ratio_feedback_over_feedforward"], ".1f"):>{w}}')
+    lines.append('')
+    lines.append(f'{"per strut (peak |x| on the circle)":<34}' + ''.join(f'{f"s{i}":>9}' for i in range(1, 7)))
+
+    def srow(name, vals, spec='.1f'):
+        lines.append(f'{name:<34}' + (''.join(f'{v:>9{spec}}' for v in vals) if vals else '  —'))
+    for r in runs:
+        srow(f'voltage [V], {label[r]}', rs[r]['peak_voltage_V'], '.2f')
+    for r in runs:
+        srow(f'current [A], {label[r]}', rs[r]['peak_current_A'], '.2f')
+    if 'feedforward' in rs:
+        for term in TERM_ORDER:
+            if term == 'friction' and not summary['friction_simulated']:
+                lines.append(f'{"ff friction [N]":<34}  off (no friction simulated: see *)')
+            elif term in rs['feedforward']['peak_feedforward_N']:
+                srow(f'ff {TERM_LABEL[term]} [N]', rs['feedforward']['peak_feedforward_N'][term])
+    f10 = summary.get('fig10')
+    if f10:
+        srow('friction in actuator force [N] *', f10['peak_friction_contribution_N'], '.2f')
+        lines.append(f'* inverse dynamics along the commanded circle, μ = {f10["friction_coefficient"]}'
+                     f' (Fig. 10); currents reconstructed through (95)')
+    return '\n'.join(lines)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items() if not str(k).startswith('_')}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write_outputs(summary: dict, out: Path, plots: bool = True):
+    out = Path(out)
+    files = []
+    if plots:
+        from . import _plots
+        files += _plots.all_figures(summary, out)
+    summary['files'] = sorted(set(files + ['summary.json', summary['mcap']['file'], 'logs/']))
+    with open(out / 'summary.json', 'w', encoding='utf-8') as f:
+        json.dump(_jsonable(summary), f, indent=1)
+    return summary['files']
