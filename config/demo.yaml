@@ -1,0 +1,44 @@
+# Settings of the main-job demo (python -m hexapod_control.tools.demo, `make demo`).
+# Units: m, s, deg (angles are degrees here for people; the code converts).
+# Command-line options override these values (see --help).
+
+circle:
+  # The paper's §9.1 study: radius 0.40 m at 12 m/min, trapezoidal speed profile,
+  # constant horizontal platform.  Tilt, ramp and centre are not given by the
+  # paper: the values are trajectory.py's (centre at the home position, where
+  # the whole circle is reachable; 30° tilt about X; 1 m/s² ramps of 0.2 s).
+  radius: 0.40                  # m (paper)
+  feed: 0.2                     # m/s = 12 m/min (paper)
+  accel: 1.0                    # m/s², trapezoidal ramps (our choice)
+  tilt_deg: 30.0                # deg about X from the horizontal X-Z plane (our choice)
+  center: [0.0, 0.3, 0.0]       # m in W (the home position)
+  orientation_deg: [0.0, -90.0, 0.0]   # z-x-z φ θ ψ: horizontal platform (home)
+  start_angle_deg: 0.0          # where on the circle it starts (0: centre + r·X)
+  turns: 1.0                    # the main job runs the full circle
+
+# Time the machine holds still after each phase before the next starts [s];
+# the contour error is evaluated on the circle itself (its profile's duration).
+dwell: 0.1
+
+# The two runs: computed-torque feedforward on, and feedback only (every
+# enable_<term> parameter of feedforward_node set false).
+runs: [feedforward, feedback_only]
+
+# Node parameters the demo passes on top of config/<node>.yaml.
+nodes:
+  plant_node: {marker_period: 0.05}
+  ik_node: {}
+  fk_node: {}
+  feedforward_node: {}
+
+# The plant simulates no joint friction by default (it costs ~10x per step)
+# and the feedforward then leaves its friction term out (the model must match
+# the machine); --friction switches both on.  Fig. 10 is computed along the
+# commanded circle by dynamics.inverse_dynamics with and without friction
+# either way.
+friction: false
+
+# Wall-clock limits [s] (a stuck graph fails instead of hanging).
+timeouts:
+  startup: 60.0                 # all nodes discovered
+  phase: 900.0                  # one phase (approach, circle, home)

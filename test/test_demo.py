@@ -1,0 +1,138 @@
+"""The main-job demo end to end, deterministic (lockstep) mode, a quarter circle.
+
+The demo runs as the installed ``demo`` executable (what ``ros2 run
+hexapod_control demo`` executes) and starts the four nodes and the recorder
+itself; the test checks its JSON, the files it wrote and its MCAP (read back
+with rosbags, independently of the demo's own reader).
+
+The contour-error bound.  A position loop of natural frequency ω_n left
+alone with an unmodelled acceleration a lags by about a/ω_n² (the force M·a
+must come from the stiffness Kp = M ω_n²).  feedforward_node's gains are
+designed for ω_n = 2π·25 Hz; the circle's trapezoidal ramps accelerate at
+a = 1 m/s², so feedback alone should err by up to a/ω_n² ≈ 41 µm — the
+feedback-only run is checked to be of that order.  With the computed-torque
+feedforward the feedback only has to correct what the model and its
+discrete-time implementation miss: we require the RMS contour error to be
+ten times below that scale (≈ 4 µm) and at least 5× below the
+feedback-only run.
+"""
+import json
+import math
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ros_helpers import LIB, require_install
+
+from hexapod_control.nodes.feedforward_node import DESIGN_BANDWIDTH_HZ
+
+
+@pytest.fixture(scope='module')
+def demo(tmp_path_factory):
+    require_install('demo', 'plant_node', 'ik_node', 'fk_node', 'feedforward_node', 'record')
+    out = tmp_path_factory.mktemp('demo')
+    r = subprocess.run([str(LIB / 'demo'), '--quick', '--out', str(out), '--no-setup'],
+                       capture_output=True, text=True, timeout=900, env=dict(os.environ))
+    if r.returncode != 0:
+        logs = ''
+        for f in sorted((out / 'logs').glob('*.log')):
+            logs += f'\n--- {f.name}\n' + f.read_text(errors='replace')[-1500:]
+        pytest.fail(f'demo exited {r.returncode}\nstdout:\n{r.stdout[-4000:]}\nstderr:\n'
+                    f'{r.stderr[-3000:]}{logs}')
+    summary = json.loads((out / 'summary.json').read_text())
+    return out, summary, r.stdout
+
+
+def test_demo_prints_the_summary_table(demo):
+    _out, _s, stdout = demo
+    for text in ('contour error RMS / max [µm]', 'feedforward', 'feedback only',
+                 'voltage [V]', 'current [A]', 'ff gravity [N]', 'loop rate'):
+        assert text in stdout
+    assert 'circle' in stdout and 'contour error' in stdout     # the progress line
+
+
+def test_contour_error_bound_and_ratio(demo):
+    _out, s, _ = demo
+    ff, fb = s['runs']['feedforward'], s['runs']['feedback_only']
+    wn = 2 * math.pi * DESIGN_BANDWIDTH_HZ
+    scale_um = s['circle']['accel_m_s2'] / wn ** 2 * 1e6          # a / ω_n² ≈ 41 µm
+    assert ff['contour_error_um']['rms'] < 0.1 * scale_um, ff['contour_error_um']
+    assert ff['contour_error_um']['max'] < scale_um
+    assert fb['contour_error_um']['rms'] >= 5 * ff['contour_error_um']['rms']
+    assert s['contour_rms_ratio_feedback_over_feedforward'] >= 5
+    # the feedback-only run errs on the scale the bandwidth predicts (not 100× off)
+    assert 0.1 * scale_um < fb['contour_error_um']['max'] < 10 * scale_um
+    # the time-matched tracking error can only be larger than the geometric one
+    for run in (ff, fb):
+        assert run['tracking_error_um']['rms'] >= run['contour_error_um']['rms'] * 0.99
+        assert run['samples'] > 3000                       # 3.3 s of circle at 1 kHz
+        # FK of 10 nm encoders: well below a micrometre
+        assert run['fk_position_error_um']['max'] < 1.0
+        assert len(run['peak_voltage_V']) == 6 and len(run['peak_current_A']) == 6
+        assert max(run['peak_voltage_V']) <= 150.0
+        for term in ('gravity', 'damping', 'rigid_inertial', 'actuator_inertial', 'coriolis',
+                     'friction'):
+            assert len(run['peak_feedforward_N'][term]) == 6
+    assert min(ff['peak_feedforward_N']['gravity']) > 100       # a 150 kg platform hangs on them
+    assert max(fb['peak_feedforward_N']['gravity']) == 0.0      # disabled: published as 0
+    assert s['current_check_A'] is not None and s['current_check_A'] < 0.5
+
+
+def test_demo_is_lockstep_and_complete(demo):
+    _out, s, _ = demo
+    assert s['mode'] == 'lockstep'
+    phases = [(p['run'], p['phase']) for p in s['phases']]
+    assert phases == [(r, p) for r in ('feedforward', 'feedback_only')
+                      for p in ('approach', 'circle', 'home')]
+    for run in s['runs'].values():
+        assert run['loop']['late_cycles'] == 0 and run['loop']['rate_hz'] > 10
+    assert int(s['plant_final']['clamped_commands']) == 0
+
+
+def test_every_file_written(demo):
+    out, s, _ = demo
+    for name in ('summary.json', 'demo.mcap', 'path.png', 'fig8_feedforward_terms.png',
+                 'fig10_friction.png', 'voltages_currents.png'):
+        p = out / name
+        assert p.is_file() and p.stat().st_size > 1000, name
+        assert name in s['files']
+    for name in ('path.png', 'fig8_feedforward_terms.png', 'fig10_friction.png'):
+        assert (out / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    for exe in ('plant_node', 'ik_node', 'fk_node', 'feedforward_node', 'record'):
+        assert (out / 'logs' / f'{exe}.log').is_file()
+
+
+def test_mcap_reads_back_with_rosbags(demo):
+    """Counts in the file (rosbags) = the recorder's counts; every lockstep
+    cycle is in it: one voltage per plant command, one feedback per step."""
+    from rosbags.highlevel import AnyReader
+    out, s, _ = demo
+    counts = s['mcap']['counts']
+    with AnyReader([out / 'demo.mcap']) as reader:
+        in_file = {}
+        for c in reader.connections:
+            in_file[c.topic] = in_file.get(c.topic, 0) + c.msgcount
+        assert in_file == {k: v for k, v in counts.items()}
+        # a few messages of every package topic deserialise
+        seen = set()
+        for conn, _t, raw in reader.messages():
+            if conn.topic not in seen:
+                reader.deserialize(raw, conn.msgtype)
+                seen.add(conn.topic)
+    commands = int(s['plant_final']['commands'])
+    steps = int(s['plant_final']['steps'])
+    assert counts['/motor_voltages'] == commands
+    assert counts['/feedforward/joint_forces'] == commands
+    for term in ('rigid_inertial', 'actuator_inertial', 'coriolis', 'damping', 'gravity',
+                 'friction'):
+        assert counts[f'/feedforward/terms/{term}'] == commands
+    assert s['mcap']['unique_feedback_stamps'] == steps + 1       # t = 0 and every step
+    assert counts['/strut_feedback'] == counts['/plant/true_pose'] == counts['/clock']
+    assert counts['/setpoint/cartesian'] >= commands
+    assert counts['/pose_target'] >= 4                            # approach and home, twice
+    assert counts['/motion_status'] > 0 and counts['/diagnostics'] > 0
+    # the remapped ik_node outputs were recorded too (every topic of the graph)
+    assert counts.get('/ik/setpoint/cartesian', 0) > 0
