@@ -54,7 +54,7 @@ def build_parser():
     p.add_argument('--machine-file', default=None,
                    help='machine YAML (default: the shipped config/hexapod.yaml)')
     p.add_argument('--out', default=os.path.join('results', 'studies'), help='output directory')
-    p.add_argument('--tilt', type=float, default=math.degrees(tr.CIRCLE_TILT),
+    p.add_argument('--tilt', type=float, default=round(math.degrees(tr.CIRCLE_TILT), 9),
                    help='circle plane tilt from the horizontal X-Z plane about X [deg]')
     p.add_argument('--radius', type=float, default=tr.CIRCLE_RADIUS, help='circle radius [m]')
     p.add_argument('--feed', type=float, default=tr.CIRCLE_FEED, help='path speed [m/s] (0.2 = 12 m/min)')
