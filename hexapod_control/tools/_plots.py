@@ -140,7 +140,8 @@ def voltages_currents(summary, out: Path) -> str:
     axes[1].set_xlabel('time on the circle [s]')
     for a in axes:
         a.grid(True, alpha=0.3)
-        a.legend(fontsize=8)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=8)
     fig.suptitle('Motor voltages and currents of the six struts along the circle')
     fig.tight_layout()
     fig.savefig(out / 'voltages_currents.png', dpi=110)

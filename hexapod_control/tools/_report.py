@@ -129,17 +129,41 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
     # joint_forces (stamped with the cycle's stamp) of a cycle together, so the
     # k-th of one is the k-th of the other; else the recorder's log time
     P = int(round(period * 1e9))
-    tv = tj.copy() if len(tj) == len(V) else v_lt
+    jf_lt = np.asarray(data[full['joint_forces']][0], dtype=np.int64)
+    v_lt = np.asarray(v_lt, dtype=np.int64)
+    if len(tj) == len(V):
+        tv = tj.copy()
+    elif sim and len(tj) and len(V):
+        # the recorder lost a few messages (a stalled process under load):
+        # pair each voltage with the joint_forces message logged closest to it
+        # (published together in the same cycle)
+        order = np.argsort(jf_lt, kind='stable')
+        jl = jf_lt[order]
+        k = np.clip(np.searchsorted(jl, v_lt), 1, max(len(jl) - 1, 1))
+        k = np.where(np.abs(jl[k - 1] - v_lt) <= np.abs(jl[np.minimum(k, len(jl) - 1)] - v_lt),
+                     k - 1, np.minimum(k, len(jl) - 1))
+        tv = tj[order][k]
+    else:
+        tv = v_lt
     # real time: the voltage acts over the period after its stamp as well
     # currents through (95): strut rates at the start and end of each voltage's period
     uf, idx = np.unique(tf[::-1], return_index=True)
-    ld_by_t = dict(zip(uf.tolist(), ldf[len(tf) - 1 - idx]))
-    if sim and len(V) and len(tj) == len(V):
-        z = np.zeros(6)
-        pairs = np.array([[ld_by_t.get(int(t), z), ld_by_t.get(int(t) + P, z)] for t in tv])
+    ld_u = ldf[len(tf) - 1 - idx]                 # (len(uf), 6): the last message of each stamp
+    if sim and len(V):
+        # on the period grid; a period whose voltage was not recorded holds the
+        # previous one (exact when nothing was lost)
+        grid = np.arange(int(tv.min()), int(tv.max()) + 1, P, dtype=np.int64)
+        order = np.argsort(tv, kind='stable')
+        j = np.clip(np.searchsorted(tv[order], grid, side='right') - 1, 0, len(tv) - 1)
+        Vg = V[order][j]
+        # strut rates at both ends of each period; a feedback message the
+        # recorder missed is interpolated from its neighbours
+        def ld_at(t):
+            return np.stack([np.interp(t, uf, ld_u[:, k]) for k in range(6)], axis=-1)
+        pairs = np.stack([ld_at(grid), ld_at(grid + P)], axis=1)
         i0 = plant.initial_state(model, model.home_pose).i
-        I = reconstruct_currents(model, V, pairs, i0, period)[1:]
-        ti = tv + P
+        I = reconstruct_currents(model, Vg, pairs, i0, period)[1:]
+        ti = grid + P
     else:
         I = np.zeros((0, 6))
         ti = np.zeros(0, dtype=np.int64)
@@ -270,6 +294,12 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
     except OSError:
         summary['mcap'] = {'file': Path(mcap_path).name, 'counts': None}
     summary['mcap']['unique_feedback_stamps'] = int(len(np.unique(tf)))
+    try:
+        # control cycles the recorder missed (it cannot slow the lockstep loop
+        # down: a recorder starved of CPU for tens of ms loses messages)
+        summary['mcap']['cycles_not_recorded'] = max(0, int(plant_diag.get('commands')) - len(V))
+    except (TypeError, ValueError):
+        summary['mcap']['cycles_not_recorded'] = None
     return summary
 
 
@@ -333,6 +363,10 @@ def table(summary: dict) -> str:
         srow('friction in actuator force [N] *', f10['peak_friction_contribution_N'], '.2f')
         lines.append(f'* inverse dynamics along the commanded circle, μ = {f10["friction_coefficient"]}'
                      f' (Fig. 10); currents reconstructed through (95)')
+    lost = (summary.get('mcap') or {}).get('cycles_not_recorded')
+    if lost:
+        lines.append(f'! the recorder missed {lost} control cycles (starved of CPU): figures from '
+                     'the MCAP have gaps there, currents hold the last recorded voltage')
     return '\n'.join(lines)
 
 
