@@ -570,6 +570,9 @@ def main(argv=None) -> int:
     friction = bool(settings.get('friction', False)) if args.friction is None else True
     out = Path(args.out) if args.out else Path(os.environ.get('HEXAPOD_CONTROL_ROOT',
                                                               os.getcwd())) / 'results' / 'demo'
+    # the demo's graph stays on this machine unless the user chose otherwise
+    # (a second demo elsewhere on the LAN in the same domain would cross-talk)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
         return _run(args, full, settings, fraction, runs, friction, out)
     except Interrupted:
@@ -605,7 +608,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
           f'{circle.radius} m, tilt {math.degrees(circle.tilt):.0f}°, {circle.feed * 60:g} m/min, '
           f'{circle.turns:g} turn(s), {circle.duration:.2f} s; runs: '
           f'{", ".join(RUN_LABEL[r] for r in runs)}; friction {"on" if friction else "off"}; '
-          f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}; results in {out}', flush=True)
+          f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")} '
+          f'({os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"].lower()}); results in {out}', flush=True)
 
     _check_no_other_graph(contract, ns)
     procs = ProcessGroup(out / 'logs')
