@@ -220,17 +220,17 @@ def test_default_gains_follow_the_drive_model(model):
 
 
 def test_docs_list_every_parameter_and_topic():
-    """docs/nodes.md documents every declared parameter and every topic of the contract."""
+    """The README documents every declared parameter and every topic of the contract."""
     from hexapod_control.nodes import feedforward_node, fk_node, ik_node, plant_node
     from hexapod_control.nodes.common import COMMON_PARAMS, machine_file_spec
-    text = (ROOT / 'docs' / 'nodes.md').read_text()
+    text = (ROOT / 'README.md').read_text()
     specs = [machine_file_spec(), *COMMON_PARAMS]
     for mod in (ik_node, fk_node, feedforward_node, plant_node):
         cls = next(v for v in vars(mod).values() if isinstance(v, type) and hasattr(v, 'PARAMS')
                    and v.__module__ == mod.__name__)
         specs += cls.PARAMS
     missing = sorted({s.name for s in specs if f'`{s.name}`' not in text})
-    assert not missing, f'parameters missing from docs/nodes.md: {missing}'
+    assert not missing, f'parameters missing from README.md: {missing}'
     c = load_contract()
     topics = [t.name.replace('{term}', '<term>') for t in c.topics.values()]
     assert not [t for t in topics if f'`{t}`' not in text]

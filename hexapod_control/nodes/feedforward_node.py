@@ -101,7 +101,7 @@ class FeedforwardNode(HexapodNode):
                                      if t == 'friction' else ''))
           for t in dyn.TERM_KEYS),
         ParamSpec('kp', lambda model: default_gains(model)['kp'], 'proportional gain on the strut '
-                  'length error (default from the drive model: 25 Hz, see docs/nodes.md)', 'N/m',
+                  'length error (default from the drive model: 25 Hz, see the README, Nodes)', 'N/m',
                   range=(0.0, 1e10)),
         ParamSpec('kd', lambda model: default_gains(model)['kd'], 'derivative gain on the strut '
                   'rate error (on top of the back-emf damping)', 'N*s/m', range=(0.0, 1e9)),
