@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import functools
 import importlib
-import os
 import re
 from dataclasses import dataclass, field
 from typing import Mapping
@@ -164,15 +163,8 @@ class Contract:
 
 def default_contract_file() -> str:
     """Installed ``share/hexapod_control/msg_configs/topics.yaml``, else the source tree's."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        p = os.path.join(get_package_share_directory(PACKAGE), 'msg_configs', 'topics.yaml')
-        if os.path.isfile(p):
-            return p
-    except Exception:  # noqa: BLE001 - ament index absent or package not installed
-        pass
-    here = os.path.dirname(os.path.abspath(__file__))
-    return os.path.join(os.path.dirname(here), 'msg_configs', 'topics.yaml')
+    from .model import share_file
+    return share_file('msg_configs', 'topics.yaml')
 
 
 @functools.lru_cache(maxsize=8)

@@ -20,7 +20,7 @@ import numpy as np
 
 __all__ = [
     'ModelError', 'RigidPart', 'Platform', 'Strut', 'Joints', 'Drive',
-    'Motor', 'Friction', 'Limits', 'HexapodModel', 'default_machine_file',
+    'Motor', 'Friction', 'Limits', 'HexapodModel', 'default_machine_file', 'share_file',
     'load_model',
 ]
 
@@ -200,18 +200,24 @@ class Limits:
     platform_joint_angle_max: float | None = None
 
 
-def default_machine_file() -> str:
-    """Path of the shipped ``hexapod.yaml``: the installed share/ copy when the
-    package is installed with ament, else the source tree's ``config/``."""
-    try:  # installed: <prefix>/share/hexapod_control/config/hexapod.yaml
+def share_file(*parts: str) -> str:
+    """Path of a file the package ships (``share_file('config', 'hexapod.yaml')``):
+    the installed ``<prefix>/share/hexapod_control/<parts>`` when the package is
+    installed with ament, else the source tree's copy."""
+    try:
         from ament_index_python.packages import get_package_share_directory
-        p = os.path.join(get_package_share_directory('hexapod_control'), 'config', 'hexapod.yaml')
+        p = os.path.join(get_package_share_directory('hexapod_control'), *parts)
         if os.path.isfile(p):
             return p
     except Exception:  # noqa: BLE001 - ament index absent or package not installed
         pass
     here = os.path.dirname(os.path.abspath(__file__))
-    return os.path.join(os.path.dirname(here), 'config', 'hexapod.yaml')
+    return os.path.join(os.path.dirname(here), *parts)
+
+
+def default_machine_file() -> str:
+    """Path of the shipped ``config/hexapod.yaml`` (see :func:`share_file`)."""
+    return share_file('config', 'hexapod.yaml')
 
 
 @dataclass(frozen=True, eq=False)   # identity hash: usable as a cache key

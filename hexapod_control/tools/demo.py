@@ -57,6 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _ros
+from ..model import share_file
 
 __all__ = ['main', 'load_settings', 'DemoNode', 'DemoError']
 
@@ -79,16 +80,9 @@ def _source_root() -> Path:
     return Path(__file__).resolve().parents[2]
 
 
-def share_file(rel: str) -> Path:
-    """An installed share/hexapod_control file, else the source tree's."""
-    from ._procs import package_prefix
-    p = package_prefix() / 'share' / 'hexapod_control' / rel
-    return p if p.is_file() else _source_root() / rel
-
-
 def load_settings(path=None) -> dict:
     import yaml
-    path = Path(path) if path else share_file('config/demo.yaml')
+    path = Path(path) if path else Path(share_file('config', 'demo.yaml'))
     with open(path, encoding='utf-8') as f:
         d = yaml.safe_load(f) or {}
     d['_source'] = str(path)
@@ -519,7 +513,7 @@ def _fmt_param(v) -> str:
 
 
 def _node_args(exe, sim, extra: dict, ns=None, remaps=None):
-    args = ['--params-file', str(share_file(f'config/{exe}.yaml'))]
+    args = ['--params-file', share_file('config', f'{exe}.yaml')]
     for k, v in {'use_sim_time': sim, **extra}.items():
         args += ['-p', f'{k}:={_fmt_param(v)}']
     for k, v in (remaps or {}).items():
