@@ -150,15 +150,15 @@ def write_csv(path, data):
     return cols
 
 
-def plot_terms(path, data, title):
+def _strut_figure(path, title, ylabel, draw):
+    """Six panels, one per strut; ``draw(ax, i)`` plots strut i (0-based)."""
     plt = _pyplot()
     fig, axes = plt.subplots(3, 2, figsize=(11, 10), sharex=True)
     for i, ax in enumerate(axes.flat):
-        for k in TERMS:
-            ax.plot(data['t'], data['terms'][k][:, i] / 1e3, label=TERM_LABELS[k], lw=1.2)
         ax.set_title(f'strut {i + 1}')
+        draw(ax, i)
         ax.grid(True, alpha=0.3)
-        ax.set_ylabel('force [kN]')
+        ax.set_ylabel(ylabel)
     for ax in axes[-1]:
         ax.set_xlabel('t [s]')
     axes[0, 0].legend(fontsize=8, loc='best')
@@ -168,23 +168,20 @@ def plot_terms(path, data, title):
     plt.close(fig)
 
 
+def plot_terms(path, data, title):
+    def draw(ax, i):
+        for k in TERMS:
+            ax.plot(data['t'], data['terms'][k][:, i] / 1e3, label=TERM_LABELS[k], lw=1.2)
+    _strut_figure(path, title, 'force [kN]', draw)
+
+
 def plot_friction(path, data, title):
-    plt = _pyplot()
-    fig, axes = plt.subplots(3, 2, figsize=(11, 10), sharex=True)
-    for i, ax in enumerate(axes.flat):
+    def draw(ax, i):
         ax.plot(data['t'], data['force'][:, i] / 1e3, label='without friction', lw=1.2)
         ax.plot(data['t'], data['force_friction'][:, i] / 1e3, '--', label='with friction', lw=1.2)
         d = np.max(np.abs(data['force_friction'][:, i] - data['force'][:, i]))
         ax.set_title(f'strut {i + 1}: max |Δ| = {d:.1f} N')
-        ax.grid(True, alpha=0.3)
-        ax.set_ylabel('actuator force [kN]')
-    for ax in axes[-1]:
-        ax.set_xlabel('t [s]')
-    axes[0, 0].legend(fontsize=8, loc='best')
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _strut_figure(path, title, 'actuator force [kN]', draw)
 
 
 def _pyplot():
