@@ -46,6 +46,7 @@ __all__ = [
 SINGULAR_TOL = 1e-9            # |cᵢ·nᵢ| below this: universal joint singular (60)
 TERM_KEYS = ('rigid_inertial', 'actuator_inertial', 'coriolis', 'damping', 'gravity', 'friction')
 _CHUNK = 2048                  # batch chunk: keeps the (6, chunk) temporaries in cache
+_NONE6 = (None,) * 6
 
 _cross = kin._cross
 
@@ -549,7 +550,12 @@ def _strut_rigid(K, xdd, al, k):
 
 
 def _id_single(model, q, qd, qdd, g, terms):
-    """Fused inverse dynamics for one pose, on Python floats.  Returns a dict."""
+    """Fused inverse dynamics for one pose, on Python floats.  Returns a dict.
+
+    The platform sums, J₁⁻¹ and τ = J₂⁻ᵀJ₁⁻ᵀF are accumulated in the per-strut
+    loops (no intermediate lists); one 6×6 solve per J₁⁻¹ system, one array
+    for all per-strut results, whose columns are the returned views.
+    """
     K = _consts(model)
     q, qd, qdd = q.tolist(), qd.tolist(), qdd.tolist()
     gt = tuple(g.tolist())
@@ -558,73 +564,150 @@ def _id_single(model, q, qd, qdd, g, terms):
     cp, sp = math.cos(q[5]), math.sin(q[5])
     R, w, e3, al = _platform(cf, sf, ct, st, cp, sp, q, qd, qdd)
     su = K['layout'] == 'SU'
-    U = K['U'] or [None] * 6
-    ks = [_strut_kin(K, R, q, qd, qdd, w, al, K['Pa'][i], K['B'][i], U[i]) for i in range(6)]
-    out = [_strut_ne(K, gt, k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], k[9], k[10], k[13],
-                     k[0], True, True) for k in ks]
-
-    def sums(out):
-        sF = [sum(x) for x in zip(*[r[1] for r in out])]
-        sRF = [sum(x) for x in zip(*[r[2] for r in out])]
-        sM = [sum(x) for x in zip(*[(r[3] * k[10][0], r[3] * k[10][1], r[3] * k[10][2])
-                                    for r, k in zip(out, ks)])] if su else None
-        return sF, sRF, sM
-
-    C = [_platform_C(K, gt, R, w, al, qdd, *sums(out), True, True)]
-    fparts = [[r[0] for r in out]]
-    J1 = np.array([n + (Ri[1] * n[2] - Ri[2] * n[1], Ri[2] * n[0] - Ri[0] * n[2],
-                        Ri[0] * n[1] - Ri[1] * n[0]) for Ri, n in ((k[0], k[1]) for k in ks)])
-    J1T = J1.T                                                                # J₁⁻¹ rows [nᵢ, Rᵢ × nᵢ] (14)
+    U = K['U'] or _NONE6
+    Pa, B = K['Pa'], K['B']
+    ks = [_strut_kin(K, R, q, qd, qdd, w, al, Pa[i], B[i], U[i]) for i in range(6)]
+    out = []
+    J1 = []                                                                   # J₁⁻¹ rows [nᵢ, Rᵢ × nᵢ] (14)
+    s0 = s1 = s2 = s3 = s4 = s5 = m0 = m1_ = m2_ = 0.0
+    for k in ks:
+        (Rx, Ry, Rz), n = k[0], k[1]
+        r = _strut_ne(K, gt, n, k[2], k[3], k[4], k[5], k[6], k[7], k[8], k[9], k[10], k[13],
+                      k[0], True, True)
+        out.append(r)
+        nx, ny, nz = n
+        J1.append((nx, ny, nz, Ry * nz - Rz * ny, Rz * nx - Rx * nz, Rx * ny - Ry * nx))
+        Fn, RF = r[1], r[2]
+        s0 += Fn[0]
+        s1 += Fn[1]
+        s2 += Fn[2]
+        s3 += RF[0]
+        s4 += RF[1]
+        s5 += RF[2]
+        if su:
+            c, mi = k[10], r[3]
+            m0 += mi * c[0]
+            m1_ += mi * c[1]
+            m2_ += mi * c[2]
+    C = _platform_C(K, gt, R, w, al, qdd, (s0, s1, s2), (s3, s4, s5),
+                    (m0, m1_, m2_) if su else None, True, True)
+    J1a = np.array(J1)
     if terms:
         # rigid-body inertial set (q̇ = 0, q̈ = J l̈, G = 0): at q̇ = 0 the twist
         # acceleration (ẍ; α) is J₁ l̈ (13), (23).  Gravity set: q̇ = q̈ = 0.
         try:
-            tw = np.linalg.solve(J1, np.array([k[6] for k in ks])).tolist()
+            tw = np.linalg.solve(J1a, [k[6] for k in ks]).tolist()
         except np.linalg.LinAlgError:                                         # exactly singular J₁⁻¹
             tw = [math.nan] * 6
         xl, al_l = tw[:3], tw[3:]
-        rr = [_strut_rigid(K, xl, al_l, k) for k in ks]
-        C.append(_platform_C(K, None, R, None, al_l, xl, *sums(rr), False, True))
-        fparts.append([r[0] for r in rr])
-        rg = [_strut_grav(K, gt, k[1], k[2], k[3], k[0]) for k in ks]
-        sF = [sum(x) for x in zip(*[r[1] for r in rg])]
-        sRF = [sum(x) for x in zip(*[r[2] for r in rg])]
-        C.append(_platform_C(K, gt, R, None, None, None, sF, sRF, None, False, False))
-        fparts.append([r[0] for r in rg])
+        # per strut, on floats: _strut_rigid (with _strut_acc0) and _strut_grav inlined
+        # (the batch path calls them; test_batch_equals_one_by_one holds the two together)
+        xx, xy, xz = xl
+        ax, ay, az = al_l
+        gx, gy, gz = gt
+        m1, l1, m2l2, Inn, Iaa = K['m1'], K['l1'], K['m2'] * K['l2'], K['Inn'], K['Iaa']
+        kk0 = m2l2 * K['l2'] + Inn
+        lay = K['layout']
+        fr_parts, fg_parts = [], []
+        s0 = s1 = s2 = s3 = s4 = s5 = m0 = m1_ = m2_ = 0.0
+        g0 = g1 = g2 = g3 = g4 = g5 = 0.0
+        for k in ks:
+            (Rx, Ry, Rz), (nx, ny, nz), l, il = k[0], k[1], k[2], k[3]
+            addx = xx + (ay * Rz - az * Ry)                                   # (17) at q̇ = 0
+            addy = xy + (az * Rx - ax * Rz)
+            addz = xz + (ax * Ry - ay * Rx)
+            ldd = addx * nx + addy * ny + addz * nz                           # (18)
+            nax, nay, naz = (addx - ldd * nx) * il, (addy - ldd * ny) * il, (addz - ldd * nz) * il
+            e1 = l - l1
+            kk = m1 * e1 * e1 + kk0
+            if lay == 'SS':
+                Fx, Fy, Fz = kk * nax * il, kk * nay * il, kk * naz * il
+            else:
+                c, mu, (vx, vy, vz), icn = k[10], k[11], k[12], k[13]
+                sd = -mu * (nax * vx + nay * vy + naz * vz)                   # (43)/(48)
+                if lay == 'SU':
+                    sd += ax * c[0] + ay * c[1] + az * c[2]
+                mi = Iaa * sd * icn * icn                                     # (60)
+                mm = mi * mu                                                  # cᵢ × nᵢ = μᵢvᵢ
+                Fx, Fy, Fz = (kk * nax - mm * vx) * il, (kk * nay - mm * vy) * il, (kk * naz - mm * vz) * il
+                if lay == 'SU':
+                    m0 += mi * c[0]
+                    m1_ += mi * c[1]
+                    m2_ += mi * c[2]
+            fr_parts.append(m1 * ldd)
+            s0 += Fx
+            s1 += Fy
+            s2 += Fz
+            s3 += Ry * Fz - Rz * Fy
+            s4 += Rz * Fx - Rx * Fz
+            s5 += Rx * Fy - Ry * Fx
+            # gravity set: Xᵢ = −(m₁(l − l₁) + m₂l₂)G, Fⁿ = (Xᵢ − (Xᵢ·nᵢ)nᵢ)/lᵢ (57)–(61)
+            kg = -(m1 * e1 + m2l2) * il
+            gn = gx * nx + gy * ny + gz * nz
+            Fx, Fy, Fz = kg * (gx - gn * nx), kg * (gy - gn * ny), kg * (gz - gn * nz)
+            fg_parts.append(-m1 * gn)
+            g0 += Fx
+            g1 += Fy
+            g2 += Fz
+            g3 += Ry * Fz - Rz * Fy
+            g4 += Rz * Fx - Rx * Fz
+            g5 += Rx * Fy - Ry * Fx
+        Cr = _platform_C(K, None, R, None, al_l, xl, (s0, s1, s2), (s3, s4, s5),
+                         (m0, m1_, m2_) if su else None, False, True)
+        Cg = _platform_C(K, gt, R, None, None, None, (g0, g1, g2), (g3, g4, g5), None, False, False)
+        rhs = list(zip(C, Cr, Cg))                                            # one column per set
+    else:
+        rhs = C
     try:
-        fa = np.linalg.solve(J1T, np.array(C).T).tolist()                     # (68), one column per set
+        fa = np.linalg.solve(J1a.T, rhs).tolist()                             # (68)
     except np.linalg.LinAlgError:                                             # exactly singular: NaN
-        fa = [[math.nan] * len(C)] * 6
+        fa = [[math.nan] * 3 if terms else math.nan] * 6
     m1, m2 = K['m1'], K['m2']
     m12 = m1 + m2
     M_a, V_a, K_a = K['M_a'], K['V_a'], K['K_a']
+    MK, VK = M_a / K_a, V_a / K_a
     gx, gy, gz = gt
     rows = []
-    for i, (k, r) in enumerate(zip(ks, out)):
-        (nx, ny, nz), Fn, a1, a2, ld, ldd = k[1], r[1], r[5], r[6], k[4], k[6]
+    t0 = t1 = t2 = t3 = t4 = t5 = 0.0                                         # J₁⁻ᵀF
+    for i in range(6):
+        k, r, j = ks[i], out[i], J1[i]
+        nx, ny, nz = k[1]
+        ld, ldd = k[4], k[6]
+        Fn, a1, a2 = r[1], r[5], r[6]
         fai = fa[i]
-        f = fparts[0][i] - fai[0]                                             # (70)
-        Ra = (Fn[0] + fai[0] * nx, Fn[1] + fai[0] * ny, Fn[2] + fai[0] * nz)  # Fⁿ + fᵃn (62)
-        row = Fn + r[4] + a1 + a2 + Ra + (                                    # (111)
-            m1 * a1[0] + m2 * a2[0] - Ra[0] - m12 * gx, m1 * a1[1] + m2 * a2[1] - Ra[1] - m12 * gy,
-            m1 * a1[2] + m2 * a2[2] - Ra[2] - m12 * gz,
-            ld, ldd, r[3], float(k[14]), fai[0], f, M_a * ldd + V_a * ld + K_a * f)   # (82)
         if terms:
-            fr, fg = fparts[1][i] - fai[1], fparts[2][i] - fai[2]
-            row += (fr, M_a / K_a * ldd, f - fr - fg, V_a / K_a * ld, fg)
+            fai, far, fag = fai
+        f = r[0] - fai                                                        # (70)
+        t0 += j[0] * f
+        t1 += j[1] * f
+        t2 += j[2] * f
+        t3 += j[3] * f
+        t4 += j[4] * f
+        t5 += j[5] * f
+        Rax, Ray, Raz = Fn[0] + fai * nx, Fn[1] + fai * ny, Fn[2] + fai * nz  # Fⁿ + fᵃn (62)
+        row = Fn + r[4] + a1 + a2 + (Rax, Ray, Raz,                           # (111)
+                                     m1 * a1[0] + m2 * a2[0] - Rax - m12 * gx,
+                                     m1 * a1[1] + m2 * a2[1] - Ray - m12 * gy,
+                                     m1 * a1[2] + m2 * a2[2] - Raz - m12 * gz,
+                                     ld, ldd, r[3], float(k[14]), fai, f,
+                                     M_a * ldd + V_a * ld + K_a * f)          # (82)
+        if terms:
+            fr, fg = fr_parts[i] - far, fg_parts[i] - fag
+            row += (fr, MK * ldd, f - fr - fg, VK * ld, fg, 0.0)
         rows.append(row)
+    # (74) τ = J₂⁻ᵀ J₁⁻ᵀ F, (J₂⁻¹)ᵀ from (16): one column of the array below
+    tau = (t0, t1, t2, t5, cf * t3 + sf * t4, e3[0] * t3 + e3[1] * t4 + e3[2] * t5)
+    for i in range(6):
+        rows[i] += (tau[i],)
     A = np.array(rows)                                                        # one array, then views
-    J2T = np.array(((1.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0, 0.0, 0.0),
-                    (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
-                    (0.0, 0.0, 0.0, cf, sf, 0.0), (0.0, 0.0, 0.0) + e3))           # (J₂⁻¹)ᵀ (16)
-    F = A[:, 23]
-    res = dict(strut_forces=F, cartesian_forces=J2T @ (J1T @ F),              # (74) τ = J₂⁻ᵀJ₁⁻ᵀF
+    res = dict(strut_forces=A[:, 23], cartesian_forces=A[:, -1],
                axial=A[:, 22], normal=A[:, 0:3], N=A[:, 3:6], a1=A[:, 6:9], a2=A[:, 9:12],
                reaction_a=A[:, 12:15], reaction_b=A[:, 15:18], ld=A[:, 18], ldd=A[:, 19],
                universal_moments=A[:, 20], singular=A[:, 21] != 0.0, motor_torques=A[:, 24])
     if terms:
         res['_F_rigid'], res['_F_grav'] = A[:, 25], A[:, 29]
         res['terms'] = dict(zip(TERM_KEYS[:5], (A[:, 25], A[:, 26], A[:, 27], A[:, 28], A[:, 29])))
+        res['_zeros'] = A[:, 30]
     if any(k[14] for k in ks):
         _mask_singular(res)
     return res
@@ -830,7 +913,9 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
                   'coriolis': F_nofr - Fr - Fg,                                # N_j (80)
                   'damping': (V_a / K_a) * ld,
                   'gravity': Fg}                                               # G_j (81)
-        tt['friction'] = F - F_nofr if use_fr else np.zeros_like(F)           # Jᵀ T_f (107)
+        tt['friction'] = F - F_nofr if use_fr else res.get('_zeros', None)    # Jᵀ T_f (107)
+        if tt['friction'] is None:
+            tt['friction'] = np.zeros_like(F)
     return InverseDynamicsResult(**{k: res[k] for k in _REACTION_FIELDS},
                                  ld=res['ld'], ldd=res['ldd'], motor_torques=tm, terms=tt,
                                  friction_converged=fr_conv, friction_iterations=fr_iter)
