@@ -110,6 +110,10 @@ class InverseDynamicsResult(Reactions):
         motor_torques / K_a.  None when not requested.
     friction_converged : (...) bool (True without friction).
     friction_iterations : (...) int (0 without friction).
+    friction_tau_a, friction_tau_b : (..., 6, 3) the converged friction torques
+        on strut i at aᵢ and bᵢ [N·m] in W (zero at a universal joint end), None
+        without friction.  Pass the result (or the pair) back as
+        ``friction_guess=`` at the next, nearby state to start from them.
     """
     ld: np.ndarray = None
     ldd: np.ndarray = None
@@ -117,6 +121,8 @@ class InverseDynamicsResult(Reactions):
     terms: dict | None = None
     friction_converged: np.ndarray = None
     friction_iterations: np.ndarray = None
+    friction_tau_a: np.ndarray | None = None
+    friction_tau_b: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------
@@ -288,6 +294,119 @@ def newton_euler(model: HexapodModel, sm: kin.StrutMotion, gravity=None, tau_a=N
             arr[singular] = np.nan
     return Reactions(strut_forces=f, cartesian_forces=tau, axial=fa, normal=Fn, universal_moments=m,
                      N=N, a1=a1, a2=a2, reaction_a=Ra, reaction_b=Rb, singular=singular)
+
+
+# ---------------------------------------------------------------------------
+# friction torques: the linear response of the Newton-Euler solution
+# ---------------------------------------------------------------------------
+
+class _FrictionResponse:
+    """The Newton-Euler solution (51)–(75) with friction torques τ_a, τ_b (110),
+    (109) as the frictionless one plus a part linear in the torques (numpy, batch):
+
+        ΔNᵢ = −τ_aᵢ − τ_bᵢ,  Δmᵢ = ΔNᵢ·nᵢ/(cᵢ·nᵢ) (0 for SS),
+        ΔFⁿᵢ = ((ΔNᵢ − Δmᵢcᵢ) × nᵢ)/lᵢ,
+        ΔC = −[ΣΔFⁿᵢ; ΣRᵢ × ΔFⁿᵢ + ΣΔmᵢcᵢ (platform universal) + Στ_aᵢ],
+        Δfᵃ = (J₁⁻¹)⁻ᵀΔC,  Δf = −Δfᵃ,  ΔR_a = ΔFⁿ + Δfᵃn = −ΔR_b.
+
+    It is what :func:`newton_euler` computes with ``tau_a``/``tau_b`` (the tests
+    hold the two together), without redoing the torque-free part: the friction
+    fixed point evaluates only this, on the states that have not converged.
+    ``react0`` is the frictionless solution at ``sm``; everything is flattened
+    to (B, 6, ...) with B the product of the batch shape.
+    """
+
+    def __init__(self, model, sm, react0):
+        self.shape = sm.l.shape[:-1]
+        B = int(np.prod(self.shape, dtype=int))
+        self.B = B
+        flat = lambda a, *t: np.asarray(a, dtype=float).reshape((B,) + t)  # noqa: E731
+        self.n, self.l, self.Ri = flat(sm.n, 6, 3), flat(sm.l, 6), flat(sm.Ri, 6, 3)
+        self.R = flat(sm.R, 3, 3)
+        self.layout = model.layout
+        self.platform_universal = model.joints.platform == 'universal'
+        if model.layout != 'SS':
+            cn = flat(sm.c_dot_n, 6)
+            sing = ~(np.abs(cn) >= SINGULAR_TOL)
+            self.c = flat(sm.c, 6, 3)
+            self.icn = np.where(sing, np.nan, 1.0 / np.where(sing, 1.0, cn))
+        else:
+            self.c = self.icn = None
+        J1T = np.empty((B, 6, 6))
+        J1T[:, :3, :] = np.swapaxes(self.n, 1, 2)                      # (J₁⁻¹)ᵀ (14)
+        J1T[:, 3:, :] = np.swapaxes(_cross(self.Ri, self.n), 1, 2)
+        self.J1T = J1T
+        self._J1T_inv = None
+        r = react0
+        self.F0 = flat(r.strut_forces, 6)
+        self.fa0 = flat(r.axial, 6)
+        self.Fn0 = flat(r.normal, 6, 3)
+        self.m0 = flat(r.universal_moments, 6)
+        self.N0 = flat(r.N, 6, 3)
+        self.Ra0 = flat(r.reaction_a, 6, 3)
+        self.Rb0 = flat(r.reaction_b, 6, 3)
+        self.tau0 = flat(r.cartesian_forces, 6)
+        self.react0 = r
+
+    def _inv(self):
+        if self._J1T_inv is None:                                     # (J₁⁻¹)⁻ᵀ, NaN if singular
+            self._J1T_inv = _solve(self.J1T, np.broadcast_to(np.eye(6), self.J1T.shape))
+        return self._J1T_inv
+
+    def delta(self, tau_a, tau_b, idx=slice(None)):
+        """(ΔN, Δm, ΔFⁿ, Δfᵃ) of the states ``idx`` for the torques (k, 6, 3) (None: zero)."""
+        n, l, Ri = self.n[idx], self.l[idx], self.Ri[idx]
+        if tau_a is None:
+            dN = -tau_b
+        elif tau_b is None:
+            dN = -tau_a
+        else:
+            dN = -(tau_a + tau_b)
+        if self.c is None:
+            dm = np.zeros(l.shape)
+            dK = dN
+        else:
+            c = self.c[idx]
+            dm = _dot(dN, n) * self.icn[idx]                           # (60)
+            dK = dN - dm[..., None] * c
+        dFn = _cross(dK, n) / l[..., None]                             # (61)
+        dC = np.empty(l.shape[:-1] + (6,))
+        dC[..., :3] = -dFn.sum(-2)                                     # (69)
+        dCm = -_cross(Ri, dFn).sum(-2)
+        if self.c is not None and self.platform_universal:
+            dCm -= (dm[..., None] * c).sum(-2)
+        if tau_a is not None:
+            dCm -= tau_a.sum(-2)                                       # (109)
+        dC[..., 3:] = dCm
+        dfa = np.einsum('...ij,...j->...i', self._inv()[idx], dC)     # (68)
+        return dN, dm, dFn, dfa
+
+    def forces(self, tau_a, tau_b, idx=slice(None)):
+        """(f (k, 6), R_a (k, 6, 3), R_b (k, 6, 3)) of the states ``idx`` with the torques."""
+        _, _, dFn, dfa = self.delta(tau_a, tau_b, idx)
+        dRa = dFn + dfa[..., None] * self.n[idx]                       # (62)
+        return self.F0[idx] - dfa, self.Ra0[idx] + dRa, self.Rb0[idx] - dRa   # (70), (111)
+
+    def reactions(self, tau_a, tau_b, q=None):
+        """:class:`Reactions` of every state with the torques (B, 6, 3), batch shape restored."""
+        dN, dm, dFn, dfa = self.delta(tau_a, tau_b)
+        dRa = dFn + dfa[..., None] * self.n
+        t1 = np.einsum('bik,bi->bk', np.swapaxes(self.J1T, 1, 2), -dfa)  # J₁⁻ᵀΔf
+        if q is not None:
+            E = kin.euler_rate_matrix(np.asarray(q, dtype=float).reshape(self.B, 6)[:, 3:])
+        else:
+            E = _E_from_R(self.R)
+        dtau = np.concatenate((t1[:, :3], np.einsum('bji,bj->bi', E, t1[:, 3:])), -1)   # (74)
+        sh = self.shape
+        r = self.react0
+        return Reactions(strut_forces=(self.F0 - dfa).reshape(sh + (6,)),
+                         cartesian_forces=(self.tau0 + dtau).reshape(sh + (6,)),
+                         axial=(self.fa0 + dfa).reshape(sh + (6,)),
+                         normal=(self.Fn0 + dFn).reshape(sh + (6, 3)),
+                         universal_moments=(self.m0 + dm).reshape(sh + (6,)),
+                         N=(self.N0 + dN).reshape(sh + (6, 3)), a1=r.a1, a2=r.a2,
+                         reaction_a=(self.Ra0 + dRa).reshape(sh + (6, 3)),
+                         reaction_b=(self.Rb0 - dRa).reshape(sh + (6, 3)), singular=r.singular)
 
 
 # ---------------------------------------------------------------------------
@@ -549,7 +668,7 @@ def _strut_rigid(K, xdd, al, k):
     return (K['m1'] * ldd, (Fx, Fy, Fz), (Ry * Fz - Rz * Fy, Rz * Fx - Rx * Fz, Rx * Fy - Ry * Fx), m)
 
 
-def _id_single(model, q, qd, qdd, g, terms):
+def _id_single(model, q, qd, qdd, g, terms, fric=None):
     """Fused inverse dynamics for one pose, on Python floats.  Returns a dict.
 
     The platform sums, J₁⁻¹ and τ = J₂⁻ᵀJ₁⁻ᵀF are accumulated in the per-strut
@@ -667,17 +786,27 @@ def _id_single(model, q, qd, qdd, g, terms):
     M_a, V_a, K_a = K['M_a'], K['V_a'], K['K_a']
     MK, VK = M_a / K_a, V_a / K_a
     gx, gy, gz = gt
+    if terms:
+        fa, far_, fag_ = zip(*fa)
+    dfr = None
+    if fric is not None and not any(k[14] for k in ks):
+        dfr = _friction_single(model, K, ks, out, J1a, fa, w, gt, fric)   # (Δ…, conv, iters, τ_a, τ_b)
     rows = []
     t0 = t1 = t2 = t3 = t4 = t5 = 0.0                                         # J₁⁻ᵀF
     for i in range(6):
         k, r, j = ks[i], out[i], J1[i]
         nx, ny, nz = k[1]
         ld, ldd = k[4], k[6]
-        Fn, a1, a2 = r[1], r[5], r[6]
+        Fn, N, a1, a2, mi = r[1], r[4], r[5], r[6], r[3]
         fai = fa[i]
-        if terms:
-            fai, far, fag = fai
-        f = r[0] - fai                                                        # (70)
+        f0 = f = r[0] - fai                                                   # (70)
+        if dfr is not None and dfr[0] is not None:                            # friction (110), (109)
+            dN, dm, dFn, dfa = dfr[0][0][i], dfr[0][1][i], dfr[0][2][i], dfr[0][3][i]
+            N = (N[0] + dN[0], N[1] + dN[1], N[2] + dN[2])
+            Fn = (Fn[0] + dFn[0], Fn[1] + dFn[1], Fn[2] + dFn[2])
+            mi = mi + dm
+            fai = fai + dfa
+            f = r[0] - fai
         t0 += j[0] * f
         t1 += j[1] * f
         t2 += j[2] * f
@@ -685,15 +814,15 @@ def _id_single(model, q, qd, qdd, g, terms):
         t4 += j[4] * f
         t5 += j[5] * f
         Rax, Ray, Raz = Fn[0] + fai * nx, Fn[1] + fai * ny, Fn[2] + fai * nz  # Fⁿ + fᵃn (62)
-        row = Fn + r[4] + a1 + a2 + (Rax, Ray, Raz,                           # (111)
-                                     m1 * a1[0] + m2 * a2[0] - Rax - m12 * gx,
-                                     m1 * a1[1] + m2 * a2[1] - Ray - m12 * gy,
-                                     m1 * a1[2] + m2 * a2[2] - Raz - m12 * gz,
-                                     ld, ldd, r[3], float(k[14]), fai, f,
-                                     M_a * ldd + V_a * ld + K_a * f)          # (82)
+        row = Fn + N + a1 + a2 + (Rax, Ray, Raz,                              # (111)
+                                  m1 * a1[0] + m2 * a2[0] - Rax - m12 * gx,
+                                  m1 * a1[1] + m2 * a2[1] - Ray - m12 * gy,
+                                  m1 * a1[2] + m2 * a2[2] - Raz - m12 * gz,
+                                  ld, ldd, mi, float(k[14]), fai, f,
+                                  M_a * ldd + V_a * ld + K_a * f)             # (82)
         if terms:
-            fr, fg = fr_parts[i] - far, fg_parts[i] - fag
-            row += (fr, MK * ldd, f - fr - fg, VK * ld, fg, 0.0)
+            fr, fg = fr_parts[i] - far_[i], fg_parts[i] - fag_[i]
+            row += (fr, MK * ldd, f0 - fr - fg, VK * ld, fg, f - f0)
         rows.append(row)
     # (74) τ = J₂⁻ᵀ J₁⁻ᵀ F, (J₂⁻¹)ᵀ from (16): one column of the array below
     tau = (t0, t1, t2, t5, cf * t3 + sf * t4, e3[0] * t3 + e3[1] * t4 + e3[2] * t5)
@@ -706,11 +835,96 @@ def _id_single(model, q, qd, qdd, g, terms):
                universal_moments=A[:, 20], singular=A[:, 21] != 0.0, motor_torques=A[:, 24])
     if terms:
         res['_F_rigid'], res['_F_grav'] = A[:, 25], A[:, 29]
-        res['terms'] = dict(zip(TERM_KEYS[:5], (A[:, 25], A[:, 26], A[:, 27], A[:, 28], A[:, 29])))
-        res['_zeros'] = A[:, 30]
+        res['terms'] = dict(zip(TERM_KEYS, (A[:, 25], A[:, 26], A[:, 27], A[:, 28], A[:, 29],
+                                            A[:, 30])))
+    if dfr is not None:
+        res['_friction'] = dfr[1:]
     if any(k[14] for k in ks):
         _mask_singular(res)
     return res
+
+
+def _friction_single(model, K, ks, out, J1a, fa, w, gt, fric):
+    """The friction fixed point (§10) for one pose on floats, from the fused
+    frictionless solution: :class:`_FrictionResponse` written out per strut
+    and driven by ``friction.fixed_point_floats``.  ``fric`` holds the friction
+    module, tol, max_iter, omega_eps and the guess (tau_a, tau_b) or None.
+    Returns ((ΔN, Δm, ΔFⁿ, Δfᵃ) per strut or None, converged, iterations, τ_a, τ_b)."""
+    fr, kw, guess = fric
+    m1, m12 = K['m1'], K['m1'] + K['m2']
+    gx, gy, gz = gt
+    lay = K['layout']
+    su = lay == 'SU'
+    wx, wy, wz = w
+    sph_a, sph_b = model.joints.platform == 'spherical', model.joints.base == 'spherical'
+    geo, w_a, w_b, f0, Ra0, Rb0 = [], [], [], [], [], []
+    for k, r, fai in zip(ks, out, fa):
+        n, nd, s = k[1], k[5], k[8]
+        nx, ny, nz = n
+        wsx = ny * nd[2] - nz * nd[1] + s * nx                                # ωᵢ = nᵢ × ṅᵢ + s nᵢ
+        wsy = nz * nd[0] - nx * nd[2] + s * ny
+        wsz = nx * nd[1] - ny * nd[0] + s * nz
+        w_a.append((wsx - wx, wsy - wy, wsz - wz))                            # ω_r at aᵢ
+        w_b.append((wsx, wsy, wsz))                                           # ω_r at bᵢ
+        Fn, a1, a2 = r[1], r[5], r[6]
+        Ra = (Fn[0] + fai * nx, Fn[1] + fai * ny, Fn[2] + fai * nz)           # (62)
+        Ra0.append(Ra)
+        Rb0.append((m1 * a1[0] + K['m2'] * a2[0] - Ra[0] - m12 * gx,         # (111)
+                    m1 * a1[1] + K['m2'] * a2[1] - Ra[1] - m12 * gy,
+                    m1 * a1[2] + K['m2'] * a2[2] - Ra[2] - m12 * gz))
+        f0.append(r[0] - fai)
+        geo.append((n, k[3], k[0], k[10], k[13]))
+    J1T = J1a.T
+
+    def forces(tau_a, tau_b):
+        if tau_a is None and tau_b is None:
+            return f0, Ra0, Rb0, None
+        d, rhs = [], [0.0] * 6
+        c0 = c1 = c2 = c3 = c4 = c5 = 0.0
+        for i in range(6):
+            (nx, ny, nz), il, (Rx, Ry, Rz), c, icn = geo[i]
+            ta = tau_a[i] if tau_a is not None else (0.0, 0.0, 0.0)
+            tb = tau_b[i] if tau_b is not None else (0.0, 0.0, 0.0)
+            dNx, dNy, dNz = -ta[0] - tb[0], -ta[1] - tb[1], -ta[2] - tb[2]    # (110)
+            if c is None:
+                dm = 0.0
+                Kx, Ky, Kz = dNx, dNy, dNz
+            else:
+                dm = (dNx * nx + dNy * ny + dNz * nz) * icn                   # (60)
+                Kx, Ky, Kz = dNx - dm * c[0], dNy - dm * c[1], dNz - dm * c[2]
+                if su:
+                    c3 -= dm * c[0]
+                    c4 -= dm * c[1]
+                    c5 -= dm * c[2]
+            Fx, Fy, Fz = (Ky * nz - Kz * ny) * il, (Kz * nx - Kx * nz) * il, (Kx * ny - Ky * nx) * il  # (61)
+            c0 -= Fx
+            c1 -= Fy
+            c2 -= Fz
+            c3 -= Ry * Fz - Rz * Fy + ta[0]                                   # (69), (109)
+            c4 -= Rz * Fx - Rx * Fz + ta[1]
+            c5 -= Rx * Fy - Ry * Fx + ta[2]
+            d.append(((dNx, dNy, dNz), dm, (Fx, Fy, Fz)))
+        try:
+            dfa = np.linalg.solve(J1T, (c0, c1, c2, c3, c4, c5)).tolist()       # (68)
+        except np.linalg.LinAlgError:
+            dfa = [math.nan] * 6
+        f, Ra, Rb = [], [], []
+        for i in range(6):
+            nx, ny, nz = geo[i][0]
+            dF, x = d[i][2], dfa[i]
+            dx, dy, dz = dF[0] + x * nx, dF[1] + x * ny, dF[2] + x * nz       # ΔR_a = −ΔR_b
+            a, b = Ra0[i], Rb0[i]
+            f.append(f0[i] - x)                                               # (70)
+            Ra.append((a[0] + dx, a[1] + dy, a[2] + dz))
+            Rb.append((b[0] - dx, b[1] - dy, b[2] - dz))
+        return f, Ra, Rb, ([x[0] for x in d], [x[1] for x in d], [x[2] for x in d], dfa)
+
+    if guess is not None:
+        guess = (guess[0].tolist() if sph_a else None, guess[1].tolist() if sph_b else None)
+    ta, tb, state, conv, it, _, _ = fr.fixed_point_floats(
+        forces, w_a if sph_a else None, w_b if sph_b else None, model.friction.coefficient,
+        model.friction.ball_radius, guess=guess, **kw)
+    return state[3], conv, it, ta, tb
 
 
 def _mask_singular(res):
@@ -815,11 +1029,12 @@ def _id_batch(model, q, qd, qdd, g, terms):
     return o
 
 
-def _fused(model, q, qd, qdd, g, terms):
-    """Dispatch the fused path on the batch shape; returns a dict of arrays."""
+def _fused(model, q, qd, qdd, g, terms, fric=None):
+    """Dispatch the fused path on the batch shape; returns a dict of arrays.
+    ``fric`` (one pose only): solve the friction fixed point on floats too."""
     shape = q.shape[:-1]
     if shape == ():
-        return _id_single(model, q, qd, qdd, g, terms)
+        return _id_single(model, q, qd, qdd, g, terms, fric)
     res = _id_batch(model, q.reshape(-1, 6), qd.reshape(-1, 6), qdd.reshape(-1, 6), g, terms)
     return {k: v.reshape(shape + v.shape[1:]) for k, v in res.items()}
 
@@ -839,7 +1054,7 @@ def _states(*arrays):
 
 
 def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True, gravity=None,
-                     **friction_kw) -> InverseDynamicsResult:
+                     friction_guess=None, **friction_kw) -> InverseDynamicsResult:
     """Actuator forces and motor torques for the motion (q, q̇, q̈), §6 and (82).
 
     Parameters
@@ -848,14 +1063,23 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
     q, qd, qdd : (..., 6) pose [X, Y, Z, φ, θ, ψ] in W [m, rad] and its first
         and second time derivatives.
     friction : None (on iff model.friction.coefficient > 0), True or False.
-        On: the Coulomb joint friction of §10, iterated by
-        ``friction.solve_friction(model, sm, **friction_kw)`` (tol, max_iter, …;
-        a non-default ``gravity`` is passed on as ``gravity=``).  Off: the fast
-        fused path (no StrutMotion is built).
+        On: the Coulomb joint friction of §10, the fixed point of
+        ``friction.solve_friction(model, sm, **friction_kw)`` (tol, max_iter,
+        omega_eps, …; a non-default ``gravity`` is passed on as ``gravity=``),
+        started from the fused frictionless solution.  One pose: iterated on
+        Python floats (``friction.fixed_point_floats``; other ``friction_kw``
+        than tol, max_iter, omega_eps take the numpy route).  Off: the fast
+        fused path only (no StrutMotion is built).
     terms : also return the split of the joint force into the terms (78)–(82)
         (two more Newton-Euler sets and one more 6×6 solve: ~40 % more time;
         control loops that need only the torques pass terms=False).
     gravity : None/True (model.gravity), False (none), or (3,) in W [m/s²].
+    friction_guess : None, or the friction torques to start the fixed point
+        from: a previous :class:`InverseDynamicsResult` (its friction_tau_a,
+        friction_tau_b) or a pair (tau_a, tau_b) of (..., 6, 3) [N·m] in W,
+        broadcast to the batch.  A servo loop passes back the result of the
+        previous cycle: the same fixed point (within tol), fewer iterations.
+        Ignored with friction off; a result without torques starts cold.
 
     Returns
     -------
@@ -874,33 +1098,47 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
     q, qd, qdd = _states(q, qd, qdd)
     g = _gravity(model, gravity)
     use_fr = model.friction.enabled if friction is None else bool(friction)
-    res = _fused(model, q, qd, qdd, g, terms)
-    fr_conv = np.ones(q.shape[:-1], bool) if q.ndim > 1 else np.True_
-    fr_iter = np.zeros(q.shape[:-1], int) if q.ndim > 1 else 0
-    F_nofr = res['strut_forces']
+    fric = None
     if use_fr:
         try:
             from . import friction as fr
         except ImportError as e:  # the friction module is optional
             raise ImportError('inverse_dynamics(friction=True) needs hexapod_control.friction '
                               f'(solve_friction), which could not be imported: {e}') from e
+        guess = _friction_guess(friction_guess)
+        if q.ndim == 1 and _FLOAT_FRICTION_KW.issuperset(friction_kw):
+            fric = (fr, friction_kw, None if guess is None else
+                    tuple(np.broadcast_to(np.asarray(t, dtype=float), (6, 3)) for t in guess))
+    res = _fused(model, q, qd, qdd, g, terms, fric)
+    fr_conv = np.ones(q.shape[:-1], bool) if q.ndim > 1 else np.True_
+    fr_iter = np.zeros(q.shape[:-1], int) if q.ndim > 1 else 0
+    tau_a = tau_b = None
+    F_nofr = res['strut_forces']
+    if use_fr and '_friction' in res:                                         # one pose, on floats
+        conv, it, ta, tb = res['_friction']
+        fr_conv, fr_iter = np.bool_(conv), it
+        tau_a, tau_b = np.array(ta, dtype=float), np.array(tb, dtype=float)
+        tm = res['motor_torques']
+    elif use_fr:
         sm = kin.strut_motion(model, q, qd, qdd)
         if not np.array_equal(g, model.gravity):
             friction_kw = dict(friction_kw, gravity=g)
-        fres = fr.solve_friction(model, sm, **friction_kw)
+        friction_kw.setdefault('reactions', Reactions(**{k: res[k] for k in _REACTION_FIELDS}))
+        fres = fr.solve_friction(model, sm, tau_guess=guess, q=q, **friction_kw)
         rx = fres.reactions
-        for key in ('strut_forces', 'axial', 'normal', 'universal_moments', 'N', 'a1', 'a2',
-                    'reaction_a', 'reaction_b', 'singular'):
+        for key in _REACTION_FIELDS:
             res[key] = np.asarray(getattr(rx, key))
-        ip = kin.inverse_jacobian(model, q)
-        res['cartesian_forces'] = np.einsum('...ij,...i->...j', ip, res['strut_forces'])   # (74)
         fr_conv = np.asarray(fres.converged)
         fr_iter = np.asarray(fres.iterations)
+        tau_a, tau_b = fres.tau_a, fres.tau_b
+        tm = None
+    else:
+        tm = res.get('motor_torques')
     F, ld, ldd = res['strut_forces'], res['ld'], res['ldd']
     K = _consts(model)
     M_a, V_a, K_a = K['M_a'], K['V_a'], K['K_a']
-    tm = res['motor_torques'] if 'motor_torques' in res and not use_fr else \
-        M_a * ldd + V_a * ld + K_a * F                                        # (82)
+    if tm is None:
+        tm = M_a * ldd + V_a * ld + K_a * F                                   # (82)
     tt = None
     if terms:
         # by linearity of (76) in (q̈, G) at fixed (q, q̇):  F = M_j l̈ + N_j + G_j with
@@ -912,13 +1150,29 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
                   'actuator_inertial': (M_a / K_a) * ldd,
                   'coriolis': F_nofr - Fr - Fg,                                # N_j (80)
                   'damping': (V_a / K_a) * ld,
-                  'gravity': Fg}                                               # G_j (81)
-        tt['friction'] = F - F_nofr if use_fr else res.get('_zeros', None)    # Jᵀ T_f (107)
-        if tt['friction'] is None:
-            tt['friction'] = np.zeros_like(F)
+                  'gravity': Fg,                                               # G_j (81)
+                  'friction': np.zeros_like(F)}
+        if use_fr and '_friction' not in res:
+            tt['friction'] = F - F_nofr                                        # Jᵀ T_f (107)
     return InverseDynamicsResult(**{k: res[k] for k in _REACTION_FIELDS},
                                  ld=res['ld'], ldd=res['ldd'], motor_torques=tm, terms=tt,
-                                 friction_converged=fr_conv, friction_iterations=fr_iter)
+                                 friction_converged=fr_conv, friction_iterations=fr_iter,
+                                 friction_tau_a=tau_a, friction_tau_b=tau_b)
+
+
+_FLOAT_FRICTION_KW = frozenset(('tol', 'max_iter', 'omega_eps'))
+
+
+def _friction_guess(guess):
+    """friction_guess argument -> None or (tau_a, tau_b)."""
+    if guess is None:
+        return None
+    if isinstance(guess, InverseDynamicsResult):
+        guess = (guess.friction_tau_a, guess.friction_tau_b)
+    ta, tb = guess
+    if ta is None or tb is None:
+        return None
+    return ta, tb
 
 
 def bias_forces(model: HexapodModel, q, qd, gravity=None):

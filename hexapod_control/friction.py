@@ -36,6 +36,7 @@ frictionless here.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -153,6 +154,81 @@ def joint_friction_torques(model, sm, reaction_a, reaction_b, omega_eps=OMEGA_EP
     return tau_a, tau_b, nos
 
 
+def _coulomb1(Rx, Ry, Rz, wx, wy, wz, mu, radius, omega_eps):
+    """:func:`coulomb_torque` for one joint on Python floats: (τx, τy, τz, no_solution)."""
+    speed = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if not speed > 0.0:
+        return (0.0, 0.0, 0.0, False) if speed == 0.0 else (math.nan,) * 3 + (False,)
+    sx, sy, sz = wx / speed, wy / speed, wz / speed                     # (97)
+    k = 1.0 / math.sqrt(1.0 + mu * mu)
+    Rn = math.sqrt(Rx * Rx + Ry * Ry + Rz * Rz)
+    F_mag, N_mag = mu * k * Rn, k * Rn                                 # (99)–(101)
+    Rs = Rx * sx + Ry * sy + Rz * sz
+    px, py, pz = Rx - Rs * sx, Ry - Rs * sy, Rz - Rs * sz
+    rho = math.sqrt(px * px + py * py + pz * pz)
+    no_sol = F_mag > rho * (1.0 + 1e-12) and F_mag > 0
+    if no_sol:                                                         # pivoting-friction limit
+        a = -(radius * F_mag)
+        tx, ty, tz = a * sx, a * sy, a * sz
+    elif rho > 0:
+        cg = F_mag / rho
+        sg = math.sqrt(max(1.0 - cg * cg, 0.0))
+        e1x, e1y, e1z = px / rho, py / rho, pz / rho
+        e2x, e2y, e2z = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
+        Fx, Fy, Fz = (F_mag * (cg * e1x + sg * e2x), F_mag * (cg * e1y + sg * e2y),
+                      F_mag * (cg * e1z + sg * e2z))                   # root of (105) opposing ω_r
+        a = -(radius / (N_mag if N_mag > 0 else 1.0))
+        tx, ty, tz = a * (Ry * Fz - Rz * Fy), a * (Rz * Fx - Rx * Fz), a * (Rx * Fy - Ry * Fx)   # (102)
+    else:
+        return 0.0, 0.0, 0.0, False
+    reg = speed / math.sqrt(speed * speed + omega_eps * omega_eps)
+    return reg * tx, reg * ty, reg * tz, no_sol
+
+
+def fixed_point_floats(forces, w_a, w_b, mu, radius, tol=1e-8, max_iter=50, omega_eps=OMEGA_EPS,
+                       guess=None):
+    """The fixed point of :func:`solve_friction` for one state, on Python floats.
+
+    forces(tau_a, tau_b) -> (f, R_a, R_b, ...): the Newton-Euler solution with
+        the friction torques (lists of six 3-tuples [N·m], or None: zero), f
+        six strut forces [N], R_a, R_b six 3-tuples [N], the reactions on the
+        struts at aᵢ and bᵢ; ``forces(None, None)`` is the frictionless one.
+    w_a, w_b : six 3-tuples, ω_r of the ball relative to the socket at aᵢ / bᵢ
+        [rad/s] in W, or None where that end is a (frictionless) universal joint.
+    guess : (tau_a, tau_b) or None: the torques to start from (a previous
+        solution); None starts from the frictionless reactions.
+    Returns (tau_a, tau_b, state, converged, iterations, change, no_solution)
+    with ``state`` the last return value of ``forces`` and no_solution six
+    (a, b) bool pairs.
+    """
+    state = forces(*guess) if guess is not None else forces(None, None)
+    zero = [(0.0, 0.0, 0.0)] * 6
+    tau_a = tau_b = None
+    nos = [(False, False)] * 6
+    it, conv, change = 0, False, math.inf
+    for _ in range(max_iter):
+        f_old, Ra, Rb = state[0], state[1], state[2]
+        na = nb = (False,) * 6
+        if w_a is not None:
+            ta = [_coulomb1(*R, *w, mu, radius, omega_eps) for R, w in zip(Ra, w_a)]
+            na = [t[3] for t in ta]
+            tau_a = [t[:3] for t in ta]
+        if w_b is not None:
+            tb = [_coulomb1(*R, *w, mu, radius, omega_eps) for R, w in zip(Rb, w_b)]
+            nb = [t[3] for t in tb]
+            tau_b = [t[:3] for t in tb]
+        nos = list(zip(na, nb))
+        state = forces(tau_a, tau_b)
+        change = max(abs(a - b) / (1.0 + abs(a)) for a, b in zip(state[0], f_old))
+        if change != change:                                           # NaN: as numpy's max
+            change = math.nan
+        it += 1
+        if change < tol:
+            conv = True
+            break
+    return (tau_a or zero, tau_b or zero, state, conv, it, change, nos)
+
+
 @dataclass(frozen=True)
 class FrictionResult:
     """Consistent reactions and friction torques (batch shape ``...``).
@@ -173,31 +249,70 @@ class FrictionResult:
 
 
 def solve_friction(model, sm, tol=1e-8, max_iter=50, omega_eps=OMEGA_EPS, gravity=None,
-                   reactions=None) -> FrictionResult:
+                   reactions=None, tau_guess=None, q=None) -> FrictionResult:
     """Fixed-point iteration of §10: frictionless reactions → torques →
     reactions … until the strut forces change by less than ``tol`` [N]
     (relative to 1 + |f|).  Non-convergence is reported in ``converged``,
-    not raised.  sm : kinematics.StrutMotion at (q, q̇, q̈).
+    not raised.  sm : kinematics.StrutMotion at (q, q̇, q̈), batch shape ``...``.
+
+    Each state of a batch iterates until it has converged itself (the result
+    of a state does not depend on the rest of the batch), and only the
+    torque-dependent part of Newton-Euler is re-evaluated
+    (``dynamics._FrictionResponse``).
+
+    gravity : as for :func:`dynamics.newton_euler` (only for the frictionless solve).
+    reactions : the frictionless ``dynamics.Reactions`` at ``sm`` when already
+        known (skips that solve).
+    tau_guess : None or (tau_a, tau_b), (..., 6, 3) [N·m] in W, broadcastable
+        (e.g. the result of the previous servo cycle): the iteration starts from
+        the reactions with these torques instead of the frictionless ones, and
+        needs fewer updates when they are close.  The fixed point is the same
+        within ``tol``.  (Torques at universal joint ends are ignored.)
+    q : (..., 6) or None, only for the Cartesian forces (E(φ, θ) (74), as in
+        :func:`dynamics.newton_euler`).
     """
-    from .dynamics import newton_euler  # late: dynamics imports this module lazily too
-    react = newton_euler(model, sm, gravity=gravity) if reactions is None else reactions
-    shape = sm.l.shape[:-1]
-    iters = np.zeros(shape, int)
-    conv = np.zeros(shape, bool)
-    change = np.full(shape, np.inf)
-    tau_a = tau_b = np.zeros_like(sm.omega_s)
-    nos = np.zeros(sm.l.shape + (2,), bool)
-    for _ in range(max_iter):
-        tau_a, tau_b, nos = joint_friction_torques(model, sm, react.reaction_a, react.reaction_b,
-                                                   omega_eps)
-        new = newton_euler(model, sm, gravity=gravity, tau_a=tau_a, tau_b=tau_b)
-        d = np.abs(new.strut_forces - react.strut_forces)
-        with np.errstate(invalid='ignore'):
-            change = np.max(d / (1.0 + np.abs(new.strut_forces)), axis=-1)
-        iters = np.where(conv, iters, iters + 1)
-        react = new
-        conv = conv | (change < tol)
-        if np.all(conv):
-            break
-    return FrictionResult(tau_a=tau_a, tau_b=tau_b, reactions=react, converged=conv,
-                          iterations=iters, change=change, no_solution=nos)
+    from .dynamics import newton_euler, _FrictionResponse  # late: dynamics imports this lazily too
+    react0 = newton_euler(model, sm, gravity=gravity, q=q) if reactions is None else reactions
+    lin = _FrictionResponse(model, sm, react0)
+    B, shape = lin.B, lin.shape
+    mu, r = model.friction.coefficient, model.friction.ball_radius
+    sph_a, sph_b = model.joints.platform == 'spherical', model.joints.base == 'spherical'
+    w_s = np.asarray(sm.omega_s, dtype=float).reshape(B, 6, 3)
+    w_a = w_s - np.asarray(sm.omega, dtype=float).reshape(B, 1, 3) if sph_a else None   # ω_r at aᵢ
+    w_b = w_s if sph_b else None                                                      # ω_r at bᵢ
+    tau_a, tau_b = np.zeros((B, 6, 3)), np.zeros((B, 6, 3))
+    nos = np.zeros((B, 6, 2), bool)
+    if tau_guess is not None:
+        ga, gb = (np.broadcast_to(np.asarray(t, dtype=float), shape + (6, 3)).reshape(B, 6, 3)
+                  for t in tau_guess)
+        F, Ra, Rb = lin.forces(ga if sph_a else None, gb if sph_b else None)
+    else:
+        F, Ra, Rb = lin.F0.copy(), lin.Ra0.copy(), lin.Rb0.copy()
+    iters = np.zeros(B, int)
+    conv = np.zeros(B, bool)
+    change = np.full(B, np.inf)
+    act = np.arange(B)                                                # states still iterating
+    with np.errstate(invalid='ignore', divide='ignore'):
+        for _ in range(max_iter):
+            ta = tb = None
+            if sph_a:
+                ta, nos[act, :, 0] = coulomb_torque(Ra[act], w_a[act], mu, r, omega_eps)
+                tau_a[act] = ta
+            if sph_b:
+                tb, nos[act, :, 1] = coulomb_torque(Rb[act], w_b[act], mu, r, omega_eps)
+                tau_b[act] = tb
+            Fk, Ra[act], Rb[act] = lin.forces(ta, tb, act)
+            ch = np.max(np.abs(Fk - F[act]) / (1.0 + np.abs(Fk)), axis=-1)
+            F[act] = Fk
+            change[act] = ch
+            iters[act] += 1
+            done = ch < tol
+            conv[act[done]] = True
+            act = act[~done]
+            if act.size == 0:
+                break
+        react = lin.reactions(tau_a if sph_a else None, tau_b if sph_b else None, q=q)
+    t6 = shape + (6, 3)
+    return FrictionResult(tau_a=tau_a.reshape(t6), tau_b=tau_b.reshape(t6), reactions=react,
+                          converged=conv.reshape(shape), iterations=iters.reshape(shape),
+                          change=change.reshape(shape), no_solution=nos.reshape(shape + (6, 2)))
