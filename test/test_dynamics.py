@@ -561,3 +561,81 @@ def test_inverse_dynamics_with_friction():
     J_inv = kin.inverse_jacobian(m, q)
     assert_allclose(r.cartesian_forces, np.einsum('...ij,...i->...j', J_inv, r.strut_forces),
                     rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize('layout', LAYOUTS)
+def test_friction_one_pose_on_floats_equals_numpy(layout):
+    """One pose: the float fixed point equals friction.solve_friction on numpy
+    (same iteration count, every field, the term split), and a batch equals its
+    poses one by one (each state converges on its own)."""
+    fr = pytest.importorskip('hexapod_control.friction')
+    m = make_model(layout)
+    q, qd, qdd = random_states(m, 12, seed=141, vmax=0.5, amax=3.0)
+    batch = dyn.inverse_dynamics(m, q, qd, qdd)
+    assert batch.friction_tau_a.shape == (12, 6, 3) and batch.friction_tau_b.shape == (12, 6, 3)
+    for k in range(12):
+        one = dyn.inverse_dynamics(m, q[k], qd[k], qdd[k])
+        ref = fr.solve_friction(m, kin.strut_motion(m, q[k], qd[k], qdd[k]), q=q[k])
+        assert bool(one.friction_converged) and one.friction_iterations == ref.iterations
+        assert one.friction_iterations == batch.friction_iterations[k]
+        for f in REACTION_FIELDS:
+            a = getattr(ref.reactions, f)
+            assert_allclose(getattr(one, f), a, rtol=0, atol=1e-11 * (1 + np.abs(a).max()), err_msg=f)
+            assert_allclose(getattr(batch, f)[k], a, rtol=0, atol=1e-11 * (1 + np.abs(a).max()), err_msg=f)
+        assert_allclose(one.friction_tau_a, ref.tau_a, rtol=0, atol=1e-12)
+        assert_allclose(one.friction_tau_b, ref.tau_b, rtol=0, atol=1e-12)
+        for key in dyn.TERM_KEYS:
+            assert_allclose(one.terms[key], batch.terms[key][k], rtol=0, atol=1e-9, err_msg=key)
+        assert_allclose(m.drive.K_a * sum(one.terms.values()), one.motor_torques, rtol=0,
+                        atol=1e-12 * np.abs(one.motor_torques).max())
+    off = dyn.inverse_dynamics(m, q[0], qd[0], qdd[0], friction=False)
+    assert off.friction_tau_a is None and off.friction_tau_b is None
+    # other friction_kw go the numpy way, same answer
+    alt = dyn.inverse_dynamics(m, q[0], qd[0], qdd[0], reactions=None)
+    assert_allclose(alt.strut_forces, dyn.inverse_dynamics(m, q[0], qd[0], qdd[0]).strut_forces,
+                    rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize('layout', LAYOUTS)
+def test_friction_guess_warm_start(layout):
+    """A servo loop passing the previous cycle's result back as friction_guess:
+    the same forces as a cold solve within the fixed point's tolerance, fewer
+    iterations — one pose (float path) and batches; a pair works too, and a
+    result without torques (friction off) starts cold."""
+    pytest.importorskip('hexapod_control.friction')
+    m = make_model(layout)
+    q, qd, qdd = random_states(m, 20, seed=151, vmax=0.5, amax=3.0)
+    dt = 1e-3
+    q0, qd0 = q - dt * qd, qd - dt * qdd                             # one 1 kHz cycle earlier
+    its_cold = its_warm = 0
+    for k in range(20):
+        prev = dyn.inverse_dynamics(m, q0[k], qd0[k], qdd[k])
+        cold = dyn.inverse_dynamics(m, q[k], qd[k], qdd[k])
+        warm = dyn.inverse_dynamics(m, q[k], qd[k], qdd[k], friction_guess=prev)
+        assert bool(warm.friction_converged)
+        assert warm.friction_iterations <= cold.friction_iterations
+        its_cold += cold.friction_iterations
+        its_warm += warm.friction_iterations
+        F = cold.strut_forces
+        atol = 1e-7 * (1 + np.abs(F).max())
+        assert_allclose(warm.strut_forces, F, rtol=0, atol=atol)
+        assert_allclose(warm.motor_torques, cold.motor_torques, rtol=0, atol=m.drive.K_a * atol)
+        assert_allclose(warm.terms['friction'], cold.terms['friction'], rtol=0, atol=atol)
+        pair = dyn.inverse_dynamics(m, q[k], qd[k], qdd[k],
+                                    friction_guess=(prev.friction_tau_a, prev.friction_tau_b))
+        assert_allclose(pair.strut_forces, warm.strut_forces, rtol=0, atol=1e-12 * (1 + np.abs(F).max()))
+        assert pair.friction_iterations == warm.friction_iterations
+    assert its_warm < its_cold
+    off = dyn.inverse_dynamics(m, q[0], qd[0], qdd[0], friction=False)
+    c0 = dyn.inverse_dynamics(m, q[0], qd[0], qdd[0])
+    w0 = dyn.inverse_dynamics(m, q[0], qd[0], qdd[0], friction_guess=off)
+    assert w0.friction_iterations == c0.friction_iterations
+    assert np.array_equal(w0.strut_forces, c0.strut_forces)
+    prev = dyn.inverse_dynamics(m, q0, qd0, qdd)
+    cold = dyn.inverse_dynamics(m, q, qd, qdd)
+    warm = dyn.inverse_dynamics(m, q, qd, qdd, friction_guess=prev)
+    assert warm.friction_converged.all()
+    assert np.all(warm.friction_iterations <= cold.friction_iterations)
+    assert warm.friction_iterations.sum() < cold.friction_iterations.sum()
+    assert_allclose(warm.strut_forces, cold.strut_forces, rtol=0,
+                    atol=1e-7 * (1 + np.abs(cold.strut_forces).max()))

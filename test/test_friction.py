@@ -68,3 +68,83 @@ def test_no_coulomb_solution_is_reported_not_nan():
         assert nos.all()
         assert np.all(np.isfinite(tau))
         assert np.all(np.einsum('ij,ij->i', tau, w) < 0)
+
+
+# ---------------------------------------------------------------------------
+# the fixed point (§10): one pose on floats, batches per state, warm starts
+# ---------------------------------------------------------------------------
+
+def test_float_coulomb_equals_numpy():
+    """The one-joint float construction used by the single-pose solve equals
+    coulomb_torque: random, near-Z, no-solution, zero-speed, μ = 0 and reversal cases."""
+    R, w = _cases(seed=3)
+    R = np.concatenate((R, [[0.0, 0.0, 1000.0], [1.0, 0.0, 1000.0], [300.0, -500.0, 200.0],
+                            [0.0, 0.0, 0.0]]))
+    w = np.concatenate((w, [[0.0, 0.0, 0.2], [0.0, 0.0, 0.2], [0.0, 0.0, 0.0], [0.1, 0.2, 0.3]]))
+    for mu in (0.0, 0.1, 0.3):
+        for eps in (fr.OMEGA_EPS, 1e-12):
+            tau, nos = fr.coulomb_torque(R, w, mu, 0.025, omega_eps=eps)
+            one = [fr._coulomb1(*Rk, *wk, mu, 0.025, eps) for Rk, wk in zip(R.tolist(), w.tolist())]
+            assert_allclose(np.array([t[:3] for t in one]), tau, rtol=1e-12, atol=1e-12)
+            assert np.array_equal(np.array([t[3] for t in one]), nos)
+
+
+@pytest.fixture(scope='module', params=['US', 'SU', 'SS'])
+def friction_case(request):
+    """A layout with friction on (μ = 0.1) and 40 random states."""
+    from conftest import make_model, random_states
+    from hexapod_control import kinematics as kin
+    m = make_model(request.param)
+    q, qd, qdd = random_states(m, 40, seed=131, vmax=0.5, amax=3.0)
+    return m, q, qd, qdd, kin.strut_motion(m, q, qd, qdd)
+
+
+def test_batch_states_converge_independently(friction_case):
+    """Each state iterates until it has converged itself: a batch equals its
+    states solved one by one (same iteration counts), and the reactions equal
+    the reference Newton-Euler with the final torques."""
+    from hexapod_control import dynamics as dyn
+    from hexapod_control import kinematics as kin
+    m, q, qd, qdd, sm = friction_case
+    res = fr.solve_friction(m, sm, q=q)
+    assert res.converged.all() and res.iterations.min() >= 1
+    assert res.iterations.max() > res.iterations.min()               # they do differ
+    for k in (0, 7, 39):
+        one = fr.solve_friction(m, kin.strut_motion(m, q[k], qd[k], qdd[k]), q=q[k])
+        assert one.iterations == res.iterations[k]
+        assert_allclose(one.reactions.strut_forces, res.reactions.strut_forces[k], rtol=1e-11, atol=1e-9)
+        assert_allclose(one.tau_a, res.tau_a[k], rtol=1e-11, atol=1e-12)
+    ref = dyn.newton_euler(m, sm, tau_a=res.tau_a, tau_b=res.tau_b, q=q)
+    for f in ('strut_forces', 'cartesian_forces', 'axial', 'normal', 'universal_moments', 'N',
+              'reaction_a', 'reaction_b'):
+        a = getattr(ref, f)
+        assert_allclose(getattr(res.reactions, f), a, rtol=0, atol=1e-10 * (1 + np.abs(a).max()), err_msg=f)
+    # the torques are those of the final reactions' predecessor: one more update moves F by < tol
+    ta, tb, _ = fr.joint_friction_torques(m, sm, res.reactions.reaction_a, res.reactions.reaction_b)
+    F1 = dyn.newton_euler(m, sm, tau_a=ta, tau_b=tb, q=q).strut_forces
+    F = res.reactions.strut_forces
+    assert np.all(np.abs(F1 - F) / (1 + np.abs(F1)) < 1e-8)
+
+
+def test_warm_start_same_forces_fewer_iterations(friction_case):
+    """tau_guess = the converged torques of a nearby state (one 1 kHz servo
+    cycle earlier): the same fixed point within the tolerance, fewer updates."""
+    from hexapod_control import kinematics as kin
+    m, q, qd, qdd, sm = friction_case
+    dt = 1e-3
+    q0, qd0 = q - dt * qd, qd - dt * qdd                             # the previous cycle
+    prev = fr.solve_friction(m, kin.strut_motion(m, q0, qd0, qdd), q=q0)
+    cold = fr.solve_friction(m, sm, q=q)
+    warm = fr.solve_friction(m, sm, q=q, tau_guess=(prev.tau_a, prev.tau_b))
+    assert warm.converged.all()
+    assert np.all(warm.iterations <= cold.iterations) and warm.iterations.sum() < cold.iterations.sum()
+    F = cold.reactions.strut_forces
+    assert_allclose(warm.reactions.strut_forces, F, rtol=0, atol=1e-7 * (1 + np.abs(F).max()))
+    # started at the fixed point itself: one update confirms it
+    again = fr.solve_friction(m, sm, q=q, tau_guess=(cold.tau_a, cold.tau_b))
+    assert np.all(again.iterations == 1)
+    assert_allclose(again.reactions.strut_forces, F, rtol=0, atol=1e-8 * (1 + np.abs(F).max()))
+    # a guess broadcast over the batch
+    one = fr.solve_friction(m, sm, q=q, tau_guess=(cold.tau_a[0], cold.tau_b[0]))
+    assert one.converged.all()
+    assert_allclose(one.reactions.strut_forces, F, rtol=0, atol=1e-7 * (1 + np.abs(F).max()))
