@@ -50,6 +50,25 @@ _NONE6 = (None,) * 6
 
 _cross = kin._cross
 
+try:  # the LAPACK gufuncs behind np.linalg.solve, without its ~3 µs of Python checks
+    from numpy.linalg import _umath_linalg as _ula
+    _gesv1, _gesv = _ula.solve1, _ula.solve
+except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
+    _gesv1 = _gesv = None
+
+
+def _solve_small(A, b):
+    """np.linalg.solve(A, b) for one (6, 6) system, b (6,) or (6, k) (array or
+    nested lists), as a list; an exactly singular A gives NaN, never an exception."""
+    if _gesv is not None:
+        with np.errstate(all='ignore'):                               # singular: NaN, no warning
+            x = (_gesv1 if len(b) and not hasattr(b[0], '__len__') else _gesv)(A, b)
+        return x.tolist()
+    try:
+        return np.linalg.solve(A, b).tolist()
+    except np.linalg.LinAlgError:
+        return np.full(np.shape(b), np.nan).tolist()
+
 
 def _dot(a, b):
     return np.einsum('...k,...k->...', a, b)
@@ -714,10 +733,7 @@ def _id_single(model, q, qd, qdd, g, terms, fric=None):
     if terms:
         # rigid-body inertial set (q̇ = 0, q̈ = J l̈, G = 0): at q̇ = 0 the twist
         # acceleration (ẍ; α) is J₁ l̈ (13), (23).  Gravity set: q̇ = q̈ = 0.
-        try:
-            tw = np.linalg.solve(J1a, [k[6] for k in ks]).tolist()
-        except np.linalg.LinAlgError:                                         # exactly singular J₁⁻¹
-            tw = [math.nan] * 6
+        tw = _solve_small(J1a, [k[6] for k in ks])                            # NaN: singular J₁⁻¹
         xl, al_l = tw[:3], tw[3:]
         # per strut, on floats: _strut_rigid (with _strut_acc0) and _strut_grav inlined
         # (the batch path calls them; test_batch_equals_one_by_one holds the two together)
@@ -777,10 +793,7 @@ def _id_single(model, q, qd, qdd, g, terms, fric=None):
         rhs = list(zip(C, Cr, Cg))                                            # one column per set
     else:
         rhs = C
-    try:
-        fa = np.linalg.solve(J1a.T, rhs).tolist()                             # (68)
-    except np.linalg.LinAlgError:                                             # exactly singular: NaN
-        fa = [[math.nan] * 3 if terms else math.nan] * 6
+    fa = _solve_small(J1a.T, rhs)                                             # (68)
     m1, m2 = K['m1'], K['m2']
     m12 = m1 + m2
     M_a, V_a, K_a = K['M_a'], K['V_a'], K['K_a']
@@ -904,10 +917,7 @@ def _friction_single(model, K, ks, out, J1a, fa, w, gt, fric):
             c4 -= Rz * Fx - Rx * Fz + ta[1]
             c5 -= Rx * Fy - Ry * Fx + ta[2]
             d.append(((dNx, dNy, dNz), dm, (Fx, Fy, Fz)))
-        try:
-            dfa = np.linalg.solve(J1T, (c0, c1, c2, c3, c4, c5)).tolist()       # (68)
-        except np.linalg.LinAlgError:
-            dfa = [math.nan] * 6
+        dfa = _solve_small(J1T, (c0, c1, c2, c3, c4, c5))                     # (68)
         f, Ra, Rb = [], [], []
         for i in range(6):
             nx, ny, nz = geo[i][0]
@@ -1154,10 +1164,21 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
                   'friction': np.zeros_like(F)}
         if use_fr and '_friction' not in res:
             tt['friction'] = F - F_nofr                                        # Jᵀ T_f (107)
-    return InverseDynamicsResult(**{k: res[k] for k in _REACTION_FIELDS},
-                                 ld=res['ld'], ldd=res['ldd'], motor_torques=tm, terms=tt,
-                                 friction_converged=fr_conv, friction_iterations=fr_iter,
-                                 friction_tau_a=tau_a, friction_tau_b=tau_b)
+    out = {k: res[k] for k in _REACTION_FIELDS}
+    out.update(ld=res['ld'], ldd=res['ldd'], motor_torques=tm, terms=tt, friction_converged=fr_conv,
+               friction_iterations=fr_iter, friction_tau_a=tau_a, friction_tau_b=tau_b)
+    return _result(out)
+
+
+_RESULT_FIELDS = frozenset(f.name for f in dataclasses.fields(InverseDynamicsResult))
+
+
+def _result(fields):
+    """InverseDynamicsResult(**fields) without the frozen dataclass's 19
+    object.__setattr__ calls (~2 µs of a ~90 µs single-pose call); every field given."""
+    r = object.__new__(InverseDynamicsResult)
+    r.__dict__.update(fields)
+    return r
 
 
 _FLOAT_FRICTION_KW = frozenset(('tol', 'max_iter', 'omega_eps'))
