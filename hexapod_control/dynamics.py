@@ -335,20 +335,18 @@ class _FrictionResponse:
     to (B, 6, ...) with B the product of the batch shape.
     """
 
-    def __init__(self, model, sm, react0):
-        self.shape = sm.l.shape[:-1]
-        B = int(np.prod(self.shape, dtype=int))
+    def __init__(self, model, shape, n, l, Ri, c, icn, react0, R=None):
+        """n, Ri, c (..., 6, 3), l, icn = 1/(cᵢ·nᵢ) (NaN where singular) (..., 6);
+        c, icn None for SS; R (..., 3, 3) only for τ without q."""
+        self.shape = shape
+        B = int(np.prod(shape, dtype=int))
         self.B = B
         flat = lambda a, *t: np.asarray(a, dtype=float).reshape((B,) + t)  # noqa: E731
-        self.n, self.l, self.Ri = flat(sm.n, 6, 3), flat(sm.l, 6), flat(sm.Ri, 6, 3)
-        self.R = flat(sm.R, 3, 3)
-        self.layout = model.layout
+        self.n, self.l, self.Ri = flat(n, 6, 3), flat(l, 6), flat(Ri, 6, 3)
+        self.R = None if R is None else flat(R, 3, 3)
         self.platform_universal = model.joints.platform == 'universal'
         if model.layout != 'SS':
-            cn = flat(sm.c_dot_n, 6)
-            sing = ~(np.abs(cn) >= SINGULAR_TOL)
-            self.c = flat(sm.c, 6, 3)
-            self.icn = np.where(sing, np.nan, 1.0 / np.where(sing, 1.0, cn))
+            self.c, self.icn = flat(c, 6, 3), flat(icn, 6)
         else:
             self.c = self.icn = None
         J1T = np.empty((B, 6, 6))
@@ -366,6 +364,16 @@ class _FrictionResponse:
         self.Rb0 = flat(r.reaction_b, 6, 3)
         self.tau0 = flat(r.cartesian_forces, 6)
         self.react0 = r
+
+    @classmethod
+    def from_motion(cls, model, sm, react0):
+        """From a :class:`~hexapod_control.kinematics.StrutMotion`."""
+        c = icn = None
+        if model.layout != 'SS':
+            cn = np.asarray(sm.c_dot_n, dtype=float)
+            sing = ~(np.abs(cn) >= SINGULAR_TOL)
+            c, icn = sm.c, np.where(sing, np.nan, 1.0 / np.where(sing, 1.0, cn))
+        return cls(model, sm.l.shape[:-1], sm.n, sm.l, sm.Ri, c, icn, react0, R=sm.R)
 
     def _inv(self):
         if self._J1T_inv is None:                                     # (J₁⁻¹)⁻ᵀ, NaN if singular
@@ -412,7 +420,8 @@ class _FrictionResponse:
         dRa = dFn + dfa[..., None] * self.n
         t1 = np.einsum('bik,bi->bk', np.swapaxes(self.J1T, 1, 2), -dfa)  # J₁⁻ᵀΔf
         if q is not None:
-            E = kin.euler_rate_matrix(np.asarray(q, dtype=float).reshape(self.B, 6)[:, 3:])
+            E = kin.euler_rate_matrix(np.broadcast_to(np.asarray(q, dtype=float),
+                                                      self.shape + (6,)).reshape(self.B, 6)[:, 3:])
         else:
             E = _E_from_R(self.R)
         dtau = np.concatenate((t1[:, :3], np.einsum('bji,bj->bi', E, t1[:, 3:])), -1)   # (74)
@@ -967,8 +976,10 @@ def _finish(model, res, n, g, F):
         _mask_singular(res)
 
 
-def _id_batch(model, q, qd, qdd, g, terms):
-    """Fused inverse dynamics for a flat batch (B, 6), chunked structure-of-arrays."""
+def _id_batch(model, q, qd, qdd, g, terms, geo=False):
+    """Fused inverse dynamics for a flat batch (B, 6), chunked structure-of-arrays.
+    ``geo``: also return what the friction response needs ('_n', '_l', '_Ri',
+    '_c', '_icn' (NaN where singular), strut and platform angular velocities '_ws', '_w')."""
     K = _consts(model)
     B = q.shape[0]
     nset = 3 if terms else 1
@@ -977,6 +988,11 @@ def _id_batch(model, q, qd, qdd, g, terms):
              N=np.empty((B, 6, 3)), a1=np.empty((B, 6, 3)), a2=np.empty((B, 6, 3)),
              singular=np.zeros((B, 6), bool), ld=np.empty((B, 6)), ldd=np.empty((B, 6)),
              n=np.empty((B, 6, 3)))
+    if geo:
+        o.update(_l=np.empty((B, 6)), _Ri=np.empty((B, 6, 3)), _ws=np.empty((B, 6, 3)),
+                 _w=np.empty((B, 3)))
+        if K['layout'] != 'SS':
+            o.update(_c=np.empty((B, 6, 3)), _icn=np.empty((B, 6)))
     su = K['layout'] == 'SU'
     gt = tuple(g.tolist())
     for c0 in range(0, B, _CHUNK):
@@ -1029,10 +1045,23 @@ def _id_batch(model, q, qd, qdd, g, terms):
         o['singular'][sl] = np.broadcast_to(sing, (6, b)).T
         o['ld'][sl] = ld.T
         o['ldd'][sl] = ldd.T
-        for key, vec in (('normal', r[1]), ('N', r[4]), ('a1', r[5]), ('a2', r[6]), ('n', n)):
+        vecs = [('normal', r[1]), ('N', r[4]), ('a1', r[5]), ('a2', r[6]), ('n', n)]
+        if geo:
+            ws = (n[1] * nd[2] - n[2] * nd[1] + s * n[0], n[2] * nd[0] - n[0] * nd[2] + s * n[1],
+                  n[0] * nd[1] - n[1] * nd[0] + s * n[2])                    # ωᵢ = nᵢ × ṅᵢ + s nᵢ
+            vecs += [('_Ri', Ri), ('_ws', ws)]
+            o['_l'][sl] = l.T
+            for j in range(3):
+                o['_w'][sl, j] = w[j]
+            if c is not None:
+                vecs.append(('_c', c))
+                o['_icn'][sl] = np.where(sing, np.nan, icn).T
+        for key, vec in vecs:
             for j in range(3):
                 o[key][sl, :, j] = vec[j].T
     n = o.pop('n')
+    if geo:
+        o['_n'] = n
     F, tau = o['strut_forces'], o['cartesian_forces']
     o['strut_forces'], o['cartesian_forces'] = F[..., 0], tau[..., 0]
     _finish(model, o, n, g, F)
@@ -1041,11 +1070,13 @@ def _id_batch(model, q, qd, qdd, g, terms):
 
 def _fused(model, q, qd, qdd, g, terms, fric=None):
     """Dispatch the fused path on the batch shape; returns a dict of arrays.
-    ``fric`` (one pose only): solve the friction fixed point on floats too."""
+    ``fric``: one pose, solve the friction fixed point on floats too; a batch,
+    also return the geometry of the friction response (see :func:`_id_batch`)."""
     shape = q.shape[:-1]
     if shape == ():
         return _id_single(model, q, qd, qdd, g, terms, fric)
-    res = _id_batch(model, q.reshape(-1, 6), qd.reshape(-1, 6), qdd.reshape(-1, 6), g, terms)
+    res = _id_batch(model, q.reshape(-1, 6), qd.reshape(-1, 6), qdd.reshape(-1, 6), g, terms,
+                    geo=fric is not None)
     return {k: v.reshape(shape + v.shape[1:]) for k, v in res.items()}
 
 
@@ -1116,25 +1147,33 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
             raise ImportError('inverse_dynamics(friction=True) needs hexapod_control.friction '
                               f'(solve_friction), which could not be imported: {e}') from e
         guess = _friction_guess(friction_guess)
-        if q.ndim == 1 and _FLOAT_FRICTION_KW.issuperset(friction_kw):
-            fric = (fr, friction_kw, None if guess is None else
+        if _FLOAT_FRICTION_KW.issuperset(friction_kw):                        # else: solve_friction
+            fric = (fr, friction_kw, None if guess is None or q.ndim > 1 else
                     tuple(np.broadcast_to(np.asarray(t, dtype=float), (6, 3)) for t in guess))
     res = _fused(model, q, qd, qdd, g, terms, fric)
     fr_conv = np.ones(q.shape[:-1], bool) if q.ndim > 1 else np.True_
     fr_iter = np.zeros(q.shape[:-1], int) if q.ndim > 1 else 0
     tau_a = tau_b = None
     F_nofr = res['strut_forces']
+    tm = res.get('motor_torques')
     if use_fr and '_friction' in res:                                         # one pose, on floats
         conv, it, ta, tb = res['_friction']
         fr_conv, fr_iter = np.bool_(conv), it
         tau_a, tau_b = np.array(ta, dtype=float), np.array(tb, dtype=float)
-        tm = res['motor_torques']
     elif use_fr:
-        sm = kin.strut_motion(model, q, qd, qdd)
-        if not np.array_equal(g, model.gravity):
-            friction_kw = dict(friction_kw, gravity=g)
-        friction_kw.setdefault('reactions', Reactions(**{k: res[k] for k in _REACTION_FIELDS}))
-        fres = fr.solve_friction(model, sm, tau_guess=guess, q=q, **friction_kw)
+        if '_n' in res:
+            # a batch: the friction response from the fused solution and its geometry
+            lin = _FrictionResponse(model, q.shape[:-1], res['_n'], res['_l'], res['_Ri'],
+                                    res.get('_c'), res.get('_icn'),
+                                    Reactions(**{k: res[k] for k in _REACTION_FIELDS}))
+            fres = fr.fixed_point(model, lin, res['_ws'], res['_w'], tau_guess=guess, q=q,
+                                  **friction_kw)
+        else:                                                                 # the reference route
+            sm = kin.strut_motion(model, q, qd, qdd)
+            if not np.array_equal(g, model.gravity):
+                friction_kw = dict(friction_kw, gravity=g)
+            friction_kw.setdefault('reactions', Reactions(**{k: res[k] for k in _REACTION_FIELDS}))
+            fres = fr.solve_friction(model, sm, tau_guess=guess, q=q, **friction_kw)
         rx = fres.reactions
         for key in _REACTION_FIELDS:
             res[key] = np.asarray(getattr(rx, key))
@@ -1142,8 +1181,6 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
         fr_iter = np.asarray(fres.iterations)
         tau_a, tau_b = fres.tau_a, fres.tau_b
         tm = None
-    else:
-        tm = res.get('motor_torques')
     F, ld, ldd = res['strut_forces'], res['ld'], res['ldd']
     K = _consts(model)
     M_a, V_a, K_a = K['M_a'], K['V_a'], K['K_a']

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ['coulomb_torque', 'coulomb_torque_paper', 'joint_friction_torques',
-           'FrictionResult', 'solve_friction']
+           'FrictionResult', 'solve_friction', 'fixed_point', 'fixed_point_floats']
 
 OMEGA_EPS = 1e-3          # rad/s, regularisation of the direction reversal
 
@@ -273,13 +273,24 @@ def solve_friction(model, sm, tol=1e-8, max_iter=50, omega_eps=OMEGA_EPS, gravit
     """
     from .dynamics import newton_euler, _FrictionResponse  # late: dynamics imports this lazily too
     react0 = newton_euler(model, sm, gravity=gravity, q=q) if reactions is None else reactions
-    lin = _FrictionResponse(model, sm, react0)
+    lin = _FrictionResponse.from_motion(model, sm, react0)
+    return fixed_point(model, lin, sm.omega_s, sm.omega, tol=tol, max_iter=max_iter,
+                       omega_eps=omega_eps, tau_guess=tau_guess, q=q)
+
+
+def fixed_point(model, lin, omega_s, omega, tol=1e-8, max_iter=50, omega_eps=OMEGA_EPS,
+                tau_guess=None, q=None) -> FrictionResult:
+    """The iteration of :func:`solve_friction` on a batch, given the Newton-Euler
+    response ``lin`` (``dynamics._FrictionResponse``, batch shape ``...``) and
+    the angular velocities of the struts ``omega_s`` (..., 6, 3) and of the
+    platform ``omega`` (..., 3) [rad/s] in W.  Arguments and result as there.
+    """
     B, shape = lin.B, lin.shape
     mu, r = model.friction.coefficient, model.friction.ball_radius
     sph_a, sph_b = model.joints.platform == 'spherical', model.joints.base == 'spherical'
-    w_s = np.asarray(sm.omega_s, dtype=float).reshape(B, 6, 3)
-    w_a = w_s - np.asarray(sm.omega, dtype=float).reshape(B, 1, 3) if sph_a else None   # ω_r at aᵢ
-    w_b = w_s if sph_b else None                                                      # ω_r at bᵢ
+    w_s = np.asarray(omega_s, dtype=float).reshape(B, 6, 3)
+    w_a = w_s - np.asarray(omega, dtype=float).reshape(B, 1, 3) if sph_a else None   # ω_r at aᵢ
+    w_b = w_s if sph_b else None                                                   # ω_r at bᵢ
     tau_a, tau_b = np.zeros((B, 6, 3)), np.zeros((B, 6, 3))
     nos = np.zeros((B, 6, 2), bool)
     if tau_guess is not None:
