@@ -354,6 +354,7 @@ class _FrictionResponse:
         J1T[:, 3:, :] = np.swapaxes(_cross(self.Ri, self.n), 1, 2)
         self.J1T = J1T
         self._J1T_inv = None
+        self._cache = {}
         r = react0
         self.F0 = flat(r.strut_forces, 6)
         self.fa0 = flat(r.axial, 6)
@@ -380,32 +381,41 @@ class _FrictionResponse:
             self._J1T_inv = _solve(self.J1T, np.broadcast_to(np.eye(6), self.J1T.shape))
         return self._J1T_inv
 
+    def _comps(self, name, idx):
+        """Contiguous (k, 6) components of a stored (B, 6, 3) array at ``idx``."""
+        comps = self._cache.get(name)
+        if comps is None:
+            a = getattr(self, name)
+            comps = self._cache[name] = tuple(np.ascontiguousarray(a[..., j]) for j in range(3))
+        return comps if isinstance(idx, slice) else tuple(x[idx] for x in comps)
+
     def delta(self, tau_a, tau_b, idx=slice(None)):
-        """(ΔN, Δm, ΔFⁿ, Δfᵃ) of the states ``idx`` for the torques (k, 6, 3) (None: zero)."""
-        n, l, Ri = self.n[idx], self.l[idx], self.Ri[idx]
-        if tau_a is None:
-            dN = -tau_b
-        elif tau_b is None:
-            dN = -tau_a
-        else:
-            dN = -(tau_a + tau_b)
+        """(ΔN, Δm, ΔFⁿ, Δfᵃ) of the states ``idx`` for the torques (k, 6, 3) (None: zero),
+        in components ((k, 6) arrays: no strided (..., 3) arithmetic)."""
+        nx, ny, nz = self._comps('n', idx)
+        Rx, Ry, Rz = self._comps('Ri', idx)
+        l = self.l[idx]
+        t = tau_b if tau_a is None else (tau_a if tau_b is None else tau_a + tau_b)
+        dNx, dNy, dNz = -t[..., 0], -t[..., 1], -t[..., 2]                    # (110)
         if self.c is None:
             dm = np.zeros(l.shape)
-            dK = dN
+            Kx, Ky, Kz = dNx, dNy, dNz
         else:
-            c = self.c[idx]
-            dm = _dot(dN, n) * self.icn[idx]                           # (60)
-            dK = dN - dm[..., None] * c
-        dFn = _cross(dK, n) / l[..., None]                             # (61)
+            cx, cy, cz = self._comps('c', idx)
+            dm = (dNx * nx + dNy * ny + dNz * nz) * self.icn[idx]             # (60)
+            Kx, Ky, Kz = dNx - dm * cx, dNy - dm * cy, dNz - dm * cz
+        Fx, Fy, Fz = (Ky * nz - Kz * ny) / l, (Kz * nx - Kx * nz) / l, (Kx * ny - Ky * nx) / l  # (61)
         dC = np.empty(l.shape[:-1] + (6,))
-        dC[..., :3] = -dFn.sum(-2)                                     # (69)
-        dCm = -_cross(Ri, dFn).sum(-2)
+        dC[:, 0], dC[:, 1], dC[:, 2] = -Fx.sum(1), -Fy.sum(1), -Fz.sum(1)    # (69)
+        mx, my, mz = Ry * Fz - Rz * Fy, Rz * Fx - Rx * Fz, Rx * Fy - Ry * Fx
         if self.c is not None and self.platform_universal:
-            dCm -= (dm[..., None] * c).sum(-2)
-        if tau_a is not None:
-            dCm -= tau_a.sum(-2)                                       # (109)
-        dC[..., 3:] = dCm
-        dfa = np.einsum('...ij,...j->...i', self._inv()[idx], dC)     # (68)
+            mx, my, mz = mx + dm * cx, my + dm * cy, mz + dm * cz
+        if tau_a is not None:                                                 # (109)
+            mx, my, mz = mx + tau_a[..., 0], my + tau_a[..., 1], mz + tau_a[..., 2]
+        dC[:, 3], dC[:, 4], dC[:, 5] = -mx.sum(1), -my.sum(1), -mz.sum(1)
+        dfa = np.einsum('...ij,...j->...i', self._inv()[idx], dC)            # (68)
+        dN = np.stack((dNx, dNy, dNz), -1)
+        dFn = np.stack((Fx, Fy, Fz), -1)
         return dN, dm, dFn, dfa
 
     def forces(self, tau_a, tau_b, idx=slice(None)):

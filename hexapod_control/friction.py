@@ -74,27 +74,37 @@ def coulomb_torque(R, w_r, mu, radius, omega_eps=OMEGA_EPS):
     """
     R = np.asarray(R, dtype=float)
     w_r = np.asarray(w_r, dtype=float)
-    speed = np.sqrt(_dot(w_r, w_r))
+    Rx, Ry, Rz = R[..., 0], R[..., 1], R[..., 2]                       # components: no
+    wx, wy, wz = w_r[..., 0], w_r[..., 1], w_r[..., 2]                 # (..., 3) temporaries
+    speed = np.sqrt(wx * wx + wy * wy + wz * wz)
     moving = speed > 0.0
-    s = w_r / np.where(moving, speed, 1.0)[..., None]                  # (97)
-    F_mag, N_mag = _split(mu, R)                                       # (99)–(101)
-    Rs = _dot(R, s)
-    R_perp = R - Rs[..., None] * s
-    rho = np.sqrt(_dot(R_perp, R_perp))
+    sp = np.where(moving, speed, 1.0)
+    sx, sy, sz = wx / sp, wy / sp, wz / sp                             # (97)
+    k = 1.0 / np.sqrt(1.0 + mu * mu)
+    Rn = np.sqrt(Rx * Rx + Ry * Ry + Rz * Rz)
+    F_mag, N_mag = mu * k * Rn, k * Rn                                 # (99)–(101)
+    Rs = Rx * sx + Ry * sy + Rz * sz
+    px, py, pz = Rx - Rs * sx, Ry - Rs * sy, Rz - Rs * sz              # R⊥
+    rho = np.sqrt(px * px + py * py + pz * pz)
     no_sol = moving & (F_mag > rho * (1.0 + 1e-12)) & (F_mag > 0)
     ok = moving & ~no_sol & (rho > 0)
     rho_s = np.where(ok, rho, 1.0)
-    e1 = R_perp / rho_s[..., None]
-    e2 = _cross(s, e1)
+    e1x, e1y, e1z = px / rho_s, py / rho_s, pz / rho_s
+    e2x, e2y, e2z = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x   # s × ê₁
     cg = np.where(ok, F_mag / rho_s, 0.0)
     sg = np.sqrt(np.clip(1.0 - cg * cg, 0.0, None))
-    F = F_mag[..., None] * (cg[..., None] * e1 + sg[..., None] * e2)   # root of (105) opposing ω_r
-    N_s = np.where(N_mag > 0, N_mag, 1.0)
-    tau = -(radius / N_s)[..., None] * _cross(R, F)                    # (102)
-    tau = np.where(no_sol[..., None], -(radius * F_mag)[..., None] * s, tau)
-    tau = np.where(moving[..., None], tau, 0.0)
+    Fx = F_mag * (cg * e1x + sg * e2x)                                 # root of (105) opposing ω_r
+    Fy = F_mag * (cg * e1y + sg * e2y)
+    Fz = F_mag * (cg * e1z + sg * e2z)
+    a = -(radius / np.where(N_mag > 0, N_mag, 1.0))
     reg = speed / np.sqrt(speed * speed + omega_eps * omega_eps)
-    return reg[..., None] * tau, no_sol
+    piv = -(radius * F_mag)                                            # pivoting-friction limit
+    tau = np.empty(np.broadcast_shapes(R.shape, w_r.shape))
+    for j, t, sj in ((0, a * (Ry * Fz - Rz * Fy), sx), (1, a * (Rz * Fx - Rx * Fz), sy),
+                     (2, a * (Rx * Fy - Ry * Fx), sz)):                # (102)
+        t = np.where(no_sol, piv * sj, t)
+        tau[..., j] = reg * np.where(moving, t, 0.0)
+    return tau, no_sol
 
 
 def coulomb_torque_paper(R, w_r, mu, radius, omega_eps=OMEGA_EPS):
