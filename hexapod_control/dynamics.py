@@ -24,6 +24,13 @@ Its last three entries are torques about the Euler-angle axes (N·m).
 The mass matrix :func:`mass_matrix` is assembled directly from the kinetic
 energy (derivation in its docstring), :func:`mass_matrix_columns` is the
 paper's column-by-column construction from Newton-Euler; they must agree.
+
+Friction (§10): the Newton-Euler solution is affine in the friction torques
+(110), (109), so the fixed point of ``friction`` re-evaluates only the
+torque-linear part (:class:`_FrictionResponse`; per strut on floats for one
+pose), starting from the fused frictionless solution; every state of a batch
+iterates until it has converged itself.  ``friction_guess=`` starts from the
+torques of a previous call (``InverseDynamicsResult.friction_tau_a/_b``).
 """
 from __future__ import annotations
 

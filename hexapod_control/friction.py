@@ -33,6 +33,15 @@ With spherical joints at both ends the axial component n·(τ_aᵢ + τ_bᵢ) of
 friction torques is balanced by nothing in this model (a real strut would
 start to spin): it is dropped, as in the paper.  Universal joints are
 frictionless here.
+
+The fixed point (reactions → torques → reactions): :func:`solve_friction`
+from a StrutMotion, :func:`fixed_point` on a given Newton-Euler response
+(batches, per state: a state stops when it has converged), and
+:func:`fixed_point_floats` for one state on Python floats (what
+``dynamics.inverse_dynamics`` uses for a single pose).  All three accept a
+starting guess of the torques (warm start).  A state whose reaction sits at
+the edge of the friction cone (R ≈ atan μ from the screw axis) can cycle
+between the regular root and the pivoting limit: it is reported unconverged.
 """
 from __future__ import annotations
 

@@ -639,3 +639,37 @@ def test_friction_guess_warm_start(layout):
     assert warm.friction_iterations.sum() < cold.friction_iterations.sum()
     assert_allclose(warm.strut_forces, cold.strut_forces, rtol=0,
                     atol=1e-7 * (1 + np.abs(cold.strut_forces).max()))
+
+
+def test_single_pose_internals(monkeypatch):
+    """The result of the single-pose path has every dataclass field (it is built
+    without the frozen __init__), equals one built by it, and refuses attribute
+    assignment; the 6×6 solve gives np.linalg.solve's answer, and NaN without
+    exception or warning when the matrix is exactly singular."""
+    import dataclasses
+    m = frictionless('US')
+    q, qd, qdd = random_states(m, 1, seed=161)
+    r = dyn.inverse_dynamics(m, q[0], qd[0], qdd[0])
+    names = {f.name for f in dataclasses.fields(dyn.InverseDynamicsResult)}
+    assert set(vars(r)) == names
+    again = dyn.InverseDynamicsResult(**{k: getattr(r, k) for k in names})
+    assert all(getattr(again, k) is getattr(r, k) for k in names)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.strut_forces = None
+    assert dataclasses.replace(r, terms=None).terms is None
+    rng = np.random.default_rng(162)
+    A = rng.normal(size=(6, 6)) + 4 * np.eye(6)
+    b, B = rng.normal(size=6), rng.normal(size=(6, 3))
+    assert np.array_equal(dyn._solve_small(A, b.tolist()), np.linalg.solve(A, b))
+    assert np.array_equal(dyn._solve_small(A.T, B.tolist()), np.linalg.solve(A.T, B))
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        assert np.all(np.isnan(dyn._solve_small(np.zeros((6, 6)), b.tolist())))
+        assert np.array(dyn._solve_small(np.zeros((6, 6)), B.tolist())).shape == (6, 3)
+    # without numpy's LAPACK gufuncs (another numpy layout): np.linalg.solve, same answers
+    monkeypatch.setattr(dyn, '_gesv', None)
+    monkeypatch.setattr(dyn, '_gesv1', None)
+    assert np.array_equal(dyn._solve_small(A, b.tolist()), np.linalg.solve(A, b))
+    assert np.all(np.isnan(dyn._solve_small(np.zeros((6, 6)), B.tolist())))
+    one = dyn.inverse_dynamics(m, q[0], qd[0], qdd[0])
+    assert_allclose(one.strut_forces, r.strut_forces, rtol=1e-13)
