@@ -35,6 +35,12 @@ Energy.  With K_t = K_b the model conserves energy:
 dE/dt = vᵀi − R|i|² − (V_a/K_a)|l̇|² with E = ½q̇ᵀMq̇ + ½(M_a/K_a)|l̇|² (rotors)
 + V_g(q) + ½L|i|²; see ``plant_energy`` and ``plant_power``.
 
+Fast plant.  :class:`FrozenPlant` (``simulate(mode='frozen')``) keeps the
+configuration-dependent coefficients of this model frozen over a window of a
+few ms, evaluated at the predicted window midpoint, and integrates each step
+of the then linear system exactly (matrix exponential): ≈ 10× cheaper than
+the RK4 step, for real-time simulation; the RK4 ``step`` stays the reference.
+
 Friction.  ``friction=True`` switches on the joint friction of §10 through
 ``dynamics.inverse_dynamics(friction=True)``: forward dynamics solves the
 implicit (90) + (107) by a fixed point on q̈ (``_friction_fixed_point``); in a
@@ -43,6 +49,7 @@ slow (≈ 3 ms per friction inverse-dynamics call): a hook, not the hot path.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -53,7 +60,8 @@ from . import kinematics as kin
 
 __all__ = ['forward_dynamics', 'forward_dynamics_cartesian', 'PlantState', 'initial_state', 'step',
            'simulate', 'SimulationResult', 'Energy', 'plant_energy', 'potential_energy',
-           'plant_power', 'state_derivative', 'STEP_MODES', 'FRICTION_TOL', 'FRICTION_MAX_ITER']
+           'plant_power', 'state_derivative', 'STEP_MODES', 'SIMULATE_MODES', 'FRICTION_TOL',
+           'FRICTION_MAX_ITER', 'FrozenPlant', 'FROZEN_WINDOW']
 
 
 # ---------------------------------------------------------------------------
@@ -312,6 +320,315 @@ def step(model, state: PlantState, voltages, dt: float, friction: bool = False,
     return _state(state.t + dt, qn, qdn, i_n)
 
 
+# ---------------------------------------------------------------------------
+# the fast plant: coefficients frozen over a short window, exact LTI steps
+# ---------------------------------------------------------------------------
+
+FROZEN_WINDOW = 4e-3      # s, default coefficient window of FrozenPlant (refresh period)
+
+_TAYLOR8 = np.array((1 / 24, 1 / 120, 1 / 720, 1 / 5040, 1 / 40320))
+_TAYLOR8_THETA = 0.25     # Σₖ₌₉ θᵏ/k! ≈ 1e-11: the relative truncation of e^X per step
+
+
+def _expm(Z):
+    """e^Z of a small square matrix (n, n), e.g. hF of a step: Taylor of
+    degree 8 by Paterson-Stockmeyer (4 products) on Z/2^s, then s squarings.
+
+    s is chosen with the bound of Al-Mohy & Higham (2009, Thm 4.2):
+    ‖Σₖ₌₉ Xᵏ/k!‖ ≤ Σₖ₌₉ αᵏ/k! with α = max(‖X³‖^{1/3}, ‖X⁴‖^{1/4}) (1-norms),
+    which follows the spectral radius rather than ‖X‖ for the non-normal
+    electromechanical blocks; s makes α ≤ 0.25, a truncation ≤ 1e-11 relative.
+    """
+    n = Z.shape[0]
+    Z2 = Z @ Z
+    Z3 = Z2 @ Z
+    Z4 = Z2 @ Z2
+    alpha = max(float(np.abs(Z3).sum(0).max()) ** (1 / 3), float(np.abs(Z4).sum(0).max()) ** 0.25)
+    s = max(0, int(math.ceil(math.log2(alpha / _TAYLOR8_THETA)))) if alpha > _TAYLOR8_THETA else 0
+    if s:
+        f = 0.5 ** s
+        X, X2, X3, X4 = Z * f, Z2 * (f * f), Z3 * f ** 3, Z4 * f ** 4
+    else:
+        X, X2, X3, X4 = Z, Z2, Z3, Z4
+    inner = X4 * _TAYLOR8[4] + X3 * _TAYLOR8[3] + X2 * _TAYLOR8[2] + X * _TAYLOR8[1]
+    inner.flat[::n + 1] += _TAYLOR8[0]
+    E = X4 @ inner + X3 * (1 / 6) + X2 * 0.5 + X                    # Σₖ₌₁⁸ Xᵏ/k!
+    E.flat[::n + 1] += 1.0
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+try:  # the gufunc behind np.linalg.solve, without its Python checks (as kinematics does)
+    from numpy.linalg import _umath_linalg as _ul
+    _gusolve = _ul.solve
+except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
+    _gusolve = np.linalg.solve
+
+
+@functools.lru_cache(maxsize=16)
+def _gravity_consts(model):
+    p1, p2 = model.strut.moving_part, model.strut.fixed_part
+    return (model.platform.mass, tuple(model.platform.center_of_mass.tolist()),
+            [tuple(r) for r in model.platform_points.tolist()], [tuple(r) for r in model.base_points.tolist()],
+            p1.mass, p2.mass * p2.com_distance - p1.mass * p1.com_distance)
+
+
+def _gravity_forces_single(model, q, g):
+    """G(q) (76) = ∂V_g/∂q [N, N·m] for one pose q (6,) under gravity g (3,) [m/s²],
+    on Python floats (a short, closed form; ``dynamics.gravity_forces`` runs the whole
+    Newton-Euler).  From V_g = −Σ m g·r (``potential_energy``) with δr = δx + δϕ × Rr
+    (δϕ = E δe) and δn = (I − nnᵀ)δa/l for the strut parts at a − l₁n and b + l₂n:
+
+        G = −[Σ u ; Eᵀ Σ ρ × u],  u = m_p g (ρ = r̄),  m₁g + (m₂l₂ − m₁l₁)(g − (g·n)n)/l (ρ = Rᵢ).
+    """
+    mp, (px, py, pz), Pa, B, m1, k2 = _gravity_consts(model)
+    X, Y, Zq, phi, theta, psi = q
+    gx, gy, gz = g
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    R00, R01, R02 = cf * cp - ct * sp * sf, -cf * sp - ct * cp * sf, sf * st        # (3)
+    R10, R11, R12 = cp * sf + cf * ct * sp, cf * ct * cp - sf * sp, -cf * st
+    R20, R21, R22 = st * sp, cp * st, ct
+    rx, ry, rz = R00 * px + R01 * py + R02 * pz, R10 * px + R11 * py + R12 * pz, R20 * px + R21 * py + R22 * pz
+    fx, fy, fz = mp * gx, mp * gy, mp * gz
+    mx, my, mz = ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx
+    for (ax, ay, az), (bx, by, bz) in zip(Pa, B):
+        Rx, Ry, Rz = R00 * ax + R01 * ay + R02 * az, R10 * ax + R11 * ay + R12 * az, R20 * ax + R21 * ay + R22 * az
+        Lx, Ly, Lz = X + Rx - bx, Y + Ry - by, Zq + Rz - bz
+        il = 1.0 / math.sqrt(Lx * Lx + Ly * Ly + Lz * Lz)
+        nx, ny, nz = Lx * il, Ly * il, Lz * il
+        gn = gx * nx + gy * ny + gz * nz
+        c = k2 * il
+        ux, uy, uz = m1 * gx + c * (gx - gn * nx), m1 * gy + c * (gy - gn * ny), m1 * gz + c * (gz - gn * nz)
+        fx, fy, fz = fx + ux, fy + uy, fz + uz
+        mx, my, mz = mx + Ry * uz - Rz * uy, my + Rz * ux - Rx * uz, mz + Rx * uy - Ry * ux
+    # Eᵀ m with the columns of E (4): (0, 0, 1), (cφ, sφ, 0), (sφsθ, −cφsθ, cθ)
+    return np.array((-fx, -fy, -fz, -mz, -(cf * mx + sf * my), -(sf * st * mx - cf * st * my + ct * mz)))
+
+
+class FrozenPlant:
+    """The fast plant: the model of :func:`step` (friction off) with its
+    configuration-dependent coefficients frozen over a short window, each step
+    integrated exactly.  Stateful: it caches the window's matrices.
+
+    model : HexapodModel; state : PlantState (start); dt : fixed step [s];
+    window : coefficient refresh period [s] (rounded to whole steps, ≥ 1).
+    ``step(voltages)`` advances by dt and returns the new state (``state``).
+
+    Within a window (90), (94)–(96) are linear time-invariant in x = (q, q̇, i)
+    (18,):
+
+        q̈ = P (K_t i − (V_a J⁻¹ + D) q̇ − r_m + D q̇_m),  P = A⁻¹J⁻ᵀ,  A = K_a M + M_a J⁻ᵀJ⁻¹
+        L di/dt = v − R i − K_b (2πn/p) J⁻¹ q̇
+
+    r(q, q̇) = M_a J̇⁻¹q̇ + K_a F(q, q̇, 0) is the motor-torque bias (gravity,
+    Coriolis/centrifugal; ``inverse_dynamics`` at q̈ = 0 less the damping
+    V_a l̇, which stays exact).  At fixed q it is exactly quadratic in q̇,
+    r = r_G(q) + C(q̇, q̇), with J⁻ᵀr_G = K_a G(q); so it is linearised in q̇
+    about q̇_m without error but the C(δq̇, δq̇) term: D = ∂r/∂q̇ = 2C(q̇_m, ·),
+    J⁻ᵀr_m = K_a G(q_m) + J⁻ᵀC(q̇_m, q̇_m).
+
+    Where: everything is evaluated at the state predicted for the window's
+    midpoint, q_m = q + q̇W/2 + q̈W²/8, q̇_m = q̇ + q̈W/2 (W the window, q̈
+    from the last window's model, exact at the start), which cancels the
+    first-order error of freezing over the window.  J⁻¹ and G (closed form,
+    ``_gravity_forces_single``) every window; the slowly varying M and the
+    Coriolis tensor Γ (C(a, b) = Σ aⱼbₖΓⱼₖ, one batched inverse dynamics by
+    polarization) every SLOW_PERIODS seconds and, in between, on the line
+    through their last two evaluations (O(Δt²) along a smooth motion).
+
+    Step: the exact solution of the frozen system,
+    x₁ = e^{hF}x₀ + hφ₁(hF)(g + Bv₀) [+ hφ₂(hF)B(h v̇) + 2hφ₃(hF)B(h²v̈/2)],
+    for a constant voltage (a (6,) hold) or the quadratic through v(t),
+    v(t + dt/2), v(t + dt) ((3, 6) or a callable), the φ-matrices from one
+    exponential of a (25, 25) block matrix per window (Van Loan; (37, 37)
+    once a window sees a non-constant voltage) with balanced units: no
+    stability limit, no integration error in the fast electrical modes.
+
+    Limits exactly as :func:`step`: voltages clipped to ±voltage_limit before
+    use (non-finite: ValueError), currents clipped to ±current_limit after
+    every step, a non-finite state or a singular pose raises FloatingPointError.
+
+    Cost: per step two (18,) matrix-vector products; per window one J⁻¹, one
+    G, one 6×6 solve and one exponential; M every 2 windows, Γ every 0.1 s.
+    Accuracy against the RK4 reference: bounded in test_drives_plant.py.
+    """
+
+    def __init__(self, model, state: PlantState, dt: float, window: float = FROZEN_WINDOW):
+        dt, window = float(dt), float(window)
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f'dt must be finite and > 0 (got {dt})')
+        if not (window >= 0 and math.isfinite(window)):
+            raise ValueError(f'window must be finite and ≥ 0 (got {window})')
+        self.model, self.dt = model, dt
+        self.refresh = max(1, int(round(window / dt)))          # steps per window
+        m, d = model.motor, model.drive
+        self._Kt, self._Va, self._L, self._R = m.torque_constant, d.V_a, m.inductance, m.resistance
+        self._Ka, self._Ma = d.K_a, d.M_a
+        self._cb = m.back_emf_constant * d.motor_rate_per_strut_rate
+        self._vlim, self._ilim = m.voltage_limit, m.current_limit
+        self._g = tuple(np.asarray(model.gravity, dtype=float).tolist())
+        W = self.refresh * dt
+        self._slow_periods = {k: max(1, round(v / W)) * W for k, v in self.SLOW_PERIODS.items()}
+        self.refreshes = 0                                      # windows so far (diagnostics)
+        self.reset(state)
+
+    def reset(self, state: PlantState):
+        """Restart from ``state``; the next step opens a new window."""
+        self._t = float(state.t)
+        self._x = np.concatenate((state.q, state.qd, state.i))
+        self._state = state
+        self._k = 0                    # steps taken in the current window
+        self._Z = None                 # no window model yet
+        self._cache = {}               # slow coefficients: key -> (value, time, rate)
+
+    @property
+    def state(self) -> PlantState:
+        """The current :class:`PlantState`."""
+        return self._state
+
+    SLOW_PERIODS = {'mass': 0.01, 'gamma': 0.1}   # s, re-evaluation of M and Γ (whole windows)
+    _GAMMA_EPS = 0.1          # m/s, rad/s: rate of the polarization points (exact for any)
+
+    def _refresh(self):
+        """Coefficients at the predicted window midpoint; the window's Van Loan
+        matrix and its exponential (φ₀, hφ₁g, hφ₁B)."""
+        model, h, x = self.model, self.dt, self._x
+        q, qd, i = x[:6], x[6:12], x[12:]
+        first = self._Z is None
+        if first:                                               # q̈ now: exact at the start,
+            qdd = _accel(model, q, qd, self._Kt * i)[0]
+        else:                                                   # else the last window's model
+            Zq = self._Z[6:12]
+            qdd = (Zq[:, 6:12] @ qd + Zq[:, 12:18] @ i * (1.0 / self._sig) + Zq[:, 18]) * (1.0 / h)
+        w2 = 0.5 * self.refresh * h
+        qm = q + w2 * qd + (0.5 * w2 * w2) * qdd
+        qdm = qd + w2 * qdd
+        Ji = kin.inverse_jacobian(model, qm)                                        # (15)
+        JiT = Ji.T
+        tm = self._t + w2                                                           # window midpoint
+        M = self._slow('mass', tm, lambda: dyn.mass_matrix(model, qm))
+        A = self._Ka * M + self._Ma * (JiT @ Ji)                                    # (91)
+        gam = self._slow('gamma', tm, lambda: self._coriolis_tensor(qm).reshape(6, 36))
+        D = 2.0 * (qdm @ gam).reshape(6, 6).T                                       # ∂r/∂q̇ at q̇_m
+        if first:
+            # currents scaled, i = σ ĩ, so that both coupling blocks are equally large
+            # (balanced units); σ is kept for the run (the blocks change slowly)
+            sig = (self._cb / self._L) * abs(Ji).max() / (self._Kt * abs(np.linalg.solve(A, JiT)).max())
+            self._sig = sig = math.sqrt(sig)
+            Z = self._Z = np.zeros((25, 25))                                        # Van Loan, scaled
+            Z.flat[6:6 * 26:26] = h                                                 # q' = q̇
+            Z.flat[12 * 26:18 * 26:26] = -h * self._R / self._L                     # L i' = −R i …
+            Z.flat[12 * 25 + 19:18 * 25 + 19:26] = h / (self._L * sig)              # … + v
+            self._W = np.zeros((6, 13))
+            self._W[:, 6:12] = (h * self._Kt * sig) * np.eye(6)
+        Z, sig, W = self._Z, self._sig, self._W
+        # q̈ = A⁻¹J⁻ᵀ(K_t i − (V_a J⁻¹ + D) q̇ − r_m + D q̇_m), J⁻ᵀr_m = K_a G + J⁻ᵀC_m, D q̇_m = 2C_m
+        np.multiply(Ji, -h * self._Va, out=W[:, :6])
+        W[:, :6] -= h * D
+        np.multiply(D @ qdm, 0.5 * h, out=W[:, 12])                                 # h C_m
+        RHS = JiT @ W
+        RHS[:, 12] -= (h * self._Ka) * _gravity_forces_single(model, qm.tolist(), self._g)
+        with np.errstate(all='ignore'):
+            Zq = _gusolve(A, RHS)
+        if not math.isfinite(Zq.sum()):
+            raise FloatingPointError(f'plant coefficients non-finite at t = {self._t:.6g} s '
+                                     '(singular pose)')
+        Z[6:12, 6:19] = Zq
+        np.multiply(Ji, -(h * self._cb) / (self._L * sig), out=Z[12:18, 6:12])    # back-emf
+        E = _expm(Z)[:18]
+        E[:, 12:18] *= 1.0 / sig                                                    # back to amperes
+        E[12:18] *= sig
+        self._Phi, self._c, self._Bv = E[:, :18], E[:, 18], E[:, 19:25]             # φ₀, hφ₁g, hφ₁B
+        self._B23 = None                                                            # on demand
+        self._k = 0
+        self.refreshes += 1
+
+    def _slow(self, key, t, evaluate):
+        """A slowly varying coefficient at time t: ``evaluate()`` (at the current
+        window midpoint) once every SLOW_PERIODS[key] seconds, in between the
+        straight line through its last two evaluations (error O(Δt²) along a
+        smooth motion instead of O(Δt) for a held value)."""
+        c = self._cache.get(key)
+        if c is None or t - c[1] >= self._slow_periods[key] - 1e-12:
+            val = evaluate()
+            rate = None if c is None else (val - c[0]) * (1.0 / (t - c[1]))
+            self._cache[key] = (val, t, rate)
+            return val
+        val, t0, rate = c
+        return val if rate is None else val + (t - t0) * rate
+
+    def _coriolis_tensor(self, q):
+        """Γ (6, 6, 6) at pose q with r(q, q̇) = r(q, 0) + Σⱼₖ q̇ⱼq̇ₖ Γⱼₖ, r the motor-torque
+        bias of ``inverse_dynamics`` at q̈ = 0 less its damping V_a l̇: it is exactly
+        quadratic in q̇ at fixed q, so one batched call at q̇ ∈ {0, εeⱼ, ε(eⱼ + eₖ)}
+        (22 rates) gives Γ by polarization."""
+        e = self._GAMMA_EPS
+        iu = np.triu_indices(6, 1)
+        QD = np.zeros((22, 6))
+        QD[np.arange(1, 7), np.arange(6)] = e
+        QD[7 + np.arange(15), iu[0]] = e
+        QD[7 + np.arange(15), iu[1]] = e
+        r = dyn.inverse_dynamics(self.model, np.broadcast_to(q, (22, 6)), QD, np.zeros((22, 6)),
+                                 friction=False, terms=False)
+        rb = r.motor_torques - self._Va * r.ld
+        cjj = rb[1:7] - rb[0]                                                       # ε²Γⱼⱼ
+        G = np.empty((6, 6, 6))
+        G[np.arange(6), np.arange(6)] = cjj
+        cjk = 0.5 * (rb[7:] - rb[0] - cjj[iu[0]] - cjj[iu[1]])                     # ε²Γⱼₖ
+        G[iu[0], iu[1]] = cjk
+        G[iu[1], iu[0]] = cjk
+        return G / (e * e)
+
+    def _quadratic_input(self):
+        """[hφ₂B | 2hφ₃B] (18, 12) of the window: the (37, 37) Van Loan matrix."""
+        n, sig = 37, self._sig
+        Z = np.zeros((n, n))
+        Z[:25, :25] = self._Z
+        Z.flat[19 * n + 25:31 * n + 25:n + 1] = 1.0                                 # v → v' → v''
+        E = _expm(Z)[:18, 25:]
+        E[12:18] *= sig
+        E[:, 6:] *= 2.0
+        return E
+
+    def step(self, voltages) -> PlantState:
+        """Advance by dt under ``voltages`` (as for :func:`step`: (6,) held over
+        the step, (3, 6) values at t, t + dt/2, t + dt, or a callable v(t));
+        returns the new state (also ``self.state``)."""
+        if self._k >= self.refresh or self._Z is None:
+            self._refresh()
+        v = voltages
+        if type(v) is np.ndarray and v.shape == (6,) and v.dtype == np.float64:
+            if not math.isfinite(v.sum()):
+                raise ValueError('non-finite motor voltage')
+            lim = self._vlim
+            v0 = np.minimum(np.maximum(v, -lim), lim)
+            x = self._Phi @ self._x
+            x += self._c
+            x += self._Bv @ v0
+        else:
+            v0, vh, v1 = _stage_voltages(self.model, voltages, self._t, self.dt)
+            x = self._Phi @ self._x + self._c + self._Bv @ v0
+            if not (np.array_equal(v0, vh) and np.array_equal(v0, v1)):
+                if self._B23 is None:
+                    self._B23 = self._quadratic_input()
+                x += self._B23 @ np.concatenate((4.0 * vh - 3.0 * v0 - v1, 2.0 * (v0 + v1) - 4.0 * vh))
+        i = x[12:]
+        np.minimum(i, self._ilim, out=i)                                            # current limit
+        np.maximum(i, -self._ilim, out=i)
+        if not math.isfinite(x[:12].sum()):
+            raise FloatingPointError(f'plant state became non-finite at t = {self._t + self.dt:.6g} s '
+                                     '(singular pose or divergent step)')
+        x.setflags(write=False)
+        self._x = x
+        self._k += 1
+        self._t += self.dt
+        self._state = s = _state(self._t, x[:6], x[6:12], i)
+        return s
+
+
 @dataclass(frozen=True)
 class SimulationResult:
     """Samples of a simulation: t (n+1,) [s]; q, qd, i (n+1, 6); final : PlantState."""
@@ -322,14 +639,19 @@ class SimulationResult:
     final: PlantState
 
 
+SIMULATE_MODES = STEP_MODES + ('frozen',)
+
+
 def simulate(model, state: PlantState, voltages, dt: float, n_steps: int,
-             friction: bool = False, mode: str = 'fast') -> SimulationResult:
-    """n_steps RK4 steps of dt [s] from ``state``, recording every state.
+             friction: bool = False, mode: str = 'fast',
+             window: float = FROZEN_WINDOW) -> SimulationResult:
+    """n_steps steps of dt [s] from ``state``, recording every state.
 
     voltages : a callable v(t) -> (6,) [V] (evaluated at the RK4 stage
     times); or an array: (6,) constant, (n_steps, 6) one hold value per step,
     or (n_steps, 3, 6) values at t, t + dt/2, t + dt of every step.
-    friction, mode : as for :func:`step`.
+    friction, mode : as for :func:`step`; or mode 'frozen', a
+    :class:`FrozenPlant` with the given ``window`` [s] (no friction).
     """
     n_steps = int(n_steps)
     if not callable(voltages):
@@ -340,9 +662,17 @@ def simulate(model, state: PlantState, voltages, dt: float, n_steps: int,
             raise ValueError(f'voltages array must be (6,), (n_steps, 6) or (n_steps, 3, 6); got {v.shape}')
     out = [state]
     s = state
-    for k in range(n_steps):
-        s = step(model, s, voltages if callable(voltages) else v[k], dt, friction=friction, mode=mode)
-        out.append(s)
+    if mode == 'frozen':
+        if friction:
+            raise ValueError("mode 'frozen' has no friction (use 'fast' or 'exact')")
+        fp = FrozenPlant(model, state, dt, window=window)
+        for k in range(n_steps):
+            out.append(fp.step(voltages if callable(voltages) else v[k]))
+        s = fp.state
+    else:
+        for k in range(n_steps):
+            s = step(model, s, voltages if callable(voltages) else v[k], dt, friction=friction, mode=mode)
+            out.append(s)
     return SimulationResult(t=np.array([x.t for x in out]), q=np.array([x.q for x in out]),
                             qd=np.array([x.qd for x in out]), i=np.array([x.i for x in out]), final=s)
 

@@ -332,3 +332,143 @@ def test_fast_and_exact_modes_agree(model):
         err_rk4 = np.max(np.abs(x_exact - x_ref))           # RK4's own error at dt = 1 ms
         diff = np.max(np.abs(x_fast - x_exact))
         assert diff < 0.1 * err_rk4, (k, diff, err_rk4)
+
+
+# ---------------------------------------------------------------------------
+# the fast plant: FrozenPlant (coefficients frozen per window, exact LTI steps)
+# ---------------------------------------------------------------------------
+
+def test_gravity_closed_form_is_newton_euler(layout_model):
+    """FrozenPlant's closed-form G(q) = ∂V_g/∂q equals the Newton-Euler G of (76)."""
+    q = random_states(layout_model, 8, seed=20)[0]
+    for g in (layout_model.gravity, np.array([0.3, -9.0, 1.2])):
+        for k in range(len(q)):
+            G = plant._gravity_forces_single(layout_model, q[k].tolist(), tuple(g))
+            assert_allclose(G, dyn.gravity_forces(layout_model, q[k], gravity=g),
+                            rtol=1e-12, atol=1e-12 * np.abs(G).max())
+
+
+def test_expm_matches_a_long_series():
+    """The degree-8 Taylor/squaring exponential against a 30-term series on
+    Z/2¹⁰ squared back, for normal-ish and strongly non-normal matrices."""
+    rng = np.random.default_rng(21)
+
+    def reference(Z):
+        X = Z / 2.0 ** 10
+        E, T = np.eye(len(Z)), np.eye(len(Z))
+        for k in range(1, 30):
+            T = T @ X / k
+            E = E + T
+        for _ in range(10):
+            E = E @ E
+        return E
+
+    for Z in (rng.normal(size=(25, 25)) * 0.05, rng.normal(size=(25, 25)) * 0.5,
+              np.triu(rng.normal(size=(18, 18)) * 30.0, 1) - 0.4 * np.eye(18)):
+        E = reference(Z)
+        assert np.max(np.abs(plant._expm(Z) - E)) < 1e-12 * np.max(np.abs(E))
+
+
+def _vigorous(model):
+    """A hard open-loop run: ±5 V random steps every ms about the holding voltage."""
+    q0 = random_states(model, 1, seed=17)[0][0]
+    s = plant.initial_state(model, q0, np.array([0.05, -0.03, 0.04, 0.05, -0.04, 0.03]))
+    rng = np.random.default_rng(18)
+    v0 = model.motor.resistance * s.i + drives.back_emf(model, kin.strut_rates(model, s.q, s.qd))
+    return s, v0 + rng.uniform(-5, 5, (200, 6))
+
+
+def test_frozen_plant_vigorous_run_within_rk4_error(model):
+    """Random voltage steps (q̈ jumps every ms, 10 mm in 0.2 s): against RK4 at
+    dt/4 the frozen plant at dt = 1 ms is about as accurate as RK4 itself at
+    1 ms (measured 3.5e-8 m vs 3.2e-8 m in q); asserted within 2× of RK4's
+    own error and absolutely: q < 1e-7 m over 0.2 s, i.e. < 0.5 nm per
+    control period against the 10 nm encoder quantum."""
+    s, v = _vigorous(model)
+    fr = plant.simulate(model, s, v, 1e-3, 200, mode='frozen')
+    ex = plant.simulate(model, s, v, 1e-3, 200, mode='exact')
+    ref = plant.simulate(model, s, np.repeat(v, 4, axis=0), 2.5e-4, 800, mode='exact')
+    assert np.max(np.abs(ref.i)) < 0.5 * model.motor.current_limit          # no clipping here
+    assert np.ptp(ref.q, 0).max() > 5e-3                                     # it does move
+    for k, bound in (('q', 1e-7), ('qd', 2e-5), ('i', 3e-3)):
+        err_fr = np.max(np.abs(getattr(fr, k) - getattr(ref, k)[::4]))
+        err_rk4 = np.max(np.abs(getattr(ex, k) - getattr(ref, k)[::4]))
+        assert err_fr < bound, (k, err_fr)
+        assert err_fr < 2.0 * err_rk4, (k, err_fr, err_rk4)
+
+
+def test_frozen_plant_replays_the_circle_start(model):
+    """Feedforward of the §9.1 circle over its first 0.5 s (start and end of
+    the acceleration: q̈ jumps twice), held per step at mid-step as the node
+    does, against RK4 at dt/4 with the same held voltages.  Bounds (measured
+    ×~3): q < 2e-8 m, its error changes by < 5e-9 m per 1 ms step (the
+    encoder quantum is 1e-8 m), q̇ < 1e-5 m/s, i < 1e-2 A (a ripple within
+    each window from the frozen back-emf Jacobian, ~6e-4 of the current)."""
+    c = tr.circle_path()
+    dt, n = 1e-3, 500
+    tk = dt * np.arange(n)
+    v = drives.trajectory_feedforward(model, c, tk + dt / 2, friction=False)[0]
+    q, qd, _ = c.sample(0.0)
+    s = plant.PlantState(0.0, q, qd, drives.trajectory_feedforward(model, c, 0.0, friction=False)[1])
+    fr = plant.simulate(model, s, v, dt, n, mode='frozen')
+    ref = plant.simulate(model, s, np.repeat(v, 4, axis=0), dt / 4, 4 * n, mode='exact')
+    e = np.max(np.abs(fr.q - ref.q[::4]), 1)
+    assert np.max(np.abs(ref.q - c.sample(ref.t)[0])) < 5e-5                 # it follows the circle
+    assert e.max() < 2e-8 and np.abs(np.diff(e)).max() < 5e-9, (e.max(), np.abs(np.diff(e)).max())
+    assert np.max(np.abs(fr.qd - ref.qd[::4])) < 1e-5
+    assert np.max(np.abs(fr.i - ref.i[::4])) < 1e-2
+
+
+def test_frozen_plant_energy_is_conserved_with_zero_voltage():
+    """As test_energy_is_conserved_with_zero_voltage (10 s at 1 ms, lossless,
+    no gravity): the same 1e-6 bound on E(t) + ∫R|i|² − E(0) (measured 2.7e-7;
+    RK4 1.4e-9): freezing the coefficients does not make energy appear."""
+    model = make_model(gravity=[0.0, 0.0, 0.0], motor=SLOW_MOTOR, **LOSSLESS)
+    q0, qd0 = _free_start(model)
+    s = plant.initial_state(model, q0, qd0, i=np.zeros(6))
+    dt, n = 1e-3, 10000
+    res = plant.simulate(model, s, np.zeros(6), dt, n, mode='frozen')
+    E = energies(model, res)
+    D = cumulative_simpson(model.motor.resistance * np.sum(res.i ** 2, 1), dt)
+    assert 0.2 < D[-1] / E[0] < 0.9
+    assert np.max(np.abs(E[::2] + D[::2] - E[0])) / E[0] < 1e-6
+
+
+def test_frozen_plant_limits_and_validation(model):
+    """Voltage rail, current limit, hold and bad input exactly as plant.step."""
+    s = plant.initial_state(model, model.home_pose)
+    lim_v, lim_i = model.motor.voltage_limit, model.motor.current_limit
+    v_big = np.array([1e4, -1e4, 3e3, -3e3, 1e5, -1e5])
+    a = plant.FrozenPlant(model, s, 1e-4).step(v_big)
+    b = plant.FrozenPlant(model, s, 1e-4).step(np.sign(v_big) * lim_v)
+    c = plant.FrozenPlant(model, s, 1e-4).step(np.sign(v_big) * lim_v * 0.9)
+    assert np.array_equal(a.i, b.i) and np.array_equal(a.qd, b.qd) and not np.array_equal(a.i, c.i)
+    fp = plant.FrozenPlant(model, s, 1e-4)
+    v = np.full(6, lim_v) * np.array([1, -1, 1, -1, 1, -1])
+    for _ in range(20):
+        st = fp.step(v)
+    assert np.all(np.abs(st.i) <= lim_i)
+    assert_allclose(np.abs(st.i), lim_i, rtol=1e-12)
+    ex = s
+    for _ in range(20):
+        ex = plant.step(model, ex, v, 1e-4, mode='exact')
+    assert np.array_equal(np.sign(ex.i), np.sign(st.i))
+    # the three input forms agree; constant (3, 6) and callables are the (6,) hold
+    v1 = model.motor.resistance * s.i
+    x = [plant.FrozenPlant(model, s, 1e-3).step(u) for u in (v1, np.stack([v1] * 3), lambda t: v1)]
+    assert np.array_equal(x[0].q, x[1].q) and np.array_equal(x[0].q, x[2].q)
+    # hold: q̈ = 0, di/dt = 0
+    q0 = random_states(model, 1, seed=15)[0][0]
+    s0 = plant.initial_state(model, q0)
+    res = plant.simulate(model, s0, model.motor.resistance * s0.i, 1e-3, 100, mode='frozen')
+    assert np.max(np.abs(res.q - q0)) < 1e-12 and np.max(np.abs(res.qd)) < 1e-10
+    assert res.final.t == pytest.approx(0.1)
+    for bad in (math.nan, math.inf):
+        with pytest.raises(ValueError):
+            plant.FrozenPlant(model, s, 1e-3).step(np.full(6, bad))
+    with pytest.raises(ValueError):
+        plant.FrozenPlant(model, s, 1e-3).step(np.zeros(5))
+    with pytest.raises(ValueError):
+        plant.FrozenPlant(model, s, 0.0)
+    with pytest.raises(ValueError):
+        plant.simulate(model, s, np.zeros(6), 1e-3, 2, friction=True, mode='frozen')
