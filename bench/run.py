@@ -107,9 +107,30 @@ def bench_plant(model):
     v = np.full(6, 1.0)
     number = 2000
     us = min(timeit.repeat(lambda: plant.step(model, s, v, 1e-3), number=number, repeat=5)) / number * 1e6
-    ROWS.append(('plant step (RK4, dt = 1 ms)', f'{us:10.2f} µs/call', '≤ 50 µs (20× real time at 1 kHz)',
-                 us <= 50))
-    ROWS.append(('plant real-time factor at 1 kHz', f'{1000.0 / us:10.1f} ×', '≥ 20 ×', 1000.0 / us >= 20))
+    ROWS.append(('plant step (RK4 reference, dt = 1 ms)', f'{us:10.2f} µs/call', None, None))
+    ROWS.append(('plant real-time factor at 1 kHz (RK4)', f'{1000.0 / us:10.1f} ×', None, None))
+    # the fast plant (plant_node's default integrator) stepping along the circle at
+    # 0.2 m/s under its feedforward held per step: the mean over 2000 steps, window
+    # refreshes (coefficients, exponential) included
+    from hexapod_control import drives
+    from hexapod_control import trajectory as tr
+    c, dt = tr.circle_path(), 1e-3
+    tk = np.arange(1.0, 3.0, dt)
+    V = list(drives.trajectory_feedforward(model, c, tk + dt / 2, friction=False)[0])
+    q0, qd0, _ = c.sample(1.0)
+    s0 = plant.PlantState(1.0, q0, qd0, drives.trajectory_feedforward(model, c, 1.0, friction=False)[1])
+    fp = plant.FrozenPlant(model, s0, dt)
+
+    def along_circle():
+        fp.reset(s0)
+        for vk in V:
+            fp.step(vk)
+
+    us = min(timeit.repeat(along_circle, number=1, repeat=5)) / len(V) * 1e6
+    ROWS.append((f'plant step (FrozenPlant, {fp.refresh * dt * 1e3:g} ms window, dt = 1 ms, circle)',
+                 f'{us:10.2f} µs/call', '≤ 50 µs (20× real time at 1 kHz)', us <= 50))
+    ROWS.append(('plant real-time factor at 1 kHz (FrozenPlant)', f'{1000.0 / us:10.1f} ×', '≥ 20 ×',
+                 1000.0 / us >= 20))
     n = 20_000
     Q = poses(model, n, seed=3)
     throughput('forward_dynamics batch', lambda: plant.forward_dynamics(model, Q, np.zeros((n, 6)),
