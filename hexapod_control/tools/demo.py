@@ -622,7 +622,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
         ready_path = out / 'logs' / 'record.ready'
         rec_args = ['-o', str(mcap_path), '--stats', str(stats_path), '--all', '-q',
                     '--ready-file', str(ready_path), '--require',
-                    *[k for k in contract.topics if k != 'pose_target']]
+                    # every topic with a publisher in this mode (no /clock in real time)
+                    *[k for k in contract.topics if k != 'pose_target' and (sim or k != 'clock')]]
         procs.start('record', ['-p', f'use_sim_time:={_fmt_param(sim)}'] +
                     (['-r', f'__ns:={ns}'] if ns else []), args=rec_args)
         demo_argv = [full[0], '--ros-args'] + (['-r', f'__ns:={ns}'] if ns else [])
