@@ -463,6 +463,9 @@ class HexapodNode(Node):
 
 # ---------------------------------------------------------------- main ----
 
+MAX_EXECUTOR_ERRORS = 100     # executor failures a node survives before it gives up
+
+
 def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
         spin_timeout: float = 0.2) -> int:
     """init → node → EventsExecutor loop → clean shutdown; returns the exit status
@@ -496,9 +499,23 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
             executor.wake()
 
         previous = signal.signal(signal.SIGTERM, on_sigterm)
+        executor_errors = 0
         try:
             while rclpy.ok() and not stop.done():
-                executor.spin_until_future_complete(stop, timeout_sec=spin_timeout)
+                try:
+                    executor.spin_until_future_complete(stop, timeout_sec=spin_timeout)
+                except RuntimeError as e:
+                    # the experimental EventsExecutor occasionally fails to hand an
+                    # event to Python ("Unable to convert call argument ...", seen
+                    # under heavy load): that one event is lost, the node goes on
+                    # and reports it; only a persistent failure ends the node
+                    if not rclpy.ok() or stop.done():
+                        break
+                    executor_errors += 1
+                    if hasattr(node, 'fault'):
+                        node.fault('executor', e)
+                    if executor_errors > MAX_EXECUTOR_ERRORS:
+                        raise
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
