@@ -198,8 +198,10 @@ def _coulomb1(Rx, Ry, Rz, wx, wy, wz, mu, radius, omega_eps):
                       F_mag * (cg * e1z + sg * e2z))                   # root of (105) opposing ω_r
         a = -(radius / (N_mag if N_mag > 0 else 1.0))
         tx, ty, tz = a * (Ry * Fz - Rz * Fy), a * (Rz * Fx - Rx * Fz), a * (Rx * Fy - Ry * Fx)   # (102)
-    else:
+    elif rho == 0.0:
         return 0.0, 0.0, 0.0, False
+    else:                                                              # NaN reaction
+        return math.nan, math.nan, math.nan, False
     reg = speed / math.sqrt(speed * speed + omega_eps * omega_eps)
     return reg * tx, reg * ty, reg * tz, no_sol
 
@@ -238,9 +240,8 @@ def fixed_point_floats(forces, w_a, w_b, mu, radius, tol=1e-8, max_iter=50, omeg
             tau_b = [t[:3] for t in tb]
         nos = list(zip(na, nb))
         state = forces(tau_a, tau_b)
-        change = max(abs(a - b) / (1.0 + abs(a)) for a, b in zip(state[0], f_old))
-        if change != change:                                           # NaN: as numpy's max
-            change = math.nan
+        d = [abs(a - b) / (1.0 + abs(a)) for a, b in zip(state[0], f_old)]
+        change = math.nan if any(x != x for x in d) else max(d)       # NaN: as numpy's max
         it += 1
         if change < tol:
             conv = True

@@ -87,6 +87,20 @@ def test_float_coulomb_equals_numpy():
             one = [fr._coulomb1(*Rk, *wk, mu, 0.025, eps) for Rk, wk in zip(R.tolist(), w.tolist())]
             assert_allclose(np.array([t[:3] for t in one]), tau, rtol=1e-12, atol=1e-12)
             assert np.array_equal(np.array([t[3] for t in one]), nos)
+    assert all(np.isnan(fr._coulomb1(np.nan, 1.0, 2.0, 0.1, 0.2, 0.3, 0.1, 0.025, 1e-3)[:3]))
+    assert np.all(np.isnan(fr.coulomb_torque([np.nan, 1.0, 2.0], [0.1, 0.2, 0.3], 0.1, 0.025)[0]))
+
+
+def test_float_fixed_point_never_converges_on_nan():
+    """A NaN strut force anywhere (not only first) keeps the state unconverged."""
+    for k in range(6):
+        def forces(ta, tb, k=k):
+            f = [1.0] * 6
+            if ta is not None:
+                f[k] = np.nan
+            return f, [(100.0, 0.0, 0.0)] * 6, [(100.0, 0.0, 0.0)] * 6
+        out = fr.fixed_point_floats(forces, [(0.0, 0.1, 0.0)] * 6, None, 0.1, 0.025, max_iter=3)
+        assert out[3] is False and out[4] == 3 and np.isnan(out[5])
 
 
 @pytest.fixture(scope='module', params=['US', 'SU', 'SS'])
