@@ -853,16 +853,21 @@ def _id_single(model, q, qd, qdd, g, terms, fric=None):
         t4 += j[4] * f
         t5 += j[5] * f
         Rax, Ray, Raz = Fn[0] + fai * nx, Fn[1] + fai * ny, Fn[2] + fai * nz  # Fⁿ + fᵃn (62)
-        row = Fn + N + a1 + a2 + (Rax, Ray, Raz,                              # (111)
-                                  m1 * a1[0] + m2 * a2[0] - Rax - m12 * gx,
-                                  m1 * a1[1] + m2 * a2[1] - Ray - m12 * gy,
-                                  m1 * a1[2] + m2 * a2[2] - Raz - m12 * gz,
-                                  ld, ldd, mi, float(k[14]), fai, f,
-                                  M_a * ldd + V_a * ld + K_a * f)             # (82)
         if terms:
             fr, fg = fr_parts[i] - far_[i], fg_parts[i] - fag_[i]
-            row += (fr, MK * ldd, f0 - fr - fg, VK * ld, fg, f - f0)
-        rows.append(row)
+            rows.append((*Fn, *N, *a1, *a2, Rax, Ray, Raz,                    # (111)
+                         m1 * a1[0] + m2 * a2[0] - Rax - m12 * gx,
+                         m1 * a1[1] + m2 * a2[1] - Ray - m12 * gy,
+                         m1 * a1[2] + m2 * a2[2] - Raz - m12 * gz,
+                         ld, ldd, mi, float(k[14]), fai, f,
+                         M_a * ldd + V_a * ld + K_a * f,                      # (82)
+                         fr, MK * ldd, f0 - fr - fg, VK * ld, fg, f - f0))
+        else:
+            rows.append((*Fn, *N, *a1, *a2, Rax, Ray, Raz,
+                         m1 * a1[0] + m2 * a2[0] - Rax - m12 * gx,
+                         m1 * a1[1] + m2 * a2[1] - Ray - m12 * gy,
+                         m1 * a1[2] + m2 * a2[2] - Raz - m12 * gz,
+                         ld, ldd, mi, float(k[14]), fai, f, M_a * ldd + V_a * ld + K_a * f))
     # (74) τ = J₂⁻ᵀ J₁⁻ᵀ F, (J₂⁻¹)ᵀ from (16): one column of the array below
     tau = (t0, t1, t2, t5, cf * t3 + sf * t4, e3[0] * t3 + e3[1] * t4 + e3[2] * t5)
     for i in range(6):
