@@ -7,9 +7,10 @@
     mode: realtime                 # realtime | lockstep
     world_frame: world
     control_period: 0.001          # s per control cycle
-    integration_step: 0.001        # s, RK4 step (control_period must be a multiple)
+    integration_step: 0.001        # s, plant step (control_period must be a multiple)
     friction: false                # simulate joint friction (~10x the cost of a step)
     effort: actuator               # actuator (82) | motor (K_t i / K_a)
+    integrator: frozen             # frozen (fast, coefficients per 4 ms window) | rk4 (reference)
     encoder_resolution: 1.0e-8     # m
     encoder_noise: 0.0             # m (std)
     velocity_noise: 0.0            # m/s (std)

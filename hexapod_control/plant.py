@@ -511,8 +511,9 @@ class FrozenPlant:
         tm = self._t + w2                                                           # window midpoint
         M = self._slow('mass', tm, lambda: dyn.mass_matrix(model, qm))
         A = self._Ka * M + self._Ma * (JiT @ Ji)                                    # (91)
-        gam = self._slow('gamma', tm, lambda: self._coriolis_tensor(qm).reshape(6, 36))
-        D = 2.0 * (qdm @ gam).reshape(6, 6).T                                       # ∂r/∂q̇ at q̇_m
+        self._gh = gh = self._slow('gamma', tm, lambda: self._coriolis_tensor(qm))   # [Γ | H] (6, 72)
+        D = 2.0 * (qdm @ gh[:, :36]).reshape(6, 6).T                                # ∂r/∂q̇ at q̇_m
+        self._Ji = Ji
         if first:
             # currents scaled, i = σ ĩ, so that both coupling blocks are equally large
             # (balanced units); σ is kept for the run (the blocks change slowly)
@@ -561,10 +562,12 @@ class FrozenPlant:
         return val if rate is None else val + (t - t0) * rate
 
     def _coriolis_tensor(self, q):
-        """Γ (6, 6, 6) at pose q with r(q, q̇) = r(q, 0) + Σⱼₖ q̇ⱼq̇ₖ Γⱼₖ, r the motor-torque
-        bias of ``inverse_dynamics`` at q̈ = 0 less its damping V_a l̇: it is exactly
-        quadratic in q̇ at fixed q, so one batched call at q̇ ∈ {0, εeⱼ, ε(eⱼ + eₖ)}
-        (22 rates) gives Γ by polarization."""
+        """[Γ | H] (6, 72) at pose q, rows j of Γ, H (6, 6, 6) flattened, with
+        r(q, q̇) = r(q, 0) + Σⱼₖ q̇ⱼq̇ₖ Γⱼₖ (r the motor-torque bias of
+        ``inverse_dynamics`` at q̈ = 0 less its damping V_a l̇) and the strut
+        acceleration at q̈ = 0, J̇⁻¹q̇ = Σⱼₖ q̇ⱼq̇ₖ Hⱼₖ.  Both are exactly quadratic
+        in q̇ at fixed q, so one batched call at q̇ ∈ {0, εeⱼ, ε(eⱼ + eₖ)}
+        (22 rates) gives them by polarization."""
         e = self._GAMMA_EPS
         iu = np.triu_indices(6, 1)
         QD = np.zeros((22, 6))
@@ -573,14 +576,37 @@ class FrozenPlant:
         QD[7 + np.arange(15), iu[1]] = e
         r = dyn.inverse_dynamics(self.model, np.broadcast_to(q, (22, 6)), QD, np.zeros((22, 6)),
                                  friction=False, terms=False)
-        rb = r.motor_torques - self._Va * r.ld
+        rb = np.concatenate((r.motor_torques - self._Va * r.ld, r.ldd), 1)           # (22, 12)
         cjj = rb[1:7] - rb[0]                                                       # ε²Γⱼⱼ
-        G = np.empty((6, 6, 6))
+        G = np.empty((6, 6, 12))
         G[np.arange(6), np.arange(6)] = cjj
         cjk = 0.5 * (rb[7:] - rb[0] - cjj[iu[0]] - cjj[iu[1]])                     # ε²Γⱼₖ
         G[iu[0], iu[1]] = cjk
         G[iu[1], iu[0]] = cjk
-        return G / (e * e)
+        G *= 1.0 / (e * e)
+        return np.concatenate((G[..., :6].reshape(6, 36), G[..., 6:].reshape(6, 36)), 1)
+
+    def acceleration(self):
+        """q̈ (6,) [m/s², rad/s²] at the current state from the current window's
+        model (opens a window if none is open)."""
+        if self._Z is None:
+            self._refresh()
+        x, Zq = self._x, self._Z[6:12]
+        return (Zq[:, 6:12] @ x[6:12] + Zq[:, 12:18] @ x[12:] * (1.0 / self._sig) + Zq[:, 18]) \
+            * (1.0 / self.dt)
+
+    def actuator_forces(self):
+        """Force of the screw on the nut F (6,) [N] at the current state, (82)
+        solved for F, K_a F = K_t i − M_a l̈ − V_a l̇, from the window's model:
+        q̈ (:meth:`acceleration`), l̇ = J⁻¹q̇ and l̈ = J⁻¹q̈ + J̇⁻¹q̇ with the
+        window's J⁻¹ and H (no extra dynamics call; the frozen coefficients
+        make it differ from the exact value by ~1e-3 of F)."""
+        qdd = self.acceleration()
+        x, Ji = self._x, self._Ji
+        qd = x[6:12]
+        ld = Ji @ qd
+        ldd = Ji @ qdd + qd @ (qd @ self._gh[:, 36:]).reshape(6, 6)                 # (23)
+        return (self._Kt * x[12:] - self._Ma * ldd - self._Va * ld) * (1.0 / self._Ka)
 
     def _quadratic_input(self):
         """[hφ₂B | 2hφ₃B] (18, 12) of the window: the (37, 37) Van Loan matrix."""

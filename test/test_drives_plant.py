@@ -417,6 +417,17 @@ def test_frozen_plant_replays_the_circle_start(model):
     assert e.max() < 2e-8 and np.abs(np.diff(e)).max() < 5e-9, (e.max(), np.abs(np.diff(e)).max())
     assert np.max(np.abs(fr.qd - ref.qd[::4])) < 1e-5
     assert np.max(np.abs(fr.i - ref.i[::4])) < 1e-2
+    # q̈ and the actuator force (82) from the window's model, against forward dynamics
+    # (measured 2e-3 m/s² and 1.3e-4 of F; bounds ×~3)
+    fp = plant.FrozenPlant(model, s, dt)
+    d, Kt = model.drive, model.motor.torque_constant
+    for k in range(60):
+        st = fp.step(v[k])
+        qdd = plant.forward_dynamics(model, st.q, st.qd, Kt * st.i)
+        F = (Kt * st.i - d.M_a * kin.strut_accelerations(model, st.q, st.qd, qdd)
+             - d.V_a * kin.strut_rates(model, st.q, st.qd)) / d.K_a
+        assert np.max(np.abs(fp.acceleration() - qdd)) < 6e-3
+        assert np.max(np.abs(fp.actuator_forces() - F)) < 5e-4 * np.max(np.abs(F))
 
 
 def test_frozen_plant_energy_is_conserved_with_zero_voltage():

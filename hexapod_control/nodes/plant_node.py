@@ -1,11 +1,18 @@
 """plant_node: the simulated machine (voltage in, strut feedback out).
 
 Integrates the voltage-driven third-order model of ``hexapod_control.plant``
-(``plant.step``, RK4) with a fixed internal step ``integration_step`` and
-publishes ``strut_feedback`` (JointState: encoder position [m], velocity
-[m/s], effort = actuator force on the nut (82) [N]), ``plant/true_pose``
-(PoseStamped, for evaluation) and, every ``marker_period`` s of wall time,
+with a fixed internal step ``integration_step`` and publishes
+``strut_feedback`` (JointState: encoder position [m], velocity [m/s],
+effort = actuator force on the nut (82) [N]), ``plant/true_pose``
+(PoseStamped, for evaluation; built only while it has a subscriber) and, every ``marker_period`` s of wall time,
 ``visualization`` (MarkerArray of struts, platform and base).
+
+Integrator (``integrator``): ``frozen`` (default) — ``plant.FrozenPlant``,
+the coefficients frozen per 4 ms window and each step solved exactly: ≈ 45 µs
+per 1 ms step, q within 2e-8 m of RK4 at dt/4 through the circle's start
+(test_drives_plant.py), so the loop fits 1 kHz on a shared core; ``rk4`` —
+``plant.step``, the reference (≈ 0.5 ms per step).  Joint friction has only
+the RK4 path: with ``friction`` on the node uses rk4 and says so.
 
 Encoder model: position rounded to ``encoder_resolution`` plus Gaussian
 noise ``encoder_noise``; velocity plus ``velocity_noise`` (seeded).
@@ -30,6 +37,7 @@ expires); voltages beyond the rail are clamped by the plant (counted).
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -74,6 +82,11 @@ class PlantNode(HexapodNode):
         ParamSpec('effort', 'actuator', 'JointState effort: actuator (force of the screw on the nut '
                   '(82), one more forward-dynamics call) or motor (K_t i / K_a, free)',
                   choices=('actuator', 'motor'), read_only=True),
+        ParamSpec('integrator', 'frozen', 'plant integrator: frozen (coefficients frozen per 4 ms '
+                  'window, exact steps; ~45 us per 1 ms step, q within 2e-8 m of fine RK4) or rk4 '
+                  '(plant.step, the reference, ~0.5 ms per step; always used with friction); '
+                  'frozen takes effort: actuator from its window model (no extra dynamics call)',
+                  choices=('frozen', 'rk4'), read_only=True),
         ParamSpec('encoder_resolution', 1e-8, 'strut encoder quantum (0: ideal)', 'm',
                   range=(0.0, 1e-3)),
         ParamSpec('encoder_noise', 0.0, 'standard deviation of the encoder position noise', 'm',
@@ -109,6 +122,10 @@ class PlantNode(HexapodNode):
         self.friction = bool(p.friction and self.model.friction.enabled)
         q0 = np.array(p.initial_pose, dtype=float)
         self.state = plant.initial_state(self.model, q0)
+        self.integrator = 'rk4' if self.friction else p.integrator
+        self.fast = (plant.FrozenPlant(self.model, self.state, p.integration_step)
+                     if self.integrator == 'frozen' else None)
+        self.Ka_inv = 1.0 / self.model.drive.K_a
         self.rng = np.random.default_rng(p.noise_seed)
         self.t_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
         self.v = np.zeros(6)
@@ -138,8 +155,10 @@ class PlantNode(HexapodNode):
             self.steady_timer(p.marker_period, self.publish_markers)
         self.publish_state()
         self.get_logger().info(
-            f'ready: {p.mode}, {p.control_period * 1e3:g} ms per cycle in {self.substeps} RK4 '
-            f'step(s), friction {"on" if self.friction else "off"}, start '
+            f'ready: {p.mode}, {p.control_period * 1e3:g} ms per cycle in {self.substeps} '
+            f'{self.integrator} step(s)'
+            + (' (rk4: friction on)' if self.integrator != p.integrator else '')
+            + f', friction {"on" if self.friction else "off"}, start '
             f'{np.round(q0, 6).tolist()}')
 
     # ------------------------------------------------------------ commands --
@@ -178,9 +197,13 @@ class PlantNode(HexapodNode):
 
     def advance(self, v):
         t0 = time.perf_counter()
-        s = self.state
-        for _ in range(self.substeps):
-            s = plant.step(self.model, s, v, self.p.integration_step, friction=self.friction)
+        if self.fast is not None:
+            for _ in range(self.substeps):
+                s = self.fast.step(v)
+        else:
+            s = self.state
+            for _ in range(self.substeps):
+                s = plant.step(self.model, s, v, self.p.integration_step, friction=self.friction)
         self.state = s
         self.steps += 1
         dt = time.perf_counter() - t0
@@ -191,25 +214,28 @@ class PlantNode(HexapodNode):
     def feedback_msg(self):
         p, s, model = self.p, self.state, self.model
         l = kin.strut_lengths(model, s.q)
-        ld = kin.strut_rates(model, s.q, s.qd)
+        ld = kin.inverse_jacobian(model, s.q) @ s.qd                                      # (15)
         if p.encoder_noise > 0:
             l = l + self.rng.normal(0.0, p.encoder_noise, 6)
         if p.encoder_resolution > 0:
             l = np.round(l / p.encoder_resolution) * p.encoder_resolution
         if p.velocity_noise > 0:
             ld = ld + self.rng.normal(0.0, p.velocity_noise, 6)
-        if p.effort == 'actuator':
-            f = _actuator_force(model, s, self.friction)
+        if p.effort == 'motor':
+            f = (model.motor.torque_constant * self.Ka_inv) * s.i
+        elif self.fast is not None:
+            f = self.fast.actuator_forces()                      # window model, no dynamics call
         else:
-            f = model.motor.torque_constant * s.i / model.drive.K_a
+            f = _actuator_force(model, s, self.friction)
         return cv.joint_state_to_msg(self.strut_names, l, ld, f, self.t_ns)
 
     def publish_state(self):
-        if not (np.all(np.isfinite(self.state.q)) and np.all(np.isfinite(self.state.qd))):
+        if not math.isfinite(self.state.q.sum() + self.state.qd.sum()):
             raise FloatingPointError('plant state is not finite')
         self.last_fb_msg = self.feedback_msg()
         self.pub_fb.publish(self.last_fb_msg)
-        self.pub_pose.publish(cv.pose_stamped_to_msg(self.state.q, self.t_ns, self.p.world_frame))
+        if self.pub_pose.get_subscription_count():      # evaluation only: no reader, no message
+            self.pub_pose.publish(cv.pose_stamped_to_msg(self.state.q, self.t_ns, self.p.world_frame))
         if self.pub_clock is not None:
             self.pub_clock.publish(cv.clock_to_msg(self.t_ns))
         self.last_pub = time.monotonic()
@@ -239,7 +265,7 @@ class PlantNode(HexapodNode):
                 'step_time_mean_ms': 1e3 * self.step_time_sum / max(1, self.steps),
                 'step_time_max_ms': 1e3 * self.step_time_max,
                 'pose': np.round(s.q, 9).tolist(), 'currents_A': np.round(s.i, 6).tolist(),
-                'friction': self.friction}
+                'friction': self.friction, 'integrator': self.integrator}
         level, msg = OK, 'running'
         if self.lockstep:
             if self.commands == 0:
