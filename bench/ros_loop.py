@@ -23,7 +23,9 @@ sends a target every second (±30 mm, back and forth) and records:
 Numbers, not a test: they depend on the machine and its load.  Defaults keep
 the loop lean: joint friction off in the feedforward (``--friction`` turns
 it on, ~2 ms per cycle) and in the plant, plant effort = K_t i / K_a, the
-per-term topics every 10th cycle, no markers.
+per-term topics every 10th cycle, no markers; the plant integrator is the
+node's default ``frozen`` (``--integrator rk4``: the RK4 reference, ~0.5 ms
+per step).
 """
 from __future__ import annotations
 
@@ -45,12 +47,12 @@ LIB = ROOT / 'install' / 'hexapod_control' / 'lib' / 'hexapod_control'
 NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 
 
-def node_args(rate: float, friction: bool) -> dict:
+def node_args(rate: float, friction: bool, integrator: str = 'frozen') -> dict:
     T = repr(1.0 / rate)
     common = [f'control_period:={T}']
     return {
         'plant_node': common + [f'integration_step:={T}', 'mode:=realtime', 'marker_period:=0.0',
-                                'effort:=motor', 'command_timeout:=0.1'],
+                                'effort:=motor', 'command_timeout:=0.1', f'integrator:={integrator}'],
         'ik_node': common,
         'fk_node': [],
         'feedforward_node': common + ['sync:=latest', f'enable_friction:={str(friction).lower()}',
@@ -163,8 +165,9 @@ def late_pct(stamps, period_ns):
     return 100.0 * np.mean(d > 1.5 * period_ns) if d.size else float('nan')
 
 
-def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model) -> dict:
-    procs = {n: start(n, a, logdir) for n, a in node_args(rate, friction).items()}
+def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
+             integrator: str = 'frozen') -> dict:
+    procs = {n: start(n, a, logdir) for n, a in node_args(rate, friction, integrator).items()}
     mon = Monitor(model)
     try:
         mon.wait(lambda: mon.pub_target.get_subscription_count() > 0, 30, 'ik_node subscription')
@@ -201,6 +204,8 @@ def main(argv=None) -> int:
     ap.add_argument('--rates', type=float, nargs='+', default=[500.0, 1000.0], help='Hz')
     ap.add_argument('--duration', type=float, default=10.0, help='s per rate')
     ap.add_argument('--friction', action='store_true', help='joint friction in the feedforward')
+    ap.add_argument('--integrator', choices=('frozen', 'rk4'), default='frozen',
+                    help="plant_node integrator (default frozen, the node's default)")
     args = ap.parse_args(argv)
     for n in NODES:
         if not (LIB / n).is_file():
@@ -216,10 +221,11 @@ def main(argv=None) -> int:
     for rate in args.rates:
         logdir = tmp / f'{int(rate)}Hz'
         logdir.mkdir(parents=True)
-        r = run_rate(rate, args.duration, args.friction, logdir, model)
+        r = run_rate(rate, args.duration, args.friction, logdir, model, args.integrator)
         rows.append(r)
     print(f'\nROS closed loop, real time, {args.duration:g} s per rate, {os.cpu_count()} cores, '
-          f'friction in feedforward: {"on" if args.friction else "off"} (logs: {tmp})')
+          f'friction in feedforward: {"on" if args.friction else "off"}, plant integrator: '
+          f'{args.integrator} (logs: {tmp})')
     hdr = (f'{"rate":>7s} {"plant Hz":>9s} {"ik Hz":>8s} {"volt Hz":>8s} {"late plant":>11s} '
            f'{"late ik":>8s} {"sp->V med":>10s} {"sp->V p99":>10s}   CPU % of a core '
            f'(plant / ik / fk / ff)')

@@ -370,7 +370,8 @@ except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
 def _gravity_consts(model):
     p1, p2 = model.strut.moving_part, model.strut.fixed_part
     return (model.platform.mass, tuple(model.platform.center_of_mass.tolist()),
-            [tuple(r) for r in model.platform_points.tolist()], [tuple(r) for r in model.base_points.tolist()],
+            [tuple(r) for r in model.platform_points.tolist()],
+            [tuple(r) for r in model.base_points.tolist()],
             p1.mass, p2.mass * p2.com_distance - p1.mass * p1.com_distance)
 
 
@@ -391,11 +392,15 @@ def _gravity_forces_single(model, q, g):
     R00, R01, R02 = cf * cp - ct * sp * sf, -cf * sp - ct * cp * sf, sf * st        # (3)
     R10, R11, R12 = cp * sf + cf * ct * sp, cf * ct * cp - sf * sp, -cf * st
     R20, R21, R22 = st * sp, cp * st, ct
-    rx, ry, rz = R00 * px + R01 * py + R02 * pz, R10 * px + R11 * py + R12 * pz, R20 * px + R21 * py + R22 * pz
+    rx = R00 * px + R01 * py + R02 * pz                                           # r̄ (66)
+    ry = R10 * px + R11 * py + R12 * pz
+    rz = R20 * px + R21 * py + R22 * pz
     fx, fy, fz = mp * gx, mp * gy, mp * gz
     mx, my, mz = ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx
     for (ax, ay, az), (bx, by, bz) in zip(Pa, B):
-        Rx, Ry, Rz = R00 * ax + R01 * ay + R02 * az, R10 * ax + R11 * ay + R12 * az, R20 * ax + R21 * ay + R22 * az
+        Rx = R00 * ax + R01 * ay + R02 * az                                       # Rᵢ = W_R_P ᴾaᵢ
+        Ry = R10 * ax + R11 * ay + R12 * az
+        Rz = R20 * ax + R21 * ay + R22 * az
         Lx, Ly, Lz = X + Rx - bx, Y + Ry - by, Zq + Rz - bz
         il = 1.0 / math.sqrt(Lx * Lx + Ly * Ly + Lz * Lz)
         nx, ny, nz = Lx * il, Ly * il, Lz * il

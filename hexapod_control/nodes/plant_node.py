@@ -4,8 +4,9 @@ Integrates the voltage-driven third-order model of ``hexapod_control.plant``
 with a fixed internal step ``integration_step`` and publishes
 ``strut_feedback`` (JointState: encoder position [m], velocity [m/s],
 effort = actuator force on the nut (82) [N]), ``plant/true_pose``
-(PoseStamped, for evaluation; built only while it has a subscriber) and, every ``marker_period`` s of wall time,
-``visualization`` (MarkerArray of struts, platform and base).
+(PoseStamped, for evaluation; built only while it has a subscriber) and,
+every ``marker_period`` s of wall time, ``visualization`` (MarkerArray of
+struts, platform and base).
 
 Integrator (``integrator``): ``frozen`` (default) — ``plant.FrozenPlant``,
 the coefficients frozen per 4 ms window and each step solved exactly: ≈ 45 µs
