@@ -18,7 +18,8 @@ sends a target every second (±30 mm, back and forth) and records:
   the header stamp of the newest setpoint received before it (ik stamps it
   when it publishes; includes the monitor's own receive delay), median / p99;
 * CPU per node: utime + stime from /proc/<pid>/stat over the window, in %
-  of one core.
+  of one core, and the monitor's own (it shares the cores; it subscribes
+  raw and reads only the header stamps).
 
 Numbers, not a test: they depend on the machine and its load.  Defaults keep
 the loop lean: joint friction off in the feedforward (``--friction`` turns
@@ -33,6 +34,7 @@ import argparse
 import os
 import random
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -111,10 +113,10 @@ class Monitor:
 
         def on_fb(m):
             if self.recording:
-                self.fb_stamps.append(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec)
+                self.fb_stamps.append(_cdr_stamp_ns(m))
 
         def on_sp(m):
-            s = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+            s = _cdr_stamp_ns(m)
             self.last_sp_stamp = s
             if self.recording:
                 self.sp_stamps.append(s)
@@ -127,7 +129,7 @@ class Monitor:
 
         for key, cb in (('strut_feedback', on_fb), ('setpoint_cartesian', on_sp),
                         ('motor_voltages', on_v)):
-            self.node.create_subscription(c.msg_type(key), c.name(key), cb, c.qos(key))
+            self.node.create_subscription(c.msg_type(key), c.name(key), cb, c.qos(key), raw=True)
         self.pub_target = self.node.create_publisher(c.msg_type('pose_target'), c.name('pose_target'),
                                                      c.qos('pose_target'))
         self.node.create_timer(1.0, self.send_target)
@@ -160,6 +162,15 @@ class Monitor:
         self.rclpy.try_shutdown(context=self.ctx)
 
 
+def _cdr_stamp_ns(raw: bytes) -> int:
+    """header.stamp [ns] of a serialized message whose first field is a
+    std_msgs/Header (JointState, JointTrajectory): the CDR encapsulation (4
+    bytes, byte 1 = 1 little-endian) then int32 sec, uint32 nanosec.  The
+    monitor subscribes raw, so it spends no CPU on deserializing at 1 kHz."""
+    sec, nsec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
+    return sec * 10 ** 9 + nsec
+
+
 def late_pct(stamps, period_ns):
     d = np.diff(np.asarray(stamps, dtype=np.int64))
     return 100.0 * np.mean(d > 1.5 * period_ns) if d.size else float('nan')
@@ -174,6 +185,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.wait(lambda: mon.n_v > 50, 30, 'voltages flowing')
         mon.spin(1.0)                                           # settle after start-up
         cpu0 = {n: cpu_seconds(p.pid) for n, (p, _) in procs.items()}
+        cpu0['monitor'] = time.process_time()
         t0 = time.monotonic()
         mon.recording = True
         mon.send_target()
@@ -181,6 +193,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.recording = False
         wall = time.monotonic() - t0
         cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / wall for n, (p, _) in procs.items()}
+        cpu['monitor'] = 100.0 * (time.process_time() - cpu0['monitor']) / wall
         alive = {n: p.poll() is None for n, (p, _) in procs.items()}
     finally:
         mon.close()
@@ -228,7 +241,7 @@ def main(argv=None) -> int:
           f'{args.integrator} (logs: {tmp})')
     hdr = (f'{"rate":>7s} {"plant Hz":>9s} {"ik Hz":>8s} {"volt Hz":>8s} {"late plant":>11s} '
            f'{"late ik":>8s} {"sp->V med":>10s} {"sp->V p99":>10s}   CPU % of a core '
-           f'(plant / ik / fk / ff)')
+           f'(plant / ik / fk / ff / this monitor)')
     print(hdr)
     print('-' * len(hdr))
     for r in rows:
@@ -237,7 +250,7 @@ def main(argv=None) -> int:
         print(f'{r["rate"]:7.0f} {r["fb_rate"]:9.1f} {r["sp_rate"]:8.1f} {r["v_rate"]:8.1f} '
               f'{r["late_plant"]:10.2f}% {r["late_ik"]:7.2f}% {r["lat_med"]:8.3f}ms '
               f'{r["lat_p99"]:8.3f}ms   {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
-              f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f}'
+              f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f} / {c["monitor"]:5.1f}'
               + (f'   DIED: {dead}' if dead else ''))
     ok = [r for r in rows if r['rate'] >= 1000 and r['late_plant'] < 1.0 and r['lat_p99'] < 1.0]
     print(f'\ntarget (1 kHz, < 1 % late cycles, setpoint->voltage p99 < 1 ms): '
