@@ -29,7 +29,7 @@ __all__ = ['ContractError', 'TopicSpec', 'Contract', 'default_contract_file', 'l
 PACKAGE = 'hexapod_control'
 _NAME_RE = re.compile(r'^(/?)[a-z][a-z0-9_]*(/[a-z{][a-z0-9_{}]*)*$')
 _ABSOLUTE_OK = {'/diagnostics', '/clock'}
-_QOS_KEYS = {'reliability', 'durability', 'history', 'depth'}
+_QOS_KEYS = {'reliability', 'durability', 'history', 'depth', 'reader_depth'}
 
 
 class ContractError(ValueError):
@@ -86,9 +86,15 @@ class Contract:
         """The message class of ``key`` (imported on first use)."""
         return _import_type(self.topic(key).type)
 
-    def qos(self, key: str):
-        """rclpy QoSProfile of ``key``."""
-        return _qos_profile(self.qos_profiles[self.topic(key).qos])
+    def qos(self, key: str, reader: bool = False):
+        """rclpy QoSProfile of ``key``: the writer's (``depth``: the history a
+        reliable writer keeps for slow readers) or, with ``reader=True``, a
+        node's subscription (``reader_depth`` when the profile has one: the
+        backlog a node that fell behind works through)."""
+        p = dict(self.qos_profiles[self.topic(key).qos])
+        if reader and 'reader_depth' in p:
+            p['depth'] = p['reader_depth']
+        return _qos_profile(p)
 
     def joints(self, key: str) -> tuple:
         """Joint names of ``key`` (e.g. the six strut names of strut_feedback)."""

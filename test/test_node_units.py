@@ -29,6 +29,19 @@ def test_contract_loads_and_names_are_relative_snake_case():
         c.qos(key)
 
 
+def test_qos_writer_and_reader_depth():
+    d = {'qos_profiles': {'s': {'reliability': 'reliable', 'depth': 100, 'reader_depth': 7},
+                          'c': {'reliability': 'best_effort', 'depth': 3}},
+         'topics': {'a': {'name': 'a', 'type': 'std_msgs/msg/Empty', 'qos': 's'},
+                    'b': {'name': 'b', 'type': 'std_msgs/msg/Empty', 'qos': 'c'}}}
+    c = Contract.from_dict(d)
+    assert c.qos('a').depth == 100 and c.qos('a', reader=True).depth == 7
+    assert c.qos('b').depth == c.qos('b', reader=True).depth == 3      # no reader_depth: one depth
+    # the shipped stream: deep writer history, shallow node backlog
+    shipped = load_contract()
+    assert shipped.qos('strut_feedback').depth > shipped.qos('strut_feedback', reader=True).depth
+
+
 @pytest.mark.parametrize('broken, match', [
     ({'name': '/abs/topic'}, 'relative'),
     ({'name': 'CamelCase'}, 'snake_case'),
@@ -234,6 +247,15 @@ def test_docs_list_every_parameter_and_topic():
     c = load_contract()
     topics = [t.name.replace('{term}', '<term>') for t in c.topics.values()]
     assert not [t for t in topics if f'`{t}`' not in text]
+    # the topic table names each topic's QoS profile as the contract does
+    rows = {cells[1].strip('` '): cells[3].strip() for cells in
+            (line.split('|') for line in text.splitlines() if line.startswith('| `'))
+            if len(cells) > 4}
+    for t in c.topics.values():
+        name = t.name.replace('{term}', '<term>')
+        assert rows.get(name) == t.qos, (name, rows.get(name), t.qos)
+    for profile in {t.qos for t in c.topics.values()}:
+        assert f'`{profile}`' in text, profile          # and what it means
 
 
 @pytest.mark.parametrize('node', ['ik_node', 'fk_node', 'feedforward_node', 'plant_node'])

@@ -434,7 +434,13 @@ class HexapodNode(Node):
             except Exception as e:  # noqa: BLE001 - a control node must survive its own bugs
                 self.fault(key, e)
 
-        return self.create_subscription(c.msg_type(key), c.name(key, **{}), guarded, c.qos(key))
+        # on sim time (the lockstep loop) every sample counts and a node that is
+        # not in the loop's critical path (fk_node) may fall behind and catch
+        # up: the writer's depth; in real time a backlog is only latency: the
+        # profile's reader_depth
+        lossless = bool(self.get_parameter('use_sim_time').value)
+        return self.create_subscription(c.msg_type(key), c.name(key, **{}), guarded,
+                                        c.qos(key, reader=not lossless))
 
     def steady_timer(self, period: float, callback):
         """Timer on the steady clock (fires in wall time also with use_sim_time)."""
