@@ -173,9 +173,25 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
 
     def window(key, **f):
         return {cv.header_stamp_ns(m): m for t, m in probe.sub(key, **f) if t >= t0}
-    sp, ff, st = window('setpoint_cartesian'), window('joint_forces'), window('setpoint_struts')
-    common = sorted(set(sp) & set(ff) & set(st))
-    moving = [s for s in common if np.any(np.array(sp[s].points[0].velocities) != 0)]
+    def moving_stamps():
+        sp, ff, st = window('setpoint_cartesian'), window('joint_forces'), window('setpoint_struts')
+        common = sorted(set(sp) & set(ff) & set(st))
+        return sp, ff, st, [s for s in common if np.any(np.array(sp[s].points[0].velocities) != 0)]
+
+    def fk_pairs():
+        est, true = window('pose_estimate'), window('true_pose')
+        return est, true, [s for s in sorted(set(est) & set(true)) if s in sp and s in moving]
+    # the probe takes each topic from its own queue: let every one catch up
+    # with the end of the move before comparing them stamp by stamp
+    probe.wait_for(lambda: len(moving_stamps()[3]) > 100, 20, 'the move in every stream')
+    sp, ff, st, moving = moving_stamps()
+    try:
+        probe.wait_for(lambda: len(fk_pairs()[2]) > 100, 20, 'estimates and true poses of the move')
+    except TimeoutError:
+        est, true, pairs = fk_pairs()
+        pytest.fail(f'{len(pairs)} estimate/true pairs of {len(moving)} moving stamps '
+                    f'({len(est)} estimates, {len(true)} true poses in the window); fk_node: '
+                    f'{loop.diag("fk_node")}')
     assert len(moving) > 100, len(moving)
     q, qd, qdd = (np.array([getattr(sp[s].points[0], f) for s in moving])
                   for f in ('positions', 'velocities', 'accelerations'))
@@ -194,8 +210,7 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
     np.testing.assert_allclose(total * model.drive.K_a, res.motor_torques[idx], rtol=1e-9, atol=1e-9)
 
     # FK estimate = plant pose within 1 µm / 1 µrad while moving; no unconverged pose
-    est, true = window('pose_estimate'), window('true_pose')
-    pairs = [s for s in sorted(set(est) & set(true)) if s in sp and s in moving]
+    est, true, pairs = fk_pairs()
     assert len(pairs) > 100
     worst_p = worst_r = 0.0
     for s in pairs:
@@ -377,12 +392,21 @@ def test_bad_input_is_refused_reported_and_harmless(loop, case):
     msg = make(loop)
     loop.injected.add(repr(msg))
     pub.publish(msg)
-    probe.wait_for(lambda: all(int(loop.diag_value(*k)) > before[k] for k in keys), 10,
-                   f'{case} counted on /diagnostics')
+    try:
+        probe.wait_for(lambda: all(int(loop.diag_value(*k)) > before[k] for k in keys), 10,
+                       f'{case} counted on /diagnostics')
+    except TimeoutError:
+        now = {k: loop.diag_value(*k) for k in keys}
+        pytest.fail(f'{case} not counted: before {before}, now {now}; diagnostics: '
+                    f'{[(n, loop.diag(n)) for n, _ in expect]}')
     for node, code in expect:
         d = loop.diag(node)
         assert cv.status_level(d) >= 1 and code in d.message, (node, d.message)   # WARN, says why
     probe.wait_for(lambda: loop.sim_ns() > sim_before + 20_000_000, 20, 'the loop to go on')
+    # the probe takes each topic from its own queue: wait for the voltages
+    # themselves rather than assume they kept pace with the feedback
+    probe.wait_for(lambda: sum(1 for t, _ in probe.sub('motor_voltages') if t >= t0) > 10, 20,
+                   'voltages after the bad input')
     for n, p in loop.procs.items():
         assert p.alive(), f'{n} died on {case}:\n{p.output()[-3000:]}'
     v = safe_voltages(loop, t0, bound=30.0)          # holding needs ~1.5 V; nothing jumped
