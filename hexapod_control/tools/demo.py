@@ -637,6 +637,10 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
             seq = Sequencer(t, dn, procs, circle, timeouts, progress=not args.quiet)
             _wait_graph(seq, dn, contract, timeouts['startup'])
             seq.wait(ready_path.exists, 'the recorder to match every publisher', timeouts['startup'])
+            # the recorder sees its readers matched; each writer in the other
+            # processes matches them in its own discovery time: give that a
+            # moment with the loop still held (nothing is published meanwhile)
+            t.spin_for(0.5)
             print(f'[demo] graph up in {time.monotonic() - wall0:.1f} s: plant_node, ik_node, '
                   f'fk_node, feedforward_node, record', flush=True)
             dn.release()                                    # the loop starts
