@@ -28,11 +28,11 @@ qos_profiles:
   # depth = the writer's history: a reliable keep_last writer drops a sample a
   # reader has not acknowledged once `depth` newer ones exist (a recorder
   # starved of CPU for tens of ms lost messages at 10; 1000 rides out a second
-  # at 1 kHz, a few MB per process).  reader_depth = the nodes' own subscriptions in real time: a node
-  # that fell behind works through at most this many old samples (a deep
-  # backlog is latency); on sim time (lockstep) they use `depth`, since every
-  # sample counts there and fk_node, outside the loop's critical path, may
-  # lag and catch up.
+  # at 1 kHz, a few MB per process).  reader_depth = the nodes' own
+  # subscriptions in real time: a node that fell behind works through at most
+  # this many old samples (a deep backlog is latency); on sim time (lockstep)
+  # they use `depth`, since every sample counts there and fk_node, outside the
+  # loop's critical path, may lag and catch up.
   stream: {reliability: reliable, durability: volatile, history: keep_last, depth: 1000, reader_depth: 10}
   # commands and targets from people or tools
   command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
