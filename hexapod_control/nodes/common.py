@@ -27,7 +27,7 @@ import time
 import traceback
 from collections import Counter
 from dataclasses import dataclass, replace
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from diagnostic_msgs.msg import DiagnosticStatus
 import rclpy
@@ -397,7 +397,7 @@ class HexapodNode(Node):
                            bag=self.p)
         self.log = ThrottledLog(self.get_logger(), self.p.log_throttle)
         self.faults: Counter = Counter()
-        self.diag = Diagnostics(self, self.diagnostic_status, self.p.diagnostics_period,
+        self.diag = Diagnostics(self, self._reported_status, self.p.diagnostics_period,
                                 hardware_id=self.model.name)
 
     # -- parameters
@@ -462,6 +462,13 @@ class HexapodNode(Node):
         self.log.error(f'fault.{where}', f'{where}: internal error {type(exc).__name__}: {exc}\n'
                        + ''.join(traceback.format_exception(exc)))
         self.diag.reject(where, INTERNAL_ERROR, f'{type(exc).__name__}: {exc}')
+
+    def _reported_status(self):
+        """The node's own status, raised to ERROR while internal errors exist."""
+        level, msg, vals = self.diagnostic_status()
+        if self.faults:
+            level, msg = ERROR, f'{msg}; internal errors: {dict(self.faults)}'
+        return level, msg, vals
 
     def diagnostic_status(self):
         return OK, 'ok', {}

@@ -323,8 +323,6 @@ class FeedforwardNode(HexapodNode):
                                  f'zero voltage')
         elif self.last_sp is None:
             level, msg = WARN, 'waiting for setpoint/cartesian'
-        if self.faults:
-            level, msg = ERROR, f'{msg}; internal errors: {dict(self.faults)}'
         return level, msg, vals
 
 

@@ -128,8 +128,6 @@ class FkNode(HexapodNode):
         if self.consecutive_failures:
             level, msg = ERROR, f'forward kinematics failing ({self.consecutive_failures} in a row): ' \
                                 f'{self.last_failure}'
-        if self.faults:
-            level, msg = ERROR, f'{msg}; internal errors: {dict(self.faults)}'
         return level, msg, vals
 
 

@@ -30,7 +30,7 @@ import numpy as np
 from .. import conversions as cv
 from .. import kinematics as kin
 from ..trajectory import LinearMove
-from .common import ERROR, OK, WARN, HexapodNode, ParameterError, ParamSpec, run
+from .common import OK, WARN, HexapodNode, ParameterError, ParamSpec, run
 
 NODE_NAME = 'ik_node'
 
@@ -298,9 +298,6 @@ class IkNode(HexapodNode):
                 'remaining_s': self.remaining(),
                 'setpoint': np.round(self.active.goal if self.active else self.hold, 9).tolist(),
                 'last_tick_s': (self.last_tick_ns or 0) * 1e-9}
-        if self.faults:
-            level = ERROR
-            msg = f'{msg}; internal errors: {dict(self.faults)}'
         return level, msg, vals
 
 

@@ -46,7 +46,7 @@ import numpy as np
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import plant
-from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, Watchdog, run
+from .common import OK, WARN, HexapodNode, ParamSpec, Watchdog, run
 
 NODE_NAME = 'plant_node'
 
@@ -278,8 +278,6 @@ class PlantNode(HexapodNode):
             if self.coasting:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: coasting ' \
                                    'at zero voltage'
-        if self.faults:
-            level, msg = ERROR, f'{msg}; internal errors: {dict(self.faults)}'
         return level, msg, vals
 
 
