@@ -923,7 +923,7 @@ def _friction_single(model, K, ks, out, J1a, fa, w, gt, fric):
     def forces(tau_a, tau_b):
         if tau_a is None and tau_b is None:
             return f0, Ra0, Rb0, None
-        d, rhs = [], [0.0] * 6
+        d = []
         c0 = c1 = c2 = c3 = c4 = c5 = 0.0
         for i in range(6):
             (nx, ny, nz), il, (Rx, Ry, Rz), c, icn = geo[i]

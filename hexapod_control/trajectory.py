@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from .kinematics import euler_rate_matrix_dot, euler_zxz_from_rotation, rotation_zxz, skew, so3_exp
+from .kinematics import euler_rate_matrix_dot, euler_zxz_from_rotation, rotation_zxz, so3_exp
 
 __all__ = [
     'TrapezoidalProfile', 'LinearMove', 'CirclePath', 'circle_path', 'so3_log',

@@ -44,7 +44,6 @@ in all cases.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import shutil
