@@ -183,13 +183,21 @@ def test_record_then_read_back(graph, tmp_path):
         assert topic in counts
     for topic, (msgtype, msgs) in data.items():
         assert len(msgs) == counts[topic], topic
-    # the lockstep loop publishes feedback, true pose and clock together (the
-    # recorder's subscriptions match at slightly different times, and /clock
-    # is best effort: equal up to the first and last few)
-    n = counts['/strut_feedback']
-    assert n > 20
-    assert abs(counts['/plant/true_pose'] - n) <= max(20, 0.05 * n)
-    assert abs(counts['/clock'] - n) <= max(20, 0.05 * n)
+    # the lockstep loop publishes feedback, true pose and clock of every step
+    # together.  The recorder's subscriptions match at slightly different
+    # times, so compare the stamps where all three were being recorded: the
+    # reliable true pose has every stamp the feedback has, the best-effort
+    # /clock nearly every one
+    def ns(t):
+        return t.sec * 1_000_000_000 + t.nanosec
+    fb_t = {ns(m.header.stamp) for m in data['/strut_feedback'][1]}
+    tp_t = {ns(m.header.stamp) for m in data['/plant/true_pose'][1]}
+    ck_t = {ns(m.clock) for m in data['/clock'][1]}
+    lo, hi = max(min(fb_t), min(tp_t), min(ck_t)), min(max(fb_t), max(tp_t), max(ck_t))
+    window = {t for t in fb_t if lo <= t <= hi}
+    assert len(window) > 20
+    assert window == {t for t in tp_t if lo <= t <= hi}
+    assert len(window & ck_t) >= 0.95 * len(window)
     fb = data['/strut_feedback'][1][-1]
     assert list(fb.name) == [f'strut_{i}' for i in range(1, 7)] and len(fb.position) == 6
     assert data['/motion_status'][1], 'the latched motion_status was not recorded'
