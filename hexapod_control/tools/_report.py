@@ -194,6 +194,10 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                                                        'late_cycles', 'clamped_commands')},
         'feedforward_final': {k: ff_diag.get(k) for k in ('cycles', 'clamped_cycles', 'kp', 'kd',
                                                           'ki', 'zero_outputs')},
+        # inputs feedforward_node refused (a real-time loop that stalls makes the
+        # next setpoint jump; the controller then holds the last one)
+        'feedforward_rejected': {k[len('rejected.'):]: int(float(v)) for k, v in ff_diag.items()
+                                 if k.startswith('rejected.')},
     }
     series = {}
     P_ns = int(round(period * 1e9))
@@ -363,6 +367,12 @@ def table(summary: dict) -> str:
         srow('friction in actuator force [N] *', f10['peak_friction_contribution_N'], '.2f')
         lines.append(f'* inverse dynamics along the commanded circle, μ = {f10["friction_coefficient"]}'
                      f' (Fig. 10); currents reconstructed through (95)')
+    jumps = (summary.get('feedforward_rejected') or {}).get('setpoint_cartesian.SETPOINT_JUMP')
+    if jumps:
+        lines.append(f'! feedforward_node refused {jumps} setpoints as jumps and held the last '
+                     'accepted one: the real-time loop stalled (see late cycles); the figures '
+                     'above are of a machine that stopped, not of the circle.  Use the lockstep '
+                     'mode (the default) on a machine that cannot keep the servo rate')
     lost = (summary.get('mcap') or {}).get('cycles_not_recorded')
     if lost:
         lines.append(f'! the recorder missed {lost} control cycles (starved of CPU): figures from '

@@ -699,6 +699,10 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     files = _report.write_outputs(summary, out, plots=not args.no_plots)
     print(_report.table(summary))
     print(f'[demo] wrote {", ".join(files)} in {out}')
+    if summary['feedforward_rejected'].get('setpoint_cartesian.SETPOINT_JUMP'):
+        print('[demo] FAILED: the controller refused setpoint jumps and held the machine '
+              '(the real-time loop stalled)', file=sys.stderr)
+        return 1
     return 0
 
 
