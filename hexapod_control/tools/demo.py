@@ -533,6 +533,9 @@ def make_parser():
     p.add_argument('--quick', action='store_true', help='= --circle-fraction 0.25 (tests, a look)')
     p.add_argument('--realtime', action='store_true',
                    help='plant on the wall clock instead of lockstep (not deterministic)')
+    p.add_argument('--rate', type=float, default=1000.0,
+                   help='servo rate [Hz] of plant, ik and feedforward (default 1000; a machine '
+                        'that cannot keep 1 kHz in real time: --realtime --rate 500)')
     p.add_argument('--friction', action='store_true', default=None,
                    help='simulate and compensate the joint friction (slow: ~10x per step)')
     p.add_argument('--runs', default=None,
@@ -552,6 +555,12 @@ def main(argv=None) -> int:
         print(f'demo: cannot read the settings: {e}', file=sys.stderr)
         return _ros.EXIT_USAGE
     fraction = 0.25 if args.quick else args.circle_fraction
+    # the plant integrates at 1 ms (plant_node integration_step): whole periods only
+    steps = 1000.0 / args.rate if args.rate > 0 else 0.0
+    if not (1 <= round(steps) <= 100 and abs(steps - round(steps)) < 1e-9):
+        print('demo: --rate must be 1000 Hz divided by a whole number (1000, 500, 250, ...)',
+              file=sys.stderr)
+        return _ros.EXIT_USAGE
     if not (0 < fraction <= 1.0):
         print('demo: --circle-fraction must be in (0, 1]', file=sys.stderr)
         return _ros.EXIT_USAGE
@@ -585,7 +594,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     model = load_model()
     circle = _circle_from(settings, fraction)
     sim = not args.realtime
-    period = 0.001
+    period = 1.0 / args.rate
     timeouts = {'startup': 60.0, 'phase': 900.0, **(settings.get('timeouts') or {})}
     # a results folder of our own files only
     out.mkdir(parents=True, exist_ok=True)
@@ -610,14 +619,15 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     seq = None
     try:
         ik_remaps = {contract.name(k): f'{IK_PREFIX}/{contract.name(k)}' for k in SETPOINT_KEYS}
+        rate = {'control_period': period}
         procs.start('plant_node', _node_args('plant_node', False, {
-            'mode': 'lockstep' if sim else 'realtime', 'friction': friction,
+            'mode': 'lockstep' if sim else 'realtime', 'friction': friction, **rate,
             **(node_cfg.get('plant_node') or {})}, ns))
-        procs.start('ik_node', _node_args('ik_node', sim, node_cfg.get('ik_node') or {}, ns,
-                                          ik_remaps))
+        procs.start('ik_node', _node_args('ik_node', sim, {**rate, **(node_cfg.get('ik_node') or {})},
+                                          ns, ik_remaps))
         procs.start('fk_node', _node_args('fk_node', sim, node_cfg.get('fk_node') or {}, ns))
         procs.start('feedforward_node', _node_args('feedforward_node', sim, {
-            'enable_friction': friction, **(node_cfg.get('feedforward_node') or {})}, ns))
+            'enable_friction': friction, **rate, **(node_cfg.get('feedforward_node') or {})}, ns))
         ready_path = out / 'logs' / 'record.ready'
         rec_args = ['-o', str(mcap_path), '--stats', str(stats_path), '--all', '-q',
                     '--ready-file', str(ready_path), '--require',
