@@ -73,8 +73,8 @@ class PlantNode(HexapodNode):
                   read_only=True),
         ParamSpec('control_period', 0.001, 'time advanced per control cycle (realtime: timer period; '
                   'lockstep: per voltage command)', 's', range=(1e-4, 0.1), read_only=True),
-        ParamSpec('integration_step', 0.001, 'fixed RK4 step; control_period must be a whole '
-                  'multiple of it', 's', range=(1e-6, 0.1), read_only=True),
+        ParamSpec('integration_step', 0.001, 'fixed integration step (RK4 or FrozenPlant); '
+                  'control_period must be a whole multiple of it', 's', range=(1e-6, 0.1), read_only=True),
         ParamSpec('initial_pose', lambda model: model.home_pose.tolist(),
                   'pose at start [X, Y, Z, phi, theta, psi], at rest with the currents that hold it '
                   '(default: the machine home pose)', 'm, rad', length=6, read_only=True),
