@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['circle_distance', 'segment_distance', 'stats', 'match_stamps', 'rotation_angle',
-           'peak_abs']
+__all__ = ['circle_distance', 'segment_distance', 'stats', 'unique_last', 'match_stamps',
+           'nearest_index', 'rotation_angle', 'peak_abs']
 
 
 def circle_distance(p, center, normal, radius):
@@ -48,17 +48,29 @@ def stats(x):
             'n': int(a.size)}
 
 
+def unique_last(t):
+    """(sorted unique stamps, index of the last sample of each) of int ns stamps t (N,)."""
+    t = np.asarray(t, dtype=np.int64)
+    u, i = np.unique(t[::-1], return_index=True)
+    return u, len(t) - 1 - i
+
+
 def match_stamps(ta, tb):
     """Indices (ia, ib) of the samples with equal stamps in ta, tb (int ns arrays,
     each strictly increasing or with repeats: the last of a repeat wins)."""
-    ta = np.asarray(ta, dtype=np.int64)
-    tb = np.asarray(tb, dtype=np.int64)
-    ua, ia = np.unique(ta[::-1], return_index=True)
-    ia = len(ta) - 1 - ia
-    ub, ib = np.unique(tb[::-1], return_index=True)
-    ib = len(tb) - 1 - ib
+    ua, ia = unique_last(ta)
+    ub, ib = unique_last(tb)
     _, ja, jb = np.intersect1d(ua, ub, assume_unique=True, return_indices=True)
     return ia[ja], ib[jb]
+
+
+def nearest_index(ref, x):
+    """Index into the sorted, non-empty ``ref`` (N,) of the element nearest each x (M,)."""
+    ref = np.asarray(ref)
+    k = np.searchsorted(ref, x)
+    lo = np.clip(k - 1, 0, len(ref) - 1)
+    hi = np.clip(k, 0, len(ref) - 1)
+    return np.where(np.abs(ref[lo] - x) <= np.abs(ref[hi] - x), lo, hi)
 
 
 def rotation_angle(Ra, Rb):

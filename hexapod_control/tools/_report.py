@@ -51,8 +51,8 @@ def read_topics(path, wanted: dict):
 
 
 def _stamp(m):
-    s = m.header.stamp
-    return s.sec * 1_000_000_000 + s.nanosec
+    from ..conversions import header_stamp_ns
+    return header_stamp_ns(m)
 
 
 def _poses(msgs):
@@ -138,17 +138,12 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
         # pair each voltage with the joint_forces message logged closest to it
         # (published together in the same cycle)
         order = np.argsort(jf_lt, kind='stable')
-        jl = jf_lt[order]
-        k = np.clip(np.searchsorted(jl, v_lt), 1, max(len(jl) - 1, 1))
-        k = np.where(np.abs(jl[k - 1] - v_lt) <= np.abs(jl[np.minimum(k, len(jl) - 1)] - v_lt),
-                     k - 1, np.minimum(k, len(jl) - 1))
-        tv = tj[order][k]
+        tv = tj[order][an.nearest_index(jf_lt[order], v_lt)]
     else:
         tv = v_lt
-    # real time: the voltage acts over the period after its stamp as well
     # currents through (95): strut rates at the start and end of each voltage's period
-    uf, idx = np.unique(tf[::-1], return_index=True)
-    ld_u = ldf[len(tf) - 1 - idx]                 # (len(uf), 6): the last message of each stamp
+    uf, idx = an.unique_last(tf)
+    ld_u = ldf[idx]                               # (len(uf), 6): the last message of each stamp
     if sim and len(V):
         # on the period grid; a period whose voltage was not recorded holds the
         # previous one (exact when nothing was lost)
@@ -200,7 +195,6 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                                  if k.startswith('rejected.')},
     }
     series = {}
-    P_ns = int(round(period * 1e9))
     tick_wall = np.asarray(tick_wall, dtype=float).reshape(-1, 2)
     for run in runs:
         ph = {p['phase']: p for p in phases if p['run'] == run}
@@ -241,7 +235,7 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
         for term, (tT, eT) in term_data.items():
             run_out['peak_feedforward_N'][term] = an.peak_abs(eT[_window(tT, t0, t1)])
         # the loop: ticks per wall second over the whole run, and ticks slower than real time
-        ticks = (r1 - r0) / P_ns
+        ticks = (r1 - r0) / P
         # wall time between the run's first and last tick (tick_wall: (t [ns], monotonic [s]))
         sel = (tick_wall[:, 0] >= r0) & (tick_wall[:, 0] <= r1) if len(tick_wall) else np.zeros(0, bool)
         wall_run = (float(tick_wall[sel][-1, 1] - tick_wall[sel][0, 1]) if sel.sum() > 1
@@ -253,7 +247,7 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
         }
         if sim and sel.sum() > 2:
             tw = tick_wall[sel]
-            dt = np.diff(tw[:, 1]) / np.maximum(1.0, np.diff(tw[:, 0]) / P_ns)
+            dt = np.diff(tw[:, 1]) / np.maximum(1.0, np.diff(tw[:, 0]) / P)
             run_out['loop']['ticks_slower_than_period'] = int(np.sum(dt > period))
             run_out['loop']['tick_wall_ms'] = {'median': float(np.median(dt) * 1e3),
                                                'p99': float(np.percentile(dt, 99) * 1e3),
