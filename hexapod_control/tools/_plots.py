@@ -56,21 +56,43 @@ def path_figure(summary, out: Path) -> str:
     a2.set_title('Contour error: distance of the true position from the circle')
     a2.grid(True, which='both', alpha=0.3)
     a2.legend(fontsize=8)
-    fig.suptitle(f'Tilted circle r = {r} m, {c["feed_m_per_min"]:g} m/min, trapezoidal profile '
-                 f'({summary["mode"]})')
+    return _save(fig, out, 'path.png', f'Tilted circle r = {r} m, {c["feed_m_per_min"]:g} m/min, '
+                 f'trapezoidal profile ({summary["mode"]})')
+
+
+def _save(fig, out: Path, name: str, title: str) -> str:
+    plt = _plt()
+    fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(out / 'path.png', dpi=110)
+    fig.savefig(out / name, dpi=110)
     plt.close(fig)
-    return 'path.png'
+    return name
+
+
+def _strut_panels(out: Path, name: str, title: str, ylabel: str, draw) -> str:
+    """Six panels (2 x 3), one per strut, time on the circle along x;
+    ``draw(ax, i)`` plots strut i (0-based)."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
+    for i, ax in enumerate(axes.flat):
+        draw(ax, i)
+        ax.set_title(f'strut {i + 1}')
+        ax.grid(True, alpha=0.3)
+        if i % 3 == 0:
+            ax.set_ylabel(ylabel)
+        if i >= 3:
+            ax.set_xlabel('time on the circle [s]')
+    if axes.flat[0].get_legend_handles_labels()[0]:
+        axes.flat[0].legend(fontsize=7)
+    return _save(fig, out, name, title)
 
 
 def fig8(summary, out: Path) -> str:
-    plt = _plt()
     run = 'feedforward' if 'feedforward' in summary['_series'] else next(iter(summary['_series']))
     v = summary['_series'][run]
-    fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
     from ._report import TERM_LABEL, TERM_ORDER
-    for i, ax in enumerate(axes.flat):
+
+    def draw(ax, i):
         total = None
         for term in TERM_ORDER:
             if term not in v['terms'] or not len(v['terms'][term]):
@@ -81,46 +103,27 @@ def fig8(summary, out: Path) -> str:
         if total is not None:
             t0 = next(iter(v['t_terms'].values()))
             ax.plot(t0[:len(total)], total, 'k--', lw=0.8, label='sum (motor torque / K_a)')
-        ax.set_title(f'strut {i + 1}')
-        ax.grid(True, alpha=0.3)
-        if i % 3 == 0:
-            ax.set_ylabel('motor-side force [N]')
-        if i >= 3:
-            ax.set_xlabel('time on the circle [s]')
-    axes.flat[0].legend(fontsize=7)
-    fig.suptitle(f'Feedforward terms per strut along the circle, as published by '
-                 f'feedforward_node ({_LABEL[run]} run; cf. the paper\'s Fig. 8)')
-    fig.tight_layout()
-    fig.savefig(out / 'fig8_feedforward_terms.png', dpi=110)
-    plt.close(fig)
-    return 'fig8_feedforward_terms.png'
+    return _strut_panels(out, 'fig8_feedforward_terms.png',
+                         f'Feedforward terms per strut along the circle, as published by '
+                         f'feedforward_node ({_LABEL[run]} run; cf. the paper\'s Fig. 8)',
+                         'motor-side force [N]', draw)
 
 
 def fig10(summary, out: Path) -> str:
-    plt = _plt()
     tc, f_fr, f_no = summary['_fig10']
     mu = summary['fig10']['friction_coefficient']
-    fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
     s = summary['_series'].get('feedforward')
-    for i, ax in enumerate(axes.flat):
+
+    def draw(ax, i):
         ax.plot(tc, f_no[:, i], 'k-', lw=1.0, label='without joint friction')
         ax.plot(tc, f_fr[:, i], 'r--', lw=1.0, label=f'with joint friction (μ = {mu})')
         if summary['friction_simulated'] and s is not None and len(s['Fj']):
             ax.plot(s['tj'], s['Fj'][:, i], color='tab:orange', lw=0.6, alpha=0.7,
                     label='feedforward_node joint_forces')
-        ax.set_title(f'strut {i + 1}')
-        ax.grid(True, alpha=0.3)
-        if i % 3 == 0:
-            ax.set_ylabel('actuator force f [N]')
-        if i >= 3:
-            ax.set_xlabel('time on the circle [s]')
-    axes.flat[0].legend(fontsize=7)
-    fig.suptitle('Actuator forces along the commanded circle with and without joint friction '
-                 '(inverse dynamics; cf. the paper\'s Fig. 10)')
-    fig.tight_layout()
-    fig.savefig(out / 'fig10_friction.png', dpi=110)
-    plt.close(fig)
-    return 'fig10_friction.png'
+    return _strut_panels(out, 'fig10_friction.png',
+                         'Actuator forces along the commanded circle with and without joint '
+                         'friction (inverse dynamics; cf. the paper\'s Fig. 10)',
+                         'actuator force f [N]', draw)
 
 
 def voltages_currents(summary, out: Path) -> str:
@@ -142,11 +145,8 @@ def voltages_currents(summary, out: Path) -> str:
         a.grid(True, alpha=0.3)
         if a.get_legend_handles_labels()[0]:
             a.legend(fontsize=8)
-    fig.suptitle('Motor voltages and currents of the six struts along the circle')
-    fig.tight_layout()
-    fig.savefig(out / 'voltages_currents.png', dpi=110)
-    plt.close(fig)
-    return 'voltages_currents.png'
+    return _save(fig, out, 'voltages_currents.png',
+                 'Motor voltages and currents of the six struts along the circle')
 
 
 def all_figures(summary, out: Path):
