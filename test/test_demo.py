@@ -122,6 +122,13 @@ def test_mcap_reads_back_with_rosbags(demo):
             if conn.topic not in seen:
                 reader.deserialize(raw, conn.msgtype)
                 seen.add(conn.topic)
+        # the stamps of the plant's three per-step topics
+        stamps = {'/strut_feedback': set(), '/plant/true_pose': set(), '/clock': set()}
+        conns = [c for c in reader.connections if c.topic in stamps]
+        for conn, _t, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            t = m.clock if conn.topic == '/clock' else m.header.stamp
+            stamps[conn.topic].add(t.sec * 1_000_000_000 + t.nanosec)
     commands = int(s['plant_final']['commands'])
     steps = int(s['plant_final']['steps'])
     assert counts['/motor_voltages'] == commands
@@ -130,7 +137,11 @@ def test_mcap_reads_back_with_rosbags(demo):
                  'friction'):
         assert counts[f'/feedforward/terms/{term}'] == commands
     assert s['mcap']['unique_feedback_stamps'] == steps + 1       # t = 0 and every step
-    assert counts['/strut_feedback'] == counts['/plant/true_pose'] == counts['/clock']
+    # every step's feedback, true pose and clock are in the file (the counts
+    # may differ by the plant's republications at start-up, which depend on
+    # when each subscription matched)
+    assert stamps['/strut_feedback'] == stamps['/plant/true_pose'] == stamps['/clock']
+    assert len(stamps['/strut_feedback']) == steps + 1
     assert counts['/setpoint/cartesian'] >= commands
     assert counts['/pose_target'] >= 4                            # approach and home, twice
     assert counts['/motion_status'] > 0 and counts['/diagnostics'] > 0
