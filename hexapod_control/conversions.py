@@ -28,8 +28,8 @@ __all__ = [
     'InputError', 'NON_FINITE', 'BAD_LENGTH', 'BAD_JOINT_NAMES', 'BAD_QUATERNION', 'BAD_FRAME',
     'BAD_LAYOUT', 'STAMP_BACKWARDS', 'QUATERNION_TOLERANCE',
     'stamp_to_ns', 'ns_to_stamp', 'ns_to_sec', 'header_stamp_ns',
-    'quaternion_from_rotation', 'rotation_from_quaternion',
-    'pose_to_msg', 'pose_from_msg', 'pose_stamped_to_msg',
+    'quaternion_from_rotation', 'quaternion_from_euler_zxz', 'rotation_from_quaternion',
+    'pose_to_msg', 'pose_from_msg', 'pose_stamped_to_msg', 'pose_stamped_bytes',
     'trajectory_to_msg', 'trajectory_from_msg',
     'joint_state_to_msg', 'joint_state_from_msg',
     'twist_stamped_to_msg', 'twist_from_msg',
@@ -152,6 +152,18 @@ def quaternion_from_rotation(R) -> np.ndarray:
     return -q if q[3] < 0 else q
 
 
+def quaternion_from_euler_zxz(e) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of W_R_P = Rz(φ)Rx(θ)Rz(ψ),
+    e = (φ, θ, ψ) [rad]: the product qz(φ) qx(θ) qz(ψ) in closed form (what
+    :func:`quaternion_from_rotation` of ``kinematics.rotation_zxz(e)`` gives,
+    without the matrix)."""
+    phi, theta, psi = (float(a) for a in e)
+    c, s = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    p, m = 0.5 * (phi + psi), 0.5 * (phi - psi)
+    q = np.array([s * math.cos(m), s * math.sin(m), c * math.sin(p), c * math.cos(p)])
+    return -q if q[3] < 0 else q
+
+
 def rotation_from_quaternion(xyzw) -> np.ndarray:
     """Rotation matrix (3, 3) of a unit quaternion (x, y, z, w)."""
     x, y, z, w = (float(c) for c in xyzw)
@@ -168,7 +180,7 @@ def pose_to_msg(q, msg=None):
     from geometry_msgs.msg import Pose
     msg = Pose() if msg is None else msg
     q = np.asarray(q, dtype=float)
-    x, y, z, w = quaternion_from_rotation(kin.rotation_zxz(q[3:])).tolist()
+    x, y, z, w = quaternion_from_euler_zxz(q[3:]).tolist()
     p = msg.position
     p.x, p.y, p.z = float(q[0]), float(q[1]), float(q[2])
     o = msg.orientation
@@ -184,6 +196,12 @@ def pose_stamped_to_msg(q, stamp_ns: int, frame_id: str):
     msg.header.frame_id = frame_id
     pose_to_msg(q, msg.pose)
     return msg
+
+
+def pose_stamped_bytes(writer, q, stamp_ns: int) -> bytes:
+    """Serialized PoseStamped of q (6,) [X, Y, Z, φ, θ, ψ] by a
+    :class:`hexapod_control.cdr.PoseStampedWriter` (its frame)."""
+    return writer.encode(stamp_ns, q[:3], quaternion_from_euler_zxz(q[3:]))
 
 
 def pose_from_msg(msg, frame_id: str | None = None, reference=None,

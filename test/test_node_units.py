@@ -82,6 +82,22 @@ def test_pose_round_trip_and_quaternion(model):
         np.testing.assert_allclose(R, kin.rotation_zxz(q[3:]), atol=1e-12)
 
 
+def test_quaternion_closed_form_equals_the_matrix_route():
+    """qz(φ) qx(θ) qz(ψ) in closed form = Shepperd's quaternion of Rz Rx Rz,
+    w >= 0, also at θ = 0, ±π and across the ±π branch of φ + ψ."""
+    rng = np.random.default_rng(3)
+    e = np.concatenate((rng.uniform(-4, 4, (500, 3)),
+                        [[0.0, 0.0, 0.0], [1.0, 0.0, 2.0], [0.3, np.pi, -0.2], [2.0, -np.pi, 1.2],
+                         [np.pi, 0.5, np.pi], [-np.pi, -0.5, 0.0]]))
+    for a in e:
+        want = cv.quaternion_from_rotation(kin.rotation_zxz(a))
+        got = cv.quaternion_from_euler_zxz(a)
+        assert got[3] >= 0
+        if abs(want[3]) < 1e-9:                       # w = 0: q and -q are the same rotation
+            got = got * np.sign(got @ want)
+        np.testing.assert_allclose(got, want, atol=1e-12)
+
+
 def _pose_msg(model, **mod):
     msg = cv.pose_stamped_to_msg(model.home_pose, 1, 'world')
     for k, v in mod.items():
