@@ -7,23 +7,30 @@
 The four installed executables run as separate processes exactly as
 ``ros2 run`` starts them (plant_node in ``realtime`` mode, every node with
 ``control_period`` = 1/rate; feedforward_node with ``sync: latest``), in a
-fresh DDS domain (LOCALHOST discovery, logs in a temp dir).  A monitor node
-(own Context, rclpy.experimental.EventsExecutor spun with finite timeouts)
-sends a target every second (±30 mm, back and forth) and records:
+fresh DDS domain (LOCALHOST discovery, logs in a temp dir), with
+``realtime_priority`` (SCHED_FIFO) ``--priority`` for plant, ik and
+feedforward and one less for fk_node, which is off the loop's critical path
+(``--priority 0``: normal scheduling).  A monitor node (own Context,
+rclpy.experimental.EventsExecutor spun with finite timeouts, the same
+priority) sends a target every second (±30 mm, back and forth) and records:
 
-* achieved rate: strut_feedback, setpoint and voltage messages per second;
-* late cycles: intervals between consecutive plant feedback stamps (and
-  ik setpoint stamps) longer than 1.5 control periods, in % of intervals;
-* setpoint -> voltage latency: arrival of each motor_voltages message minus
-  the header stamp of the newest setpoint received before it (ik stamps it
-  when it publishes; includes the monitor's own receive delay), median / p99;
+* achieved rate: plant steps, ik ticks and feedforward cycles per second,
+  from the nodes' /diagnostics counters over the window;
+* late cycles: plant timer intervals (and ik timer intervals) longer than 1.5
+  control periods, in % of cycles, counted by the nodes themselves;
+* setpoint -> voltage latency: arrival of each ``feedforward/joint_forces``
+  message (published right after the voltages of the same cycle and stamped
+  with the setpoint it was computed from) minus that stamp (ik stamps a
+  setpoint when it publishes it; includes the monitor's own receive delay),
+  median / p99;
 * CPU per node: utime + stime from /proc/<pid>/stat over the window, in %
-  of one core, and the monitor's own (it shares the cores; it subscribes
-  raw and reads only the header stamps).
+  of one core, and the monitor's own.  The monitor subscribes to one
+  servo-rate topic only (raw; it reads the header stamp), so that measuring
+  adds one delivery per cycle, not one per stream.
 
 Numbers, not a test: they depend on the machine and its load.  Defaults keep
 the loop lean: joint friction off in the feedforward (``--friction`` turns
-it on, ~2 ms per cycle) and in the plant, plant effort = K_t i / K_a, the
+it on, ~0.2 ms per cycle) and in the plant, plant effort = K_t i / K_a, the
 per-term topics every 10th cycle, no markers; the plant integrator is the
 node's default ``frozen`` (``--integrator rk4``: the RK4 reference, ~0.5 ms
 per step).
@@ -49,14 +56,14 @@ LIB = ROOT / 'install' / 'hexapod_control' / 'lib' / 'hexapod_control'
 NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 
 
-def node_args(rate: float, friction: bool, integrator: str = 'frozen') -> dict:
+def node_args(rate: float, friction: bool, integrator: str = 'frozen', priority: int = 0) -> dict:
     T = repr(1.0 / rate)
-    common = [f'control_period:={T}']
+    common = [f'control_period:={T}', 'diagnostics_period:=0.25', f'realtime_priority:={priority}']
     return {
         'plant_node': common + [f'integration_step:={T}', 'mode:=realtime', 'marker_period:=0.0',
                                 'effort:=motor', 'command_timeout:=0.1', f'integrator:={integrator}'],
         'ik_node': common,
-        'fk_node': [],
+        'fk_node': ['diagnostics_period:=0.25', f'realtime_priority:={max(0, priority - 1)}'],
         'feedforward_node': common + ['sync:=latest', f'enable_friction:={str(friction).lower()}',
                                       'terms_decimation:=10'],
     }
@@ -104,32 +111,28 @@ class Monitor:
         self.c = c = load_contract()
         self.model = model
         self.recording = False
-        self.fb_stamps, self.sp_stamps, self.v_lat = [], [], []
-        self.n_fb = self.n_sp = self.n_v = 0
-        self.last_sp_stamp = None
+        self.v_lat = []
+        self.n_v = 0
         self.targets = 0
+        self.diag = {}                  # node name -> (stamp [ns], {key: value})
         from hexapod_control import conversions as cv
         self.cv = cv
 
-        def on_fb(m):
-            if self.recording:
-                self.fb_stamps.append(_cdr_stamp_ns(m))
-
-        def on_sp(m):
-            s = _cdr_stamp_ns(m)
-            self.last_sp_stamp = s
-            if self.recording:
-                self.sp_stamps.append(s)
-
-        def on_v(m):
+        def on_forces(m):
             now = time.time_ns()
-            if self.recording and self.last_sp_stamp is not None:
-                self.v_lat.append(now - self.last_sp_stamp)
+            if self.recording:
+                self.v_lat.append(now - _cdr_stamp_ns(m))
             self.n_v += 1
 
-        for key, cb in (('strut_feedback', on_fb), ('setpoint_cartesian', on_sp),
-                        ('motor_voltages', on_v)):
-            self.node.create_subscription(c.msg_type(key), c.name(key), cb, c.qos(key), raw=True)
+        def on_diag(m):
+            t = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+            for st in m.status:
+                self.diag[st.name.rsplit('/', 1)[-1]] = (t, {kv.key: kv.value for kv in st.values})
+
+        self.node.create_subscription(c.msg_type('joint_forces'), c.name('joint_forces'), on_forces,
+                                      c.qos('joint_forces'), raw=True)
+        self.node.create_subscription(c.msg_type('diagnostics'), c.name('diagnostics'), on_diag,
+                                      c.qos('diagnostics'))
         self.pub_target = self.node.create_publisher(c.msg_type('pose_target'), c.name('pose_target'),
                                                      c.qos('pose_target'))
         self.node.create_timer(1.0, self.send_target)
@@ -164,26 +167,37 @@ class Monitor:
 
 def _cdr_stamp_ns(raw: bytes) -> int:
     """header.stamp [ns] of a serialized message whose first field is a
-    std_msgs/Header (JointState, JointTrajectory): the CDR encapsulation (4
+    std_msgs/Header (JointState): the CDR encapsulation (4
     bytes, byte 1 = 1 little-endian) then int32 sec, uint32 nanosec.  The
     monitor subscribes raw, so it spends no CPU on deserializing at 1 kHz."""
     sec, nsec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
     return sec * 10 ** 9 + nsec
 
 
-def late_pct(stamps, period_ns):
-    d = np.diff(np.asarray(stamps, dtype=np.int64))
-    return 100.0 * np.mean(d > 1.5 * period_ns) if d.size else float('nan')
+COUNTERS = {'plant_node': ('steps', 'late_cycles'), 'ik_node': ('ticks', 'late_ticks'),
+            'feedforward_node': ('cycles', None)}
+
+
+def counters(diag: dict) -> dict:
+    """node -> (stamp [ns], cycles, late cycles) from the latest /diagnostics of each."""
+    out = {}
+    for node, (n_key, late_key) in COUNTERS.items():
+        t, vals = diag[node]
+        out[node] = (t, int(vals[n_key]), int(vals[late_key]) if late_key else 0)
+    return out
 
 
 def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
-             integrator: str = 'frozen') -> dict:
-    procs = {n: start(n, a, logdir) for n, a in node_args(rate, friction, integrator).items()}
+             integrator: str = 'frozen', priority: int = 0) -> dict:
+    procs = {n: start(n, a, logdir) for n, a in
+             node_args(rate, friction, integrator, priority).items()}
     mon = Monitor(model)
     try:
         mon.wait(lambda: mon.pub_target.get_subscription_count() > 0, 30, 'ik_node subscription')
-        mon.wait(lambda: mon.n_v > 50, 30, 'voltages flowing')
+        mon.wait(lambda: mon.n_v > 50, 30, 'feedforward flowing')
+        mon.wait(lambda: all(n in mon.diag for n in COUNTERS), 10, 'diagnostics of every node')
         mon.spin(1.0)                                           # settle after start-up
+        c0 = counters(mon.diag)
         cpu0 = {n: cpu_seconds(p.pid) for n, (p, _) in procs.items()}
         cpu0['monitor'] = time.process_time()
         t0 = time.monotonic()
@@ -194,18 +208,23 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         wall = time.monotonic() - t0
         cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / wall for n, (p, _) in procs.items()}
         cpu['monitor'] = 100.0 * (time.process_time() - cpu0['monitor']) / wall
+        mon.spin(0.3)                                           # one more report of each node
+        c1 = counters(mon.diag)
         alive = {n: p.poll() is None for n, (p, _) in procs.items()}
     finally:
         mon.close()
         for p, log in procs.values():
             stop(p, log)
-    period = 1e9 / rate
+    hz, late = {}, {}
+    for n in COUNTERS:
+        dt, dn, dl = ((b - a) for a, b in zip(c0[n], c1[n]))
+        hz[n] = dn / (dt * 1e-9) if dt > 0 else float('nan')
+        late[n] = 100.0 * dl / dn if dn > 0 else float('nan')
     lat = np.asarray(mon.v_lat, dtype=float) * 1e-6
     return {
         'rate': rate, 'wall': wall,
-        'fb_rate': len(mon.fb_stamps) / wall, 'sp_rate': len(mon.sp_stamps) / wall,
-        'v_rate': len(mon.v_lat) / wall,
-        'late_plant': late_pct(mon.fb_stamps, period), 'late_ik': late_pct(mon.sp_stamps, period),
+        'fb_rate': hz['plant_node'], 'sp_rate': hz['ik_node'], 'v_rate': hz['feedforward_node'],
+        'late_plant': late['plant_node'], 'late_ik': late['ik_node'],
         'lat_med': float(np.median(lat)) if lat.size else float('nan'),
         'lat_p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
         'cpu': cpu, 'alive': alive,
@@ -219,6 +238,8 @@ def main(argv=None) -> int:
     ap.add_argument('--friction', action='store_true', help='joint friction in the feedforward')
     ap.add_argument('--integrator', choices=('frozen', 'rk4'), default='frozen',
                     help="plant_node integrator (default frozen, the node's default)")
+    ap.add_argument('--priority', type=int, default=50,
+                    help='SCHED_FIFO priority of the loop (nodes and monitor; 0: normal scheduling)')
     args = ap.parse_args(argv)
     for n in NODES:
         if not (LIB / n).is_file():
@@ -229,17 +250,23 @@ def main(argv=None) -> int:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_LOG_DIR'] = str(tmp / 'ros_log')
     from hexapod_control.model import load_model
+    from hexapod_control.nodes.common import set_realtime_priority
     model = load_model()
+    if args.priority > 0:
+        refused = set_realtime_priority(args.priority)         # the monitor's threads
+        if refused:
+            print(f'monitor: {refused}', file=sys.stderr)
     rows = []
     for rate in args.rates:
         logdir = tmp / f'{int(rate)}Hz'
         logdir.mkdir(parents=True)
-        r = run_rate(rate, args.duration, args.friction, logdir, model, args.integrator)
+        r = run_rate(rate, args.duration, args.friction, logdir, model, args.integrator,
+                     args.priority)
         rows.append(r)
     print(f'\nROS closed loop, real time, {args.duration:g} s per rate, {os.cpu_count()} cores, '
           f'friction in feedforward: {"on" if args.friction else "off"}, plant integrator: '
-          f'{args.integrator} (logs: {tmp})')
-    hdr = (f'{"rate":>7s} {"plant Hz":>9s} {"ik Hz":>8s} {"volt Hz":>8s} {"late plant":>11s} '
+          f'{args.integrator}, SCHED_FIFO priority: {args.priority or "off"} (logs: {tmp})')
+    hdr = (f'{"rate":>7s} {"plant Hz":>9s} {"ik Hz":>8s} {"ff Hz":>8s} {"late plant":>11s} '
            f'{"late ik":>8s} {"sp->V med":>10s} {"sp->V p99":>10s}   CPU % of a core '
            f'(plant / ik / fk / ff / this monitor)')
     print(hdr)

@@ -25,3 +25,4 @@
     terms_decimation: 1            # publish the per-term topics every N-th cycle
     diagnostics_period: 0.5        # s
     log_throttle: 2.0              # s
+    realtime_priority: 0           # SCHED_FIFO priority (1-99), 0: normal scheduling

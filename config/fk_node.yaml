@@ -9,3 +9,4 @@
     max_step: 0.05                 # m or rad, divergence guard (distance from the guess)
     diagnostics_period: 0.5        # s
     log_throttle: 2.0              # s
+    realtime_priority: 0           # SCHED_FIFO priority (1-99), 0: normal scheduling

@@ -14,6 +14,8 @@
     path_samples: 200              # poses of the planned path checked (one batched call)
     sample_block: 256              # setpoints per vectorised trajectory call
     quaternion_tolerance: 0.001    # largest | |q| - 1 | of a target quaternion
+    pose_decimation: 10            # setpoint/pose every N-th tick (viewers, fk re-seed)
     status_period: 0.2             # s, motion_status refresh while moving
     diagnostics_period: 0.5        # s
     log_throttle: 2.0              # s
+    realtime_priority: 0           # SCHED_FIFO priority (1-99), 0: normal scheduling

@@ -29,7 +29,7 @@ __all__ = ['ContractError', 'TopicSpec', 'Contract', 'default_contract_file', 'l
 PACKAGE = 'hexapod_control'
 _NAME_RE = re.compile(r'^(/?)[a-z][a-z0-9_]*(/[a-z{][a-z0-9_{}]*)*$')
 _ABSOLUTE_OK = {'/diagnostics', '/clock'}
-_QOS_KEYS = {'reliability', 'durability', 'history', 'depth', 'reader_depth'}
+_QOS_KEYS = {'reliability', 'durability', 'history', 'depth', 'reader_depth', 'reader_reliability'}
 
 
 class ContractError(ValueError):
@@ -89,11 +89,14 @@ class Contract:
     def qos(self, key: str, reader: bool = False):
         """rclpy QoSProfile of ``key``: the writer's (``depth``: the history a
         reliable writer keeps for slow readers) or, with ``reader=True``, a
-        node's subscription (``reader_depth`` when the profile has one: the
-        backlog a node that fell behind works through)."""
+        node's real-time subscription (``reader_depth`` when the profile has
+        one: the backlog a node that fell behind works through;
+        ``reader_reliability``: best_effort spares the writer the
+        acknowledgements of a reader that only wants the newest sample)."""
         p = dict(self.qos_profiles[self.topic(key).qos])
-        if reader and 'reader_depth' in p:
-            p['depth'] = p['reader_depth']
+        if reader:
+            p['depth'] = p.get('reader_depth', p.get('depth', 10))
+            p['reliability'] = p.get('reader_reliability', p.get('reliability', 'reliable'))
         return _qos_profile(p)
 
     def joints(self, key: str) -> tuple:

@@ -32,8 +32,12 @@ qos_profiles:
   # subscriptions in real time: a node that fell behind works through at most
   # this many old samples (a deep backlog is latency); on sim time (lockstep)
   # they use `depth`, since every sample counts there and fk_node, outside the
-  # loop's critical path, may lag and catch up.
-  stream: {reliability: reliable, durability: volatile, history: keep_last, depth: 1000, reader_depth: 10}
+  # loop's critical path, may lag and catch up.  reader_reliability = the nodes'
+  # real-time subscriptions: best effort (a servo sample is superseded by the
+  # next one a period later; the writer then keeps no acknowledgement state for
+  # that reader, ~20 us less per message and reader); lockstep stays reliable.
+  stream: {reliability: reliable, durability: volatile, history: keep_last, depth: 1000, reader_depth: 10,
+           reader_reliability: best_effort}
   # commands and targets from people or tools
   command: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
   # latest state that a late joiner must still see
@@ -72,7 +76,7 @@ topics:
     units: 'one point; positions q [m, rad], velocities qd [m/s, rad/s], accelerations qdd [m/s^2, rad/s^2] (z-x-z Euler angle rates); header.stamp = the time the point is for'
     description: 'Cartesian setpoint (q, qd, qdd) sampled at the servo rate.'
     publishers: [ik_node]
-    subscribers: [feedforward_node, monitor]
+    subscribers: [feedforward_node, demo]
 
   setpoint_pose:
     name: setpoint/pose
@@ -80,9 +84,9 @@ topics:
     qos: stream
     frame: world
     units: 'position m; orientation quaternion (x, y, z, w)'
-    description: 'The Cartesian setpoint as a pose, for viewers.'
+    description: 'The Cartesian setpoint as a pose, every pose_decimation-th servo tick (ik_node parameter), for viewers and for fk_node to re-seed from after a failure.'
     publishers: [ik_node]
-    subscribers: [monitor]
+    subscribers: [fk_node, monitor]
 
   setpoint_struts:
     name: setpoint/struts

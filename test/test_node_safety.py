@@ -85,6 +85,52 @@ def test_feedforward_watchdog_zeroes_the_voltage_without_feedback(launcher, prob
     assert ff.alive()
 
 
+def test_fk_reseeds_from_the_commanded_pose_and_never_publishes_a_failure(launcher, probe):
+    """fk_node, fed strut lengths of a pose 0.2 m from its last estimate (beyond
+    the 0.05 m divergence guard), fails from its warm start, retries from the
+    commanded pose (setpoint/pose) and publishes the true pose; lengths no
+    pose has are never published and are reported."""
+    require_install('fk_node')
+    model = load_model()
+    launcher.start('fk_node')
+    est = probe.sub('pose_estimate')
+    probe.sub('diagnostics')
+    pub_fb = probe.wait_matched('strut_feedback', timeout=20)
+    pub_sp = probe.wait_matched('setpoint_pose', timeout=20)
+    q0 = model.home_pose
+    q1 = q0 + np.array([0.2, -0.05, 0.1, 0.0, 0.05, 0.0])
+    stamp = [1_000_000_000]
+
+    def feedback(q=None, l=None):
+        stamp[0] += 1_000_000
+        l = kin.strut_lengths(model, q) if l is None else l
+        pub_fb.publish(cv.joint_state_to_msg(NAMES, l, np.zeros(6), np.zeros(6), stamp[0]))
+
+    # real-time readers are best effort: repeat until the first one arrived
+    probe.wait_for(lambda: feedback(q0) or len(est) > 0, 10, 'the first estimate')
+    m = est[-1][1]
+    np.testing.assert_allclose(cv.pose_from_msg(m, 'world', reference=q0), q0, atol=1e-9)
+    sp = cv.pose_stamped_to_msg(q1 + 1e-3, stamp[0], 'world')         # commanded: near q1
+    pump(probe, 0.3, lambda: pub_sp.publish(sp))
+    t0 = time.monotonic()
+    feedback(q1)
+    m = probe.wait_message('pose_estimate', since=t0, timeout=10)
+    assert cv.header_stamp_ns(m) == stamp[0]
+    np.testing.assert_allclose(cv.pose_from_msg(m, 'world', reference=q1), q1, atol=1e-9)
+    d = diag_where(probe, 'fk_node', lambda v: int(v.get('failures_total', 0)) >= 1,
+                   what='the failed warm start counted')
+    assert cv.status_values(d)['last_failure'].startswith('diverged'), cv.status_values(d)
+    # lengths of no pose (one strut 0.3 m longer than its neighbours allow): no estimate, ERROR
+    n = len(est)
+    bad = kin.strut_lengths(model, q1) + np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    feedback(l=bad)
+    d = probe.wait_for(lambda: (lambda x: x if x is not None and cv.status_level(x) == 2 else None)(
+        diagnostics_of(probe, 'fk_node')), 5, 'fk ERROR after the failure')
+    assert 'failing' in d.message, d.message
+    probe.spin(0.3)
+    assert len(est) == n                          # nothing published for the bad lengths
+
+
 def test_plant_coasts_and_reports_without_commands(launcher, probe):
     require_install('plant_node')
     pl = launcher.start('plant_node', params={'command_timeout': 0.2, 'marker_period': 0.0})

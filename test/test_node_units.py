@@ -40,6 +40,11 @@ def test_qos_writer_and_reader_depth():
     # the shipped stream: deep writer history, shallow node backlog
     shipped = load_contract()
     assert shipped.qos('strut_feedback').depth > shipped.qos('strut_feedback', reader=True).depth
+    # real-time readers of the servo streams are best effort; writers (and lockstep readers) reliable
+    from rclpy.qos import ReliabilityPolicy
+    assert shipped.qos('strut_feedback').reliability == ReliabilityPolicy.RELIABLE
+    assert shipped.qos('strut_feedback', reader=True).reliability == ReliabilityPolicy.BEST_EFFORT
+    assert shipped.qos('pose_target', reader=True).reliability == ReliabilityPolicy.RELIABLE
 
 
 @pytest.mark.parametrize('broken, match', [

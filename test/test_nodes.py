@@ -112,7 +112,8 @@ def loop(request):
         probe.sub(key)
     probe.wait_matched('pose_target', timeout=30)
     probe.wait_matched('strut_feedback', n=2, timeout=30)          # fk + feedforward
-    probe.wait_matched('setpoint_cartesian', n=2, timeout=30)      # fk + feedforward
+    probe.wait_matched('setpoint_cartesian', timeout=30)           # feedforward
+    probe.wait_matched('setpoint_pose', timeout=30)                # fk (re-seed)
     probe.wait_matched('motor_voltages', timeout=30)               # plant
     vq = probe.sub('motor_voltages')
     probe.wait_for(lambda: len(vq) > 20, 60, 'the lockstep loop to run')
@@ -318,6 +319,16 @@ def _setpoint(loop, mutate=None, stamp=None, frame='world', dq=None):
     return out
 
 
+def _setpoint_pose(loop, mutate=None, frame='world', stamp=None):
+    """A setpoint/pose at the last Cartesian setpoint (its stamp unless given)."""
+    m = loop.last('setpoint_cartesian')
+    stamp = cv.header_stamp_ns(m) if stamp is None else stamp
+    msg = cv.pose_stamped_to_msg(np.array(m.points[0].positions), stamp, frame)
+    if mutate:
+        mutate(msg.pose)
+    return msg
+
+
 def _target(loop, mutate=None, frame='world', stamp=None):
     msg = cv.pose_stamped_to_msg(loop.hold + np.array([0.005, 0, 0, 0, 0, 0]),
                                  loop.next_stamp() if stamp is None else stamp, frame)
@@ -346,18 +357,26 @@ BAD_INPUTS = {
                                [('ik_node', 'STAMP_BACKWARDS')]),
     'setpoint_nan': ('setpoint_cartesian', lambda lp: _setpoint(
         lp, lambda m: _set(m.points[0], accelerations=[math.nan] * 6)),
-        [('feedforward_node', 'NON_FINITE'), ('fk_node', 'NON_FINITE')]),
+        [('feedforward_node', 'NON_FINITE')]),
     'setpoint_wrong_names': ('setpoint_cartesian', lambda lp: _setpoint(
         lp, lambda m: _set(m, joint_names=NAMES)),
-        [('feedforward_node', 'BAD_JOINT_NAMES'), ('fk_node', 'BAD_JOINT_NAMES')]),
+        [('feedforward_node', 'BAD_JOINT_NAMES')]),
     'setpoint_wrong_length': ('setpoint_cartesian', lambda lp: _setpoint(
         lp, lambda m: _set(m.points[0], positions=[0.0] * 5)),
-        [('feedforward_node', 'BAD_LENGTH'), ('fk_node', 'BAD_LENGTH')]),
+        [('feedforward_node', 'BAD_LENGTH')]),
     'setpoint_wrong_frame': ('setpoint_cartesian', lambda lp: _setpoint(lp, frame='base_link'),
-                             [('feedforward_node', 'BAD_FRAME'), ('fk_node', 'BAD_FRAME')]),
+                             [('feedforward_node', 'BAD_FRAME')]),
     'setpoint_stamp_backwards': ('setpoint_cartesian', lambda lp: _setpoint(lp, stamp=1),
-                                 [('feedforward_node', 'STAMP_BACKWARDS'),
-                                  ('fk_node', 'STAMP_BACKWARDS')]),
+                                 [('feedforward_node', 'STAMP_BACKWARDS')]),
+    'setpoint_pose_nan': ('setpoint_pose', lambda lp: _setpoint_pose(
+        lp, lambda p: _set(p.position, y=math.nan)), [('fk_node', 'NON_FINITE')]),
+    'setpoint_pose_zero_quaternion': ('setpoint_pose', lambda lp: _setpoint_pose(
+        lp, lambda p: _set(p.orientation, x=0.0, y=0.0, z=0.0, w=0.0)),
+        [('fk_node', 'BAD_QUATERNION')]),
+    'setpoint_pose_wrong_frame': ('setpoint_pose', lambda lp: _setpoint_pose(lp, frame='base_link'),
+                                  [('fk_node', 'BAD_FRAME')]),
+    'setpoint_pose_stamp_backwards': ('setpoint_pose', lambda lp: _setpoint_pose(lp, stamp=1),
+                                      [('fk_node', 'STAMP_BACKWARDS')]),
     'setpoint_jump': ('setpoint_cartesian', lambda lp: _setpoint(lp, dq=[0.05, 0, 0, 0, 0, 0]),
                       [('feedforward_node', 'SETPOINT_JUMP')]),
     'feedback_nan': ('strut_feedback', lambda lp: _feedback(
@@ -383,7 +402,7 @@ BAD_INPUTS = {
 def test_bad_input_is_refused_reported_and_harmless(loop, case):
     topic, make, expect = BAD_INPUTS[case]
     probe = loop.probe
-    pub = probe.wait_matched(topic, n=2 if topic in ('strut_feedback', 'setpoint_cartesian') else 1)
+    pub = probe.wait_matched(topic, n=2 if topic == 'strut_feedback' else 1)
     keys = [(node, f'rejected.{topic}.{code}') for node, code in expect]
     before = {k: int(loop.diag_value(*k)) for k in keys}
     sp_before = np.array(loop.last('setpoint_cartesian').points[0].positions)

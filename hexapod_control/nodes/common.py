@@ -46,7 +46,7 @@ from ..model import ModelError, default_machine_file, load_model
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
     'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'run',
-    'INTERNAL_ERROR',
+    'INTERNAL_ERROR', 'set_realtime_priority',
 ]
 
 OK = int.from_bytes(DiagnosticStatus.OK, 'little')
@@ -251,7 +251,31 @@ COMMON_PARAMS = (
               range=(0.01, 60.0)),
     ParamSpec('log_throttle', 2.0, 'shortest interval between two log lines of the same error '
               '(the count of suppressed ones is logged with the next)', 's', range=(0.0, 3600.0)),
+    ParamSpec('realtime_priority', 0, 'SCHED_FIFO priority of every thread of the node, set when '
+              'it starts spinning (1-99; 0: normal scheduling).  Needs CAP_SYS_NICE or an rtprio '
+              'limit (ulimit -r); when refused the node runs normally and WARNs on /diagnostics',
+              range=(0, 99), read_only=True),
 )
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """SCHED_FIFO ``priority`` for every thread of this process (Linux);
+    threads created later inherit it from their creator.  None on success,
+    else the reason.  0 restores normal scheduling (SCHED_OTHER)."""
+    import os
+    policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
+    try:
+        tids = [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+        except ProcessLookupError:
+            continue                    # the thread ended meanwhile
+        except (OSError, AttributeError) as e:
+            return f'SCHED_FIFO {priority} refused ({e}); running with normal scheduling'
+    return None
 
 
 # ------------------------------------------------------------- helpers ----
@@ -397,6 +421,8 @@ class HexapodNode(Node):
                            bag=self.p)
         self.log = ThrottledLog(self.get_logger(), self.p.log_throttle)
         self.faults: Counter = Counter()
+        self.scheduling = 'normal'          # set by apply_scheduling()
+        self.scheduling_refused = ''
         self.diag = Diagnostics(self, self._reported_status, self.p.diagnostics_period,
                                 hardware_id=self.model.name)
 
@@ -463,9 +489,27 @@ class HexapodNode(Node):
                        + ''.join(traceback.format_exception(exc)))
         self.diag.reject(where, INTERNAL_ERROR, f'{type(exc).__name__}: {exc}')
 
+    def apply_scheduling(self) -> None:
+        """``realtime_priority`` for all the node's threads (called by :func:`run`
+        before it spins; the executor's timer thread, created by the first spin,
+        inherits it)."""
+        prio = int(self.p.realtime_priority)
+        if prio <= 0:
+            return
+        reason = set_realtime_priority(prio)
+        if reason is None:
+            self.scheduling = f'SCHED_FIFO {prio}'
+        else:
+            self.scheduling_refused = reason
+            self.get_logger().warning(reason)
+
     def _reported_status(self):
-        """The node's own status, raised to ERROR while internal errors exist."""
+        """The node's own status, raised to WARN when the real-time priority was
+        refused and to ERROR while internal errors exist."""
         level, msg, vals = self.diagnostic_status()
+        vals = {**vals, 'scheduling': self.scheduling}
+        if self.scheduling_refused and level < WARN:
+            level, msg = WARN, f'{msg}; {self.scheduling_refused}'
         if self.faults:
             level, msg = ERROR, f'{msg}; internal errors: {dict(self.faults)}'
         return level, msg, vals
@@ -504,6 +548,8 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
             raise
         executor = EventsExecutor()
         executor.add_node(node)
+        if hasattr(node, 'apply_scheduling'):
+            node.apply_scheduling()
         stop = Future()
 
         def on_sigterm(signum, frame):

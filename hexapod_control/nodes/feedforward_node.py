@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from .. import cdr
 from .. import conversions as cv
 from .. import drives
 from .. import dynamics as dyn
@@ -131,8 +132,8 @@ class FeedforwardNode(HexapodNode):
         self.stamp_sync = self.p.sync == 'stamp' or (self.p.sync == 'auto' and sim)
         self.sp_guard = cv.StampGuard()
         self.fb_guard = cv.StampGuard()
-        self.setpoints = {}                # stamp -> (q, qd, qdd, l, ld)
-        self.last_sp = None                # last accepted (q, qd, qdd, l, ld)
+        self.setpoints = {}                # stamp -> (q, qd, qdd, l)
+        self.last_sp = None                # last accepted (q, qd, qdd, l)
         self.fb = None                     # (stamp, l, ld)
         self.done_stamp = None
         self.pending = None                # voltages computed before the plant subscribed
@@ -147,6 +148,8 @@ class FeedforwardNode(HexapodNode):
         self.friction_on = False
         self.params_changed(self.p, set())
 
+        self.w_v = cdr.Float64ArrayWriter(6)                 # messages serialized once per cycle
+        self.w_js = cdr.JointStateWriter(self.strut_names)
         self.pub_v = self.publisher('motor_voltages')
         self.pub_f = self.publisher('joint_forces')
         self.pub_terms = {t: self.publisher('feedforward_terms', term=t) for t in self.terms}
@@ -185,7 +188,7 @@ class FeedforwardNode(HexapodNode):
         stamp = cv.header_stamp_ns(msg)
         self.sp_guard.check(stamp)
         self.sp_guard.accept(stamp)
-        sp = (q, qd, qdd, l, kin.strut_rates(self.model, q, qd))
+        sp = (q, qd, qdd, l)
         self.last_sp = sp
         if self.stamp_sync:
             self.setpoints[stamp] = sp
@@ -233,11 +236,15 @@ class FeedforwardNode(HexapodNode):
 
     def cycle(self, stamp, sp):
         """One control cycle: inverse dynamics -> PD+I -> DC motor model -> publish."""
-        q, qd, qdd, l_set, ld_set = sp
+        q, qd, qdd, l_set = sp
         _, l, ld = self.fb
         model, p = self.model, self.p
-        res = dyn.inverse_dynamics(model, q, qd, qdd, friction=self.friction_on, terms=True)
+        # the term split costs ~40 % of the solve: only when it is published or summed
+        publish_terms = (self.cycles + 1) % p.terms_decimation == 0
+        res = dyn.inverse_dynamics(model, q, qd, qdd, friction=self.friction_on,
+                                   terms=publish_terms or not self.all_enabled)
         terms = res.terms
+        ld_set = res.ld                                                        # (15)
         if self.all_enabled:
             f = res.strut_forces
             ff = res.motor_torques / model.drive.K_a
@@ -264,16 +271,16 @@ class FeedforwardNode(HexapodNode):
             self.clamped += 1
         self.send(vc)
         self.cycles += 1
-        self.pub_f.publish(cv.joint_state_to_msg(self.strut_names, l_set, ld_set, f, stamp))
-        if self.cycles % p.terms_decimation == 0:
+        self.pub_f.publish(self.w_js.encode(stamp, l_set, ld_set, f))
+        if publish_terms:
             for t, pub in self.pub_terms.items():
                 val = terms[t] if self.enabled[t] else np.zeros(6)
-                pub.publish(cv.joint_state_to_msg(self.strut_names, effort=val, stamp_ns=stamp))
+                pub.publish(self.w_js.encode(stamp, effort=val))
 
     def send(self, v):
         self.last_v = v
         self.last_output_zero = not np.any(v)
-        msg = cv.float_array_to_msg(v)
+        msg = self.w_v.encode(v)
         if self.pub_v.get_subscription_count() == 0:
             self.pending = msg                     # sent once the plant has subscribed
             return

@@ -1,7 +1,9 @@
 """fk_node: strut-length feedback -> pose estimate and platform twist.
 
 Subscribes ``strut_feedback`` (JointState: position l [m], velocity l̇
-[m/s]) and ``setpoint/cartesian`` (the commanded pose, used only to re-seed).
+[m/s]) and ``setpoint/pose`` (the commanded pose, used only to re-seed; ik_node
+publishes it every ``pose_decimation``-th tick, so the re-seed is at most a few
+ms old: far inside the Newton-Raphson basin).
 Each feedback message is one ``kinematics.forward_kinematics`` call
 (Newton-Raphson (27)–(29)) warm-started from the last estimate; tolerance,
 iteration limit and the divergence guard (largest step away from the guess)
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, run
@@ -44,7 +47,6 @@ class FkNode(HexapodNode):
         super().__init__(NODE_NAME, **kwargs)
         c = self.contract
         self.strut_names = c.joints('strut_feedback')
-        self.pose_names = c.joints('setpoint_cartesian')
         self.guess = np.array(self.p.initial_guess, dtype=float)
         self.estimate = None            # last converged pose
         self.commanded = None           # last commanded pose (setpoint/cartesian)
@@ -58,14 +60,17 @@ class FkNode(HexapodNode):
         self.max_iterations_seen = 0
         self.last_residual = float('nan')
         self.consecutive_failures = 0
+        self.w_pose = cdr.PoseStampedWriter(self.p.world_frame)       # serialized per feedback
+        self.w_twist = cdr.TwistStampedWriter(self.p.world_frame)
         self.pub_pose = self.publisher('pose_estimate')
         self.pub_twist = self.publisher('twist_estimate')
         self.subscription('strut_feedback', self.on_feedback)
-        self.subscription('setpoint_cartesian', self.on_setpoint)
+        self.subscription('setpoint_pose', self.on_setpoint)
         self.get_logger().info('ready')
 
     def on_setpoint(self, msg):
-        q, _, _ = cv.trajectory_from_msg(msg, self.pose_names, self.p.world_frame)
+        ref = self.estimate if self.estimate is not None else self.guess
+        q = cv.pose_from_msg(msg, self.p.world_frame, reference=ref)
         stamp = cv.header_stamp_ns(msg)
         self.sp_guard.check(stamp)
         self.sp_guard.accept(stamp)
@@ -101,9 +106,8 @@ class FkNode(HexapodNode):
         self.max_iterations_seen = max(self.max_iterations_seen, self.last_iterations)
         self.last_residual = float(r.residual)
         twist = np.linalg.solve(kin.inverse_jacobian_1(self.model, q), ld)     # (13)
-        frame = self.p.world_frame
-        self.pub_pose.publish(cv.pose_stamped_to_msg(q, stamp, frame))
-        self.pub_twist.publish(cv.twist_stamped_to_msg(twist, stamp, frame))
+        self.pub_pose.publish(cv.pose_stamped_bytes(self.w_pose, q, stamp))
+        self.pub_twist.publish(self.w_twist.encode(stamp, twist))
 
     def note_failure(self, r):
         reason = str(r.reason)

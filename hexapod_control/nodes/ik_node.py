@@ -24,9 +24,11 @@ Publishes per tick ``setpoint/cartesian`` (q, q̇, q̈), ``setpoint/struts``
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
+from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from ..trajectory import LinearMove
@@ -79,6 +81,8 @@ class IkNode(HexapodNode):
                   range=(1, 100000)),
         ParamSpec('quaternion_tolerance', 1e-3, 'largest deviation of the target quaternion norm '
                   'from 1 (normalised within it)', '', range=(1e-9, 0.5)),
+        ParamSpec('pose_decimation', 10, 'publish setpoint/pose (for viewers and fk_node\'s '
+                  're-seed) every N-th servo tick (10: 100 Hz at 1 kHz)', '', range=(1, 100000)),
         ParamSpec('status_period', 0.2, 'period of motion_status while moving (wall clock)', 's',
                   range=(0.01, 60.0)),
         ParamSpec('start_pose', lambda model: model.home_pose.tolist(),
@@ -105,9 +109,15 @@ class IkNode(HexapodNode):
         self.last_tick_ns = None
         self.last_msgs = None
         self.ticks = 0
+        self.late_ticks = 0             # real time: timer intervals > 1.5 control periods
+        self.last_wall = None
         self.rejected_targets = 0
         self.target_guard = cv.StampGuard(allow_zero=True)
 
+        frame = self.p.world_frame
+        self.w_cart = cdr.TrajectoryWriter(self.pose_names, frame)      # serialized once per tick
+        self.w_struts = cdr.TrajectoryWriter(self.strut_names)
+        self.w_pose = cdr.PoseStampedWriter(frame)
         self.pub_cart = self.publisher('setpoint_cartesian')
         self.pub_struts = self.publisher('setpoint_struts')
         self.pub_pose = self.publisher('setpoint_pose')
@@ -190,6 +200,10 @@ class IkNode(HexapodNode):
         self.tick(cv.clock_from_msg(msg))
 
     def on_timer(self):
+        now = time.monotonic()
+        if self.last_wall is not None and now - self.last_wall > 1.5 * self.p.control_period:
+            self.late_ticks += 1
+        self.last_wall = now
         self.tick(self.get_clock().now().nanoseconds)
 
     def tick(self, t_ns: int):
@@ -207,17 +221,18 @@ class IkNode(HexapodNode):
         self.last_tick_ns = t_ns
         self.ticks += 1
         q, qd, qdd, l, ld, ldd = self.advance(dt)
-        c = cv
-        msgs = (c.trajectory_to_msg(self.pose_names, q, qd, qdd, t_ns, self.p.world_frame),
-                c.trajectory_to_msg(self.strut_names, l, ld, ldd, t_ns),
-                c.pose_stamped_to_msg(q, t_ns, self.p.world_frame))
+        pose = None
+        if self.ticks % self.p.pose_decimation == 1 or self.p.pose_decimation == 1:
+            pose = cv.pose_stamped_bytes(self.w_pose, q, t_ns)
+        msgs = (self.w_cart.encode(t_ns, q, qd, qdd), self.w_struts.encode(t_ns, l, ld, ldd), pose)
         self.last_msgs = msgs
         self.publish(msgs)
 
     def publish(self, msgs):
         self.pub_cart.publish(msgs[0])
         self.pub_struts.publish(msgs[1])
-        self.pub_pose.publish(msgs[2])
+        if msgs[2] is not None:
+            self.pub_pose.publish(msgs[2])
 
     def advance(self, dt_ns: int):
         """Setpoint after the motion time advanced by dt_ns: (q, q̇, q̈, l, l̇, l̈)."""
@@ -294,6 +309,7 @@ class IkNode(HexapodNode):
         if self.last_tick_ns is None:
             level, msg = WARN, 'no servo tick yet' + (' (waiting for /clock)' if self.sim_time else '')
         vals = {'state': state, 'ticks': self.ticks, 'targets': self.seq,
+                **({} if self.sim_time else {'late_ticks': self.late_ticks}),
                 'targets_rejected': self.rejected_targets,
                 'remaining_s': self.remaining(),
                 'setpoint': np.round(self.active.goal if self.active else self.hold, 9).tolist(),

@@ -43,6 +43,7 @@ import time
 
 import numpy as np
 
+from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import plant
@@ -141,7 +142,9 @@ class PlantNode(HexapodNode):
         self.last_tick = None
         self.last_pub = -np.inf
         self.matched = (0, 0)
-        self.last_fb_msg = None
+        self.last_fb_msg = None                 # serialized JointState of the current state
+        self.w_fb = cdr.JointStateWriter(self.strut_names)
+        self.w_pose = cdr.PoseStampedWriter(self.p.world_frame)
 
         self.pub_fb = self.publisher('strut_feedback')
         self.pub_pose = self.publisher('true_pose')
@@ -228,7 +231,7 @@ class PlantNode(HexapodNode):
             f = self.fast.actuator_forces()                      # window model, no dynamics call
         else:
             f = _actuator_force(model, s, self.friction)
-        return cv.joint_state_to_msg(self.strut_names, l, ld, f, self.t_ns)
+        return self.w_fb.encode(self.t_ns, l, ld, f)
 
     def publish_state(self):
         if not math.isfinite(self.state.q.sum() + self.state.qd.sum()):
@@ -236,7 +239,7 @@ class PlantNode(HexapodNode):
         self.last_fb_msg = self.feedback_msg()
         self.pub_fb.publish(self.last_fb_msg)
         if self.pub_pose.get_subscription_count():      # evaluation only: no reader, no message
-            self.pub_pose.publish(cv.pose_stamped_to_msg(self.state.q, self.t_ns, self.p.world_frame))
+            self.pub_pose.publish(cv.pose_stamped_bytes(self.w_pose, self.state.q, self.t_ns))
         if self.pub_clock is not None:
             self.pub_clock.publish(cv.clock_to_msg(self.t_ns))
         self.last_pub = time.monotonic()
@@ -248,8 +251,7 @@ class PlantNode(HexapodNode):
         if matched != self.matched or waited > self.p.republish_period:
             self.matched = matched
             self.pub_fb.publish(self.last_fb_msg)
-            self.pub_pose.publish(cv.pose_stamped_to_msg(self.state.q, self.t_ns,
-                                                         self.p.world_frame))
+            self.pub_pose.publish(cv.pose_stamped_bytes(self.w_pose, self.state.q, self.t_ns))
             self.pub_clock.publish(cv.clock_to_msg(self.t_ns))
             self.last_pub = time.monotonic()
 

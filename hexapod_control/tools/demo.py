@@ -760,7 +760,9 @@ def _wait_graph(seq: Sequencer, dn: DemoNode, contract, timeout: float):
         for name in pubs.values():
             if node.count_publishers(name) < 1:
                 return False
-        if dn.pubs['setpoint_cartesian'].get_subscription_count() < 2:      # ff + fk (+ record)
+        if dn.pubs['setpoint_cartesian'].get_subscription_count() < 2:      # ff + record
+            return False
+        if dn.pubs['setpoint_pose'].get_subscription_count() < 2:           # fk + record
             return False
         for topic in recorded:
             if not any(i.node_name == 'record' for i in node.get_subscriptions_info_by_topic(topic)):
