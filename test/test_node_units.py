@@ -232,6 +232,56 @@ def test_default_gains_follow_the_drive_model(model):
     np.testing.assert_allclose(g['ki'], g['kp'] * w / 8, rtol=1e-3)
 
 
+@pytest.mark.parametrize('period', [0.001, 0.002, 0.004])
+def test_default_gains_keep_the_sampled_loop_stable(model, period):
+    """The default gains at each control period: 25 Hz at 1 ms, the bandwidth
+    times the period constant beyond; the discrete closed loop (strut mass,
+    motor R/L/back-emf, ZOH, PD+I with L di/dt) has every pole inside the unit
+    circle with the lockstep timing (no delay) and the real-time one (one
+    period), and keeps at least the 1 kHz design's margins: every gain ×5 or 8
+    more periods of delay.  The 1 ms gains at 4 ms do not (×1.6, 2 periods)."""
+    from hexapod_control.nodes.feedforward_node import default_gains, loop_poles
+    g = default_gains(model, period)
+    w = 2 * math.pi * 25.0 * min(1.0, 0.001 / period)
+    np.testing.assert_allclose(g['kp'], g['mass'] * w * w, rtol=1e-3)
+    np.testing.assert_allclose(g['ki'], g['kp'] * w / 8, rtol=1e-3)
+    assert g['kd'] == pytest.approx(max(0.0, 2 * 0.8 * g['mass'] * w - g['back_emf_damping']),
+                                    rel=1e-3, abs=1.0)
+
+    def rho(gain=1.0, delay=1, gains=g):
+        return max(abs(loop_poles(model, gains['kp'] * gain, gains['kd'] * gain,
+                                  gains['ki'] * gain, period, delay)))
+    assert rho(delay=0) < 1 and rho(delay=1) < 1
+    assert rho(gain=5.0) < 1
+    assert rho(delay=9) < 1
+    if period == 0.001:
+        assert default_gains(model) == g                 # the 1 kHz design is unchanged
+    else:
+        fast = default_gains(model, 0.001)
+        assert rho(gain=5.0, gains=fast) > 1 or rho(delay=9, gains=fast) > 1
+
+
+def test_loop_poles_match_the_continuous_loop_at_a_short_period(model):
+    """loop_poles against the continuous loop (sampling and delay negligible at
+    10 µs): with the inductance term the commanded current is imposed, and the
+    back-emf of the strut rate acts through the electrical lag:
+    (M s³ + Kd s² + Kp s + Ki)(R + L s) + K_t K_b (2πn/p)/K_a s² = 0.
+    Its four roots map to poles z = e^(sT)."""
+    from hexapod_control.nodes.feedforward_node import default_gains, loop_poles
+    g = default_gains(model)
+    T = 1e-5
+    z = loop_poles(model, g['kp'], g['kd'], g['ki'], T, delay=0)
+    s_d = np.log(z[np.abs(z - 1) < 0.01].astype(complex)) / T
+    mo = model.motor
+    R, L = mo.resistance, mo.inductance
+    mech = np.array([g['mass'], g['kd'], g['kp'], g['ki']])
+    poly = np.polyadd(np.polymul(mech, [L, R]), [g['back_emf_damping'] * R, 0.0, 0.0])
+    s_c = np.roots(poly)
+    assert len(s_c) == 4 and len(s_d) == 4
+    for s in s_c:
+        assert np.min(np.abs(s_d - s)) < 0.05 * abs(s), (s, s_d)
+
+
 def test_docs_list_every_parameter_and_topic():
     """The README documents every declared parameter and every topic of the contract."""
     from hexapod_control.nodes import feedforward_node, fk_node, ik_node, plant_node

@@ -76,8 +76,11 @@ class ParamSpec:
 
     default: bool, int, float, str, or a list/tuple of floats (DOUBLE_ARRAY;
     6×3 tables travel flat, row-major, with ``length=18``); or a callable
-    ``default(model)`` for values that follow the machine file (home pose).  unit: SI unit
-    shown in the description.  range: inclusive (lo, hi) for numbers, per
+    ``default(model)`` for values that follow the machine file (home pose), or
+    ``default(model, *values)`` with ``uses`` naming parameters declared before
+    it whose values it takes (feedforward_node's gains follow its
+    control_period; without values, e.g. for documentation, the callable's own
+    defaults apply).  unit: SI unit shown in the description.  range: inclusive (lo, hi) for numbers, per
     element for arrays (None: unbounded; use ``positive`` for > 0).
     length: required array length.  choices: allowed strings.  check:
     callable(value) -> None or a reason string, for anything else.
@@ -92,11 +95,14 @@ class ParamSpec:
     choices: tuple | None = None
     positive: bool = False
     check: Callable[[Any], str | None] | None = None
+    uses: tuple = ()
 
-    def resolved(self, model) -> 'ParamSpec':
-        """This spec with a callable default evaluated for ``model``."""
+    def resolved(self, model, values: Mapping[str, Any] | None = None) -> 'ParamSpec':
+        """This spec with a callable default evaluated for ``model`` (and, with
+        ``values``, the values of the parameters it ``uses``)."""
         if callable(self.default):
-            return replace(self, default=self.default(model))
+            args = [values[n] for n in self.uses] if values is not None else []
+            return replace(self, default=self.default(model, *args))
         return self
 
     @property
@@ -169,7 +175,8 @@ def _plain(value):
 def declare_parameters(node: Node, specs: Sequence[ParamSpec],
                        cross_check: Callable[[dict], str | None] | None = None,
                        on_change: Callable[[Params, set], None] | None = None,
-                       bag: Params | None = None) -> Params:
+                       bag: Params | None = None,
+                       resolve: Callable[[ParamSpec, dict], ParamSpec] | None = None) -> Params:
     """Declare ``specs`` on ``node`` and return their :class:`Params`.
 
     Every later set is validated per parameter (:meth:`ParamSpec.validate`)
@@ -177,6 +184,8 @@ def declare_parameters(node: Node, specs: Sequence[ParamSpec],
     reason | None``; refused sets answer ``successful=False`` with the
     reason.  ``on_change(params, names)`` runs after an accepted set.
     ``bag``: an existing Params to add the values to (declaring in stages).
+    ``resolve(spec, values)``: evaluates a callable default just before the
+    spec is declared, with the values declared so far (bag's and this call's).
     Raises :class:`ParameterError` when an override is refused at start-up.
     """
     by_name = {s.name: s for s in specs}
@@ -219,6 +228,9 @@ def declare_parameters(node: Node, specs: Sequence[ParamSpec],
     node.add_on_set_parameters_callback(on_set)
     node.add_post_set_parameters_callback(post_set)
     for spec in specs:
+        if resolve is not None:
+            spec = resolve(spec, {**bag.as_dict(), **values})
+            by_name[spec.name] = spec
         default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
         try:
             p = node.declare_parameter(spec.name, default, spec.descriptor())
@@ -392,9 +404,10 @@ class HexapodNode(Node):
         except ModelError as e:
             raise ParameterError('machine_file', f'{self.p.machine_file}: {e}') from None
         # stage 2: the node's own parameters
-        declare_parameters(self, tuple(s.resolved(self.model) for s in self.PARAMS),
-                           cross_check=self.check_params, on_change=self._params_changed,
-                           bag=self.p)
+        # (a default may follow parameters declared before it: ParamSpec.uses)
+        declare_parameters(self, self.PARAMS, cross_check=self.check_params,
+                           on_change=self._params_changed, bag=self.p,
+                           resolve=lambda s, values: s.resolved(self.model, values))
         self.log = ThrottledLog(self.get_logger(), self.p.log_throttle)
         self.faults: Counter = Counter()
         self.diag = Diagnostics(self, self._reported_status, self.p.diagnostics_period,
