@@ -101,6 +101,7 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
             tick_wall, plant_diag, ff_diag, wall, settings, fraction) -> dict:
     from .. import dynamics as dyn
     from .. import plant
+    from ..kinematics import rotation_zxz
     c = contract
     T = {k: c.name(k) for k in ('true_pose', 'pose_estimate', 'setpoint_cartesian', 'motor_voltages',
                                 'strut_feedback', 'joint_forces')}
@@ -126,17 +127,19 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                  for term in terms}
 
     # motor_voltages has no header: feedforward_node publishes the voltages and
-    # joint_forces (stamped with the cycle's stamp) of a cycle together, so the
-    # k-th of one is the k-th of the other; else the recorder's log time
+    # joint_forces (stamped with the cycle's stamp: lockstep the tick, real time
+    # the setpoint's) of a cycle together, so the k-th of one is the k-th of the
+    # other; when the recorder lost a few (a stalled process under load), each
+    # voltage is paired with the joint_forces message logged closest to it.
+    # Never by the voltages' own log time: in real time that is the recorder's
+    # receipt, later than the cycle's stamp by the loop's latency, and the
+    # phase windows are windows of stamps.
     P = int(round(period * 1e9))
     jf_lt = np.asarray(data[full['joint_forces']][0], dtype=np.int64)
     v_lt = np.asarray(v_lt, dtype=np.int64)
     if len(tj) == len(V):
         tv = tj.copy()
-    elif sim and len(tj) and len(V):
-        # the recorder lost a few messages (a stalled process under load):
-        # pair each voltage with the joint_forces message logged closest to it
-        # (published together in the same cycle)
+    elif len(tj) and len(V):
         order = np.argsort(jf_lt, kind='stable')
         tv = tj[order][an.nearest_index(jf_lt[order], v_lt)]
     else:
@@ -144,6 +147,7 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
     # currents through (95): strut rates at the start and end of each voltage's period
     uf, idx = an.unique_last(tf)
     ld_u = ldf[idx]                               # (len(uf), 6): the last message of each stamp
+    i0 = plant.initial_state(model, model.home_pose).i
     if sim and len(V):
         # on the period grid; a period whose voltage was not recorded holds the
         # previous one (exact when nothing was lost)
@@ -156,9 +160,26 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
         def ld_at(t):
             return np.stack([np.interp(t, uf, ld_u[:, k]) for k in range(6)], axis=-1)
         pairs = np.stack([ld_at(grid), ld_at(grid + P)], axis=1)
-        i0 = plant.initial_state(model, model.home_pose).i
         I = reconstruct_currents(model, Vg, pairs, i0, period)[1:]
         ti = grid + P
+    elif len(V) and len(uf) > 1:
+        # real time: plant_node steps one period per timer tick with the newest
+        # voltage it holds and then stamps the feedback (wall clock), so tick k
+        # (stamp uf[k]) used the last voltage that reached it before the step
+        # began — approximated by the recorder's log time before uf[k] minus
+        # the mean step time (the assignment may be off by one period where
+        # the latency is close to a period)
+        step_ns = int(float(plant_diag.get('step_time_mean_ms') or 0.0) * 1e6)
+        order = np.argsort(v_lt, kind='stable')
+        j = np.searchsorted(v_lt[order], uf[1:] - step_ns, side='right') - 1
+        ok = j >= 0                               # ticks before any voltage: the holding currents
+        Vg = np.where(ok[:, None], V[order][np.clip(j, 0, len(V) - 1)], 0.0)
+        pairs = np.stack([ld_u[:-1], ld_u[1:]], axis=1)
+        first = int(np.argmax(ok)) if ok.any() else len(ok)
+        I = np.full((len(ok), 6), np.nan)
+        I[first:] = reconstruct_currents(model, Vg[first:], pairs[first:], i0, period)[1:]
+        I = I[first:]
+        ti = uf[1:][first:]
     else:
         I = np.zeros((0, 6))
         ti = np.zeros(0, dtype=np.int64)
@@ -209,10 +230,21 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
         d = p_true - circle.center
         ang = np.unwrap(np.arctan2(d @ circle.e2, d @ circle.e1)) - circle.start_angle
         # time-matched setpoint (the demo's circle is what went out on setpoint/cartesian)
-        ia, ib = an.match_stamps(tt[w], ts)
-        track = np.linalg.norm(p_true[ia] - qs[ib, :3], axis=1)
-        from ..kinematics import rotation_zxz
-        ori = an.rotation_angle(Rt[w][ia], rotation_zxz(qs[ib, 3:]))
+        if sim:
+            # lockstep: the setpoint of the same tick (same stamp)
+            ia, ib = an.match_stamps(tt[w], ts)
+            q_at = qs[ib]
+        else:
+            # real time: the plant's ticks and the setpoints' stamps are
+            # different clocks' ticks: the setpoint interpolated at each true
+            # pose's stamp (linear over one period: ≤ a T²/8 ≈ 0.5 µm at 1 m/s², 2 ms)
+            us, js = an.unique_last(ts)
+            ia = np.flatnonzero((tt[w] >= us[0]) & (tt[w] <= us[-1])) if len(us) else \
+                np.zeros(0, dtype=int)
+            q_at = np.stack([np.interp(tt[w][ia], us, qs[js, k]) for k in range(6)], axis=-1) \
+                if len(ia) else np.zeros((0, 6))
+        track = np.linalg.norm(p_true[ia] - q_at[:, :3], axis=1)
+        ori = an.rotation_angle(Rt[w][ia], rotation_zxz(q_at[:, 3:]))
         # FK estimate vs truth over the circle
         we = _window(te, t0, t1)
         ja, jb = an.match_stamps(te[we], tt)
@@ -257,6 +289,28 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                                                    'so no cycle is late; ticks_slower_than_period '
                                                    'counts the ticks that took longer than 1 ms '
                                                    'of wall time')
+        elif not sim:
+            # real time: the plant's own ticks (feedback stamps, wall clock) in
+            # the run: achieved rate and late cycles (an interval > 1.5
+            # periods, plant_node's definition; each costs the simulation one
+            # period of time: the plant steps one period per tick)
+            tk = uf[(uf >= r0) & (uf <= r1)]
+            if len(tk) > 2:
+                span = float(tk[-1] - tk[0]) * 1e-9
+                gaps = np.diff(tk)
+                run_out['loop'].update({
+                    'ticks': int(len(tk)), 'wall_s': span,
+                    'rate_hz': (len(tk) - 1) / span if span > 0 else None,
+                    'real_time_factor': (len(tk) - 1) * period / span if span > 0 else None,
+                    'late_cycles': int(np.sum(gaps > 1.5 * P)),
+                    'tick_interval_ms': {'median': float(np.median(gaps) * 1e-6),
+                                         'p99': float(np.percentile(gaps, 99) * 1e-6),
+                                         'max': float(gaps.max() * 1e-6)},
+                    'late_cycles_note': 'plant ticks (feedback stamps) more than 1.5 periods '
+                                        'apart within the run; plant_final.late_cycles counts '
+                                        'the whole recording'})
+            else:
+                run_out['loop']['late_cycles'] = None
         else:
             lc = plant_diag.get('late_cycles')
             run_out['loop']['late_cycles'] = int(float(lc)) if lc is not None else None
