@@ -21,8 +21,8 @@
     integral_limit: 2000.0         # N, anti-windup bound of |ki * integral|
     inductance_compensation: true  # add L di/dt
     feedback_timeout: 0.5          # s, watchdog -> zero voltage
-    max_setpoint_step: 0.005       # m per setpoint
-    max_setpoint_rotation: 0.02    # rad per setpoint
+    max_setpoint_step: 0.005       # m per control period of stamp difference (<= 10 periods)
+    max_setpoint_rotation: 0.02    # rad per control period of stamp difference
     terms_decimation: 1            # publish the per-term topics every N-th cycle
     diagnostics_period: 0.5        # s
     log_throttle: 2.0              # s

@@ -7,9 +7,10 @@ refuses the setpoint jumps: the lead's work).  At 500 Hz the loop runs, but
 and any other process starting meanwhile (a test, pytest itself) can stall it
 for ~100 ms, which the controller refuses as a setpoint jump; at 250 Hz the
 loop needs half the CPU and ~1 % of the ticks are late.  Even so a stall of
-~30 ms happens (one run in three here) and stops the run through the same
-refusal; the fixture retries such a run once and skips (visibly) when both
-stop that way.
+~30 ms happens (one run in three here); feedforward_node's step bound now
+scales with the stamp gap (up to 10 periods, 40 ms at 250 Hz: samples a
+real-time reader dropped), so only a longer stall stops the run; the fixture
+retries such a run once.
 
 The bounds.  At 4 ms the default gains are designed for 25 Hz · 1 ms / 4 ms
 = 6.25 Hz (feedforward_node.default_gains).  Feedback alone then lags by
@@ -41,8 +42,8 @@ RATE = 250.0
 def demo_rt(tmp_path_factory):
     require_install('demo', 'plant_node', 'ik_node', 'fk_node', 'feedforward_node', 'record')
     # One retry, only for a run the controller stopped by refusing a setpoint
-    # jump (a process of the loop stalled for tens of ms: a known limit of the
-    # real-time graph on this machine, see the README, not of the control).
+    # jump (a process of the loop stalled for more than the 10 periods the step
+    # bound allows for, 40 ms here); a second such run fails the tests.
     for attempt in range(2):
         out = tmp_path_factory.mktemp('demo_rt')
         r = subprocess.run([str(LIB / 'demo'), '--realtime', '--quick', '--rate', f'{RATE:g}',
@@ -50,9 +51,6 @@ def demo_rt(tmp_path_factory):
                            capture_output=True, text=True, timeout=600, env=dict(os.environ))
         if not (r.returncode == 1 and 'refused setpoint jumps' in r.stderr):
             break
-    else:
-        pytest.skip('the real-time loop stalled twice and feedforward_node refused the setpoint '
-                    'jumps (a known limit of the real-time graph on this machine, not a bound)')
     return out, r
 
 

@@ -131,6 +131,48 @@ def test_fk_reseeds_from_the_commanded_pose_and_never_publishes_a_failure(launch
     assert len(est) == n                          # nothing published for the bad lengths
 
 
+def test_feedforward_step_bound_follows_the_stamp_gap_and_holds_on_a_jump(launcher, probe):
+    """The step bound is per control period of stamp difference (a real-time
+    reader drops samples of a smooth stream): 20 mm after 10 periods passes,
+    20 mm after one period is refused, and the machine is then held, under
+    control, at the last accepted pose (setpoint lengths of it, at rest)."""
+    require_install('feedforward_node')
+    model = load_model()
+    launcher.start('feedforward_node', params={'feedback_timeout': 5.0})
+    jf = probe.sub('joint_forces')
+    probe.sub('diagnostics')
+    pub_fb = probe.wait_matched('strut_feedback', timeout=20)
+    pub_sp = probe.wait_matched('setpoint_cartesian', timeout=20)
+    q0 = model.home_pose
+    t = [1_000_000_000]
+    z = np.zeros(6)
+
+    def send(q, dt_ms=1):
+        t[0] += dt_ms * 1_000_000
+        pub_fb.publish(cv.joint_state_to_msg(NAMES, kin.strut_lengths(model, q), z, z, t[0]))
+        pub_sp.publish(cv.trajectory_to_msg(POSE, q, z, z, t[0], 'world'))
+
+    probe.wait_for(lambda: send(q0) or len(jf) > 5, 10, 'feedforward flowing')
+    q1 = q0 + np.array([0.02, 0, 0, 0, 0, 0])
+    t0 = time.monotonic()
+    send(q1, dt_ms=10)                                  # 20 mm in 10 periods: 2 mm per period
+    m = probe.wait_message('joint_forces', lambda m: cv.header_stamp_ns(m) == t[0], since=t0)
+    np.testing.assert_allclose(m.position, kin.strut_lengths(model, q1), atol=1e-12)
+    q2 = q1 + np.array([0.02, 0, 0, 0, 0, 0])
+    send(q2, dt_ms=1)                                   # 20 mm in one period: a jump
+    d = diag_where(probe, 'feedforward_node',
+                   lambda v: int(v.get('rejected.setpoint_cartesian.SETPOINT_JUMP', 0)) == 1,
+                   what='the jump refused')
+    assert 'holding' in cv.status_values(d)['last_rejection']
+    t1 = time.monotonic()
+    pump(probe, 0.3, lambda: send(q2 + np.array([0.001, 0, 0, 0, 0, 0]) * (t[0] % 7)))
+    held = [m for a, m in jf if a >= t1]
+    assert len(held) > 5
+    for m in held:                                      # held at q1, at rest, still controlled
+        np.testing.assert_allclose(m.position, kin.strut_lengths(model, q1), atol=1e-12)
+        assert not np.any(m.velocity) and np.all(np.isfinite(m.effort))
+
+
 def test_plant_coasts_and_reports_without_commands(launcher, probe):
     require_install('plant_node')
     pl = launcher.start('plant_node', params={'command_timeout': 0.2, 'marker_period': 0.0})

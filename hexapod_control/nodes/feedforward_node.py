@@ -20,13 +20,18 @@ Synchronisation (``sync``): ``stamp`` computes a cycle only when it holds a
 feedback message and a setpoint with the *same* stamp (the lockstep loop is
 then deterministic whatever order messages arrive in) and computes each stamp
 once; ``latest`` computes on every setpoint with the latest feedback (real
-time); ``auto`` = stamp with use_sim_time, else latest.  Voltages wait
-until the voltage topic has a subscriber (never lost to discovery).
+time), its length extrapolated by l̇ to the setpoint's stamp (at most two
+periods: the plant and ik tick independently); ``auto`` = stamp with
+use_sim_time, else latest.  Voltages wait until the voltage topic has a
+subscriber (never lost to discovery).
 
 Default gains follow from the drive model (see :func:`default_gains`).
 Safety: refused inputs (non-finite, wrong names or lengths, wrong frame,
-stamps going back, a setpoint jump beyond the step bound or outside the
-stroke) are counted and reported and never reach the output; no feedback for
+stamps going back, a setpoint outside the stroke) are counted and reported
+and never reach the output; a setpoint that jumps beyond the step bound is
+counted and reported and the machine is held, under control, at the last
+accepted pose (at rest) — for it and for every later setpoint as far from
+that pose; no feedback for
 ``feedback_timeout`` s → zero voltage, integrator reset, ERROR on
 /diagnostics; the output is always finite and within ±voltage_limit.
 """
@@ -42,6 +47,7 @@ from .. import conversions as cv
 from .. import drives
 from .. import dynamics as dyn
 from .. import kinematics as kin
+from .. import plant
 from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, Watchdog, run
 
 NODE_NAME = 'feedforward_node'
@@ -49,6 +55,7 @@ NODE_NAME = 'feedforward_node'
 SETPOINT_JUMP = 'SETPOINT_JUMP'
 SETPOINT_OUT_OF_RANGE = 'SETPOINT_OUT_OF_RANGE'
 F_TERMS = ('rigid_inertial', 'coriolis', 'gravity', 'friction')    # parts of fᵢ (70)
+MAX_GAP_PERIODS = 10      # the step bound scales with the stamp gap up to this many periods
 
 # Gain design (default_gains): closed-loop bandwidth at the design period, damping
 # ratio, integral corner.  At a longer control period the bandwidth scales as
@@ -118,21 +125,6 @@ def default_gains(model, period: float = DESIGN_PERIOD) -> dict:
             'mass': M, 'back_emf_damping': B_e, 'bandwidth_hz': f, 'period': float(period)}
 
 
-def _expm(A):
-    """Matrix exponential (scaling and squaring of the Taylor series; small matrices)."""
-    n = float(np.linalg.norm(A, 1))
-    s = max(0, int(math.ceil(math.log2(n))) + 1) if n > 0.5 else 0
-    X = A / 2.0 ** s
-    E = np.eye(len(A))
-    term = np.eye(len(A))
-    for k in range(1, 20):
-        term = term @ X / k
-        E = E + term
-    for _ in range(s):
-        E = E @ E
-    return E
-
-
 def loop_poles(model, kp, kd, ki, period, delay=1, mass=None, inductance_compensation=True):
     """Poles (z-plane) of one strut's sampled servo loop: the strut mass
     ``mass`` (default: :func:`default_gains`' M) driven by the motor current
@@ -155,7 +147,7 @@ def loop_poles(model, kp, kd, ki, period, delay=1, mass=None, inductance_compens
     Z = np.zeros((4, 4))
     Z[:3, :3] = A * T
     Z[2, 3] = T / mo.inductance
-    E = _expm(Z)
+    E = plant._expm(Z)                       # the plant's exact step, the same ZOH
     Ad, Bd = E[:3, :3], E[:3, 3]
     # state: x, ẋ, i, ∫e, the previous commanded current, the d voltages in flight
     n = 5 + delay
@@ -206,10 +198,13 @@ class FeedforwardNode(HexapodNode):
                   'current over one control period'),
         ParamSpec('feedback_timeout', 0.5, 'watchdog: no strut_feedback for this long -> zero '
                   'voltage and an ERROR on /diagnostics (wall clock)', 's', range=(0.001, 60.0)),
-        ParamSpec('max_setpoint_step', 0.005, 'step bound: largest change of X, Y or Z between '
-                  'two setpoints', 'm', range=(0.0, 1.0)),
+        ParamSpec('max_setpoint_step', 0.005, 'step bound: largest change of X, Y or Z per '
+                  'control period of stamp difference between two setpoints (at most '
+                  f'{MAX_GAP_PERIODS} periods: samples a real-time reader dropped)', 'm',
+                  range=(0.0, 1.0)),
         ParamSpec('max_setpoint_rotation', 0.02, 'step bound: largest change of an Euler angle '
-                  'between two setpoints', 'rad', range=(0.0, math.pi)),
+                  'per control period of stamp difference (as max_setpoint_step)', 'rad',
+                  range=(0.0, math.pi)),
         ParamSpec('terms_decimation', 1, 'publish the per-term topics every N-th cycle', '',
                   range=(1, 100000)),
     )
@@ -266,22 +261,37 @@ class FeedforwardNode(HexapodNode):
     # -------------------------------------------------------------- inputs --
     def on_setpoint(self, msg):
         q, qd, qdd = cv.trajectory_from_msg(msg, self.pose_names, self.p.world_frame)
+        stamp = cv.header_stamp_ns(msg)
+        jump = None
         if self.last_sp is not None:
             dx = float(np.max(np.abs(q[:3] - self.last_sp[0][:3])))
             da = float(np.max(np.abs(q[3:] - self.last_sp[0][3:])))
-            if dx > self.p.max_setpoint_step or da > self.p.max_setpoint_rotation:
-                raise cv.InputError(SETPOINT_JUMP, f'setpoint moved {dx:.6f} m / {da:.6f} rad in one '
-                                    f'step (bounds {self.p.max_setpoint_step} m / '
-                                    f'{self.p.max_setpoint_rotation} rad); holding the last one')
-        l = kin.strut_lengths(self.model, q)
-        lo, hi = self.model.strut.length_range
-        if l.min() < lo or l.max() > hi:
-            raise cv.InputError(SETPOINT_OUT_OF_RANGE, f'setpoint strut lengths '
-                                f'{np.round(l, 4).tolist()} outside [{lo}, {hi}] m')
-        stamp = cv.header_stamp_ns(msg)
+            # per period of stamp difference: a best-effort reader that fell
+            # behind drops samples of a smooth stream; at most MAX_GAP_PERIODS
+            gap = (stamp - self.sp_guard.last) * 1e-9 / self.p.control_period \
+                if self.sp_guard.last is not None else 1.0
+            k = min(max(1.0, gap), MAX_GAP_PERIODS)
+            if dx > k * self.p.max_setpoint_step or da > k * self.p.max_setpoint_rotation:
+                jump = (f'setpoint moved {dx:.6f} m / {da:.6f} rad in {gap:.3g} control periods '
+                        f'(bounds {self.p.max_setpoint_step} m / {self.p.max_setpoint_rotation} '
+                        f'rad per period, for at most {MAX_GAP_PERIODS}); holding the last one')
+                if self.sp_guard.last is not None and stamp < self.sp_guard.last:
+                    raise cv.InputError(SETPOINT_JUMP, jump)    # stale too: nothing to hold for it
         self.sp_guard.check(stamp)
+        if jump is None:
+            l = kin.strut_lengths(self.model, q)
+            lo, hi = self.model.strut.length_range
+            if l.min() < lo or l.max() > hi:
+                raise cv.InputError(SETPOINT_OUT_OF_RANGE, f'setpoint strut lengths '
+                                    f'{np.round(l, 4).tolist()} outside [{lo}, {hi}] m')
+            sp = (q, qd, qdd, l)
+        else:
+            # hold: the last accepted pose at rest, still under control (gravity
+            # and the PD keep the machine there), for this cycle and every later
+            # setpoint that is as far from it
+            z = np.zeros(6)
+            sp = (self.last_sp[0], z, z, self.last_sp[3])
         self.sp_guard.accept(stamp)
-        sp = (q, qd, qdd, l)
         self.last_sp = sp
         if self.stamp_sync:
             self.setpoints[stamp] = sp
@@ -291,6 +301,8 @@ class FeedforwardNode(HexapodNode):
             self.try_cycle()
         else:
             self.latest_cycle(stamp, sp)
+        if jump is not None:
+            raise cv.InputError(SETPOINT_JUMP, jump)
 
     def on_feedback(self, msg):
         l, ld, _ = cv.joint_state_from_msg(msg, self.strut_names, velocity=True)
@@ -330,8 +342,14 @@ class FeedforwardNode(HexapodNode):
     def cycle(self, stamp, sp):
         """One control cycle: inverse dynamics -> PD+I -> DC motor model -> publish."""
         q, qd, qdd, l_set = sp
-        _, l, ld = self.fb
+        t_fb, l, ld = self.fb
         model, p = self.model, self.p
+        if not self.stamp_sync and t_fb != stamp:
+            # real time: the newest feedback is from another instant than the
+            # setpoint (the plant and ik tick independently); the error is taken
+            # at the setpoint's stamp, l extrapolated by l̇ over at most 2 periods
+            dt = min(max((stamp - t_fb) * 1e-9, -2.0 * p.control_period), 2.0 * p.control_period)
+            l = l + ld * dt
         # the term split costs ~40 % of the solve: only when it is published or summed
         publish_terms = (self.cycles + 1) % p.terms_decimation == 0
         res = dyn.inverse_dynamics(model, q, qd, qdd, friction=self.friction_on,

@@ -15,8 +15,11 @@ Servo ticks: with ``use_sim_time`` every ``/clock`` message is a tick (the
 lockstep loop: the setpoint is stamped with the time it is for; a repeated
 clock time re-publishes the same setpoint so late joiners catch up);
 otherwise a timer at ``control_period``.  The motion time advances by the
-clock's increments and is sampled on the grid of ``control_period``, in
-blocks of ``sample_block`` ticks computed in one vectorised call.
+clock's increments (real time: the wall clock's, so after a late tick the
+setpoint is where the motion is *now* — the machine moved on meanwhile — and
+skips the samples in between; feedforward_node's step bound scales with the
+stamp gap) and is sampled on the grid of ``control_period``, in blocks of
+``sample_block`` ticks computed in one vectorised call.
 
 Publishes per tick ``setpoint/cartesian`` (q, q̇, q̈), ``setpoint/struts``
 (l, l̇, l̈ from (8), (15), (23)) and ``setpoint/pose``.
@@ -207,6 +210,7 @@ class IkNode(HexapodNode):
         self.tick(self.get_clock().now().nanoseconds)
 
     def tick(self, t_ns: int):
+        """One servo tick at time t_ns: the motion advances by the clock's increment."""
         if self.last_tick_ns is not None:
             dt = t_ns - self.last_tick_ns
             if dt < 0:

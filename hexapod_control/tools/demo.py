@@ -144,6 +144,8 @@ class DemoNode:
         self.path_t0 = None
         self.path_last = None             # (t, msgs)
         self.path_block = None
+        self.path_k_done = None           # last path tick published
+        self.last_out = {}                # key -> newest stamp published (relay or path)
         self.hold_msgs = None
         self.statuses = []
         self.diag = {}
@@ -164,7 +166,7 @@ class DemoNode:
     def on_ik(self, key, raw):
         raw = bytes(raw)
         if self.mode == 'relay' and not self.gate:
-            self.pubs[key].publish(raw)
+            self._publish(key, raw, cdr_stamp_ns(raw))
             return
         self.held[key] = raw
         if key == 'setpoint_cartesian' and self.mode == 'relay' and self.gate:
@@ -189,6 +191,8 @@ class DemoNode:
         self.ticks += 1
         self.tick_wall.append((t, time.monotonic()))
         if self.mode == 'path':
+            # the path at the wall-clock time (the machine moves on while this
+            # process is late; feedforward_node's step bound follows the stamp gap)
             self.publish_path(t)
 
     def on_status(self, msg):
@@ -222,7 +226,7 @@ class DemoNode:
             held, self.held = self.held, {}
             for k in SETPOINT_KEYS:
                 if k in held:
-                    self.pubs[k].publish(held[k])
+                    self._publish(k, held[k], cdr_stamp_ns(held[k]))
         elif t is not None:
             self.publish_path(t)
 
@@ -231,6 +235,7 @@ class DemoNode:
         self.path_t0 = t0_ns
         self.path_last = None
         self.path_block = None
+        self.path_k_done = None
         self.mode = 'path'
 
     def path_elapsed(self) -> float:
@@ -238,7 +243,14 @@ class DemoNode:
             return 0.0
         return (self.t_ns - self.path_t0) * 1e-9
 
+    def path_finished(self) -> bool:
+        """The last setpoint of the path (its end pose at rest) was published."""
+        if self.path is None or self.path_k_done is None:
+            return False
+        return self.path_k_done >= int(math.ceil(self.path.duration / self.period))
+
     def publish_path(self, t_ns: int):
+        """Setpoints of the path at time t_ns (on the period grid)."""
         from .. import conversions as cv
         from .. import kinematics as kin
         if self.path_last is not None and self.path_last[0] == t_ns:
@@ -248,6 +260,7 @@ class DemoNode:
             T = self.period
             k_end = int(math.ceil(self.path.duration / T))
             k = min(k, k_end)                     # after the end: the end pose at rest
+            self.path_k_done = k
             b = self.path_block
             if b is None or not b[0] <= k < b[0] + len(b[1]):
                 ks = np.minimum(k + np.arange(128), k_end)
@@ -266,7 +279,17 @@ class DemoNode:
                                                                q, qd, qdd, t_ns, frame)}
             self.path_last = (t_ns, msgs)
         for k in SETPOINT_KEYS:
-            self.pubs[k].publish(msgs[k])
+            self._publish(k, msgs[k], t_ns)
+
+    def _publish(self, key, msg, stamp_ns: int):
+        """Publish unless older than what this topic already carried: in real
+        time ik_node's and the demo's ticks interleave, and at a switch between
+        relay and interpolator the first of the other source may be stamped
+        before the last one sent (feedforward_node would refuse it)."""
+        if stamp_ns < self.last_out.get(key, -1):
+            return
+        self.last_out[key] = stamp_ns
+        self.pubs[key].publish(msg)
 
     def send_target(self, q):
         from .. import conversions as cv
@@ -445,9 +468,8 @@ class Sequencer:
                 sync['sent'] = (dn.send_target(steps.pop(0)), since)
                 return False
             return True
-        t_end = box['t0'] + int(math.ceil(self.circle.duration / dn.period) * dn.period_ns)
-        self.wait(lambda: resync_done() and dn.t_ns is not None and dn.t_ns >= t_end,
-                  'the circle to finish', self.timeouts['phase'])
+        self.wait(lambda: resync_done() and dn.path_finished(), 'the circle to finish',
+                  self.timeouts['phase'])
         self._record('circle', box['t0'], box['w0'])
 
         def back_to_relay():
@@ -536,6 +558,12 @@ def make_parser():
     p.add_argument('--rate', type=float, default=1000.0,
                    help='servo rate [Hz] of plant, ik and feedforward (default 1000; a machine '
                         'that cannot keep 1 kHz in real time: --realtime --rate 500)')
+    p.add_argument('--priority', type=int, default=0,
+                   help='real time: SCHED_FIFO priority of the loop (plant, ik, feedforward and '
+                        'the demo\'s interpolator; fk_node one less; default 0: normal '
+                        'scheduling).  The recorder stays at normal priority: on a machine the '
+                        'loop nearly fills, it starves (here the FIFO writers then spun in the '
+                        'kernel: use it only with cores to spare)')
     p.add_argument('--friction', action='store_true', default=None,
                    help='simulate and compensate the joint friction (slow: ~10x per step)')
     p.add_argument('--runs', default=None,
@@ -620,14 +648,22 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     try:
         ik_remaps = {contract.name(k): f'{IK_PREFIX}/{contract.name(k)}' for k in SETPOINT_KEYS}
         rate = {'control_period': period}
+        if not sim and args.priority > 0:       # the servo loop's processes at SCHED_FIFO
+            rate['realtime_priority'] = args.priority
         procs.start('plant_node', _node_args('plant_node', False, {
             'mode': 'lockstep' if sim else 'realtime', 'friction': friction, **rate,
             **(node_cfg.get('plant_node') or {})}, ns))
         procs.start('ik_node', _node_args('ik_node', sim, {**rate, **(node_cfg.get('ik_node') or {})},
                                           ns, ik_remaps))
-        procs.start('fk_node', _node_args('fk_node', sim, node_cfg.get('fk_node') or {}, ns))
+        fk_prio = {'realtime_priority': args.priority - 1} if not sim and args.priority > 1 else {}
+        procs.start('fk_node', _node_args('fk_node', sim, {**fk_prio, **(node_cfg.get('fk_node')
+                                                                         or {})}, ns))
+        # real time: the per-term topics every 10th cycle (six messages a cycle
+        # less for the nodes and the recorder on a loaded machine)
+        ff_rt = {} if sim else {'terms_decimation': 10}
         procs.start('feedforward_node', _node_args('feedforward_node', sim, {
-            'enable_friction': friction, **rate, **(node_cfg.get('feedforward_node') or {})}, ns))
+            'enable_friction': friction, **rate, **ff_rt, **(node_cfg.get('feedforward_node') or {})},
+            ns))
         ready_path = out / 'logs' / 'record.ready'
         rec_args = ['-o', str(mcap_path), '--stats', str(stats_path), '--all', '-q',
                     '--ready-file', str(ready_path), '--require',
@@ -643,6 +679,11 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
             return holder['dn'].node
         with _ros.ToolContext('demo', demo_argv, node_factory=make_node) as t:
             dn = holder['dn']
+            if not sim and args.priority > 0:   # the demo interpolates the circle: in the loop
+                from ..nodes.common import set_realtime_priority
+                refused = set_realtime_priority(args.priority)
+                if refused:
+                    print(f'[demo] {refused}', file=sys.stderr, flush=True)
             seq = Sequencer(t, dn, procs, circle, timeouts, progress=not args.quiet)
             _wait_graph(seq, dn, contract, timeouts['startup'])
             seq.wait(ready_path.exists, 'the recorder to match every publisher', timeouts['startup'])
