@@ -42,6 +42,18 @@ def require_install(*executables):
         pytest.skip('run via scripts/test.sh (sources scripts/env.sh)')
 
 
+def fail_unless_demo_ok(out: Path, r) -> None:
+    """pytest.fail with the demo's output and its processes' log tails unless
+    the demo run ``r`` (subprocess.CompletedProcess) exited 0."""
+    if r.returncode != 0:
+        import pytest
+        logs = ''
+        for f in sorted((out / 'logs').glob('*.log')):
+            logs += f'\n--- {f.name}\n' + f.read_text(errors='replace')[-1500:]
+        pytest.fail(f'demo exited {r.returncode}\nstdout:\n{r.stdout[-4000:]}\nstderr:\n'
+                    f'{r.stderr[-3000:]}{logs}')
+
+
 def log_dir() -> Path:
     base = os.environ.get('HEXAPOD_TEST_TMP') or tempfile.gettempdir()
     d = Path(base) / 'node_logs'

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ros_helpers import LIB, require_install
+from ros_helpers import LIB, fail_unless_demo_ok, require_install
 
 from hexapod_control.nodes.feedforward_node import DESIGN_BANDWIDTH_HZ
 
@@ -36,12 +36,7 @@ def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp('demo')
     r = subprocess.run([str(LIB / 'demo'), '--quick', '--out', str(out), '--no-setup'],
                        capture_output=True, text=True, timeout=900, env=dict(os.environ))
-    if r.returncode != 0:
-        logs = ''
-        for f in sorted((out / 'logs').glob('*.log')):
-            logs += f'\n--- {f.name}\n' + f.read_text(errors='replace')[-1500:]
-        pytest.fail(f'demo exited {r.returncode}\nstdout:\n{r.stdout[-4000:]}\nstderr:\n'
-                    f'{r.stderr[-3000:]}{logs}')
+    fail_unless_demo_ok(out, r)
     summary = json.loads((out / 'summary.json').read_text())
     return out, summary, r.stdout
 
@@ -140,7 +135,12 @@ def test_mcap_reads_back_with_rosbags(demo):
     # every step's feedback, true pose and clock are in the file (the counts
     # may differ by the plant's republications at start-up, which depend on
     # when each subscription matched)
-    assert stamps['/strut_feedback'] == stamps['/plant/true_pose'] == stamps['/clock']
+    fb = stamps['/strut_feedback']
+    assert stamps['/plant/true_pose'] == fb, ('true_pose', sorted(fb ^ stamps['/plant/true_pose'])[:20])
+    # /clock is best effort (the contract's clock profile, as everywhere in ROS): a
+    # recorder that fell behind may lose a few; none may be invented
+    assert stamps['/clock'] <= fb, ('clock', sorted(stamps['/clock'] - fb)[:20])
+    assert len(stamps['/clock']) >= 0.999 * len(fb), ('clock', sorted(fb - stamps['/clock'])[:20])
     assert len(stamps['/strut_feedback']) == steps + 1
     assert counts['/setpoint/cartesian'] >= commands
     assert counts['/pose_target'] >= 4                            # approach and home, twice

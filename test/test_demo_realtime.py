@@ -19,8 +19,12 @@ profile; with the computed-torque feedforward the feedback only corrects
 what the model misses, here mostly the real-time loop's own faults (the
 voltage applied a period late, late ticks, feedback and setpoint of
 different instants).  We require the feedforward run's contour error below
-half that lag scale (325 µm RMS; measured 90–150 µm) and at least 2× below
-the feedback-only run (measured ≈ 5×).  The 1 ms gains at 4 ms leave the
+half that lag scale (325 µm RMS; measured 90–160 µm).  The feedback-only
+run is not compared: in real time here the loop's timing, not the model,
+makes most of the error left and it varies from run to run (feedback only
+measured 140–510 µm, from 0.9× to 5.6× the feedforward run's; a 2×
+requirement failed a fresh-clone CI run).  Lockstep (test_demo.py) checks
+the ≥ 5× of the feedforward deterministically.  The 1 ms gains at 4 ms leave the
 sampled loop a gain margin of 1.6 (feedforward_node.loop_poles): the
 real-time disturbances then ring or saturate the voltage.
 """
@@ -31,7 +35,7 @@ import subprocess
 
 import pytest
 
-from ros_helpers import LIB, require_install
+from ros_helpers import LIB, fail_unless_demo_ok, require_install
 
 from hexapod_control.nodes.feedforward_node import design_bandwidth
 
@@ -56,12 +60,7 @@ def demo_rt(tmp_path_factory):
 
 def _summary(demo_rt):
     out, r = demo_rt
-    if r.returncode != 0:
-        logs = ''
-        for f in sorted((out / 'logs').glob('*.log')):
-            logs += f'\n--- {f.name}\n' + f.read_text(errors='replace')[-1500:]
-        pytest.fail(f'demo exited {r.returncode}\nstdout:\n{r.stdout[-4000:]}\nstderr:\n'
-                    f'{r.stderr[-3000:]}{logs}')
+    fail_unless_demo_ok(out, r)
     return json.loads((out / 'summary.json').read_text())
 
 
@@ -92,11 +91,11 @@ def test_realtime_summary_has_every_column(demo_rt):
         assert r['fk_position_error_um']['max'] < 1.0              # FK as in lockstep
 
 
-def test_realtime_contour_error_bound_and_ratio(demo_rt):
+def test_realtime_contour_error_bound(demo_rt):
     s = _summary(demo_rt)
     ff, fb = s['runs']['feedforward'], s['runs']['feedback_only']
     wn = 2 * math.pi * design_bandwidth(1 / RATE)
     lag_um = 1.0 / wn ** 2 * 1e6                                     # a/ω² ≈ 650 µm
     assert ff['contour_error_um']['rms'] < 0.5 * lag_um, ff['contour_error_um']
-    assert fb['contour_error_um']['rms'] > 2.0 * ff['contour_error_um']['rms'], (
+    assert fb['contour_error_um']['rms'] < 2.0 * lag_um, (                     # still a loop
         ff['contour_error_um'], fb['contour_error_um'])

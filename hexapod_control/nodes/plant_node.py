@@ -4,7 +4,7 @@ Integrates the voltage-driven third-order model of ``hexapod_control.plant``
 with a fixed internal step ``integration_step`` and publishes
 ``strut_feedback`` (JointState: encoder position [m], velocity [m/s],
 effort = actuator force on the nut (82) [N]), ``plant/true_pose``
-(PoseStamped, for evaluation; built only while it has a subscriber) and,
+(PoseStamped, for evaluation) and,
 every ``marker_period`` s of wall time, ``visualization`` (MarkerArray of
 struts, platform and base).
 
@@ -238,8 +238,9 @@ class PlantNode(HexapodNode):
             raise FloatingPointError('plant state is not finite')
         self.last_fb_msg = self.feedback_msg()
         self.pub_fb.publish(self.last_fb_msg)
-        if self.pub_pose.get_subscription_count():      # evaluation only: no reader, no message
-            self.pub_pose.publish(cv.pose_stamped_bytes(self.w_pose, self.state.q, self.t_ns))
+        # every cycle, matched or not (serialized it costs a few µs; gated on the
+        # matched count, recordings missed blocks of true poses the feedback had)
+        self.pub_pose.publish(cv.pose_stamped_bytes(self.w_pose, self.state.q, self.t_ns))
         if self.pub_clock is not None:
             self.pub_clock.publish(cv.clock_to_msg(self.t_ns))
         self.last_pub = time.monotonic()
