@@ -56,15 +56,29 @@ LIB = ROOT / 'install' / 'hexapod_control' / 'lib' / 'hexapod_control'
 NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 
 
+# SCHED_FIFO priority of each process relative to --priority; fk_node, off the
+# critical path, yields.  Tried (1 kHz, 2026-12-15): feedforward +2, ik +1,
+# probe +3 cut the p99 a little (1.2-1.4 ms) but put 1.6-1.9 % of the plant's
+# ticks late; plant +2 made it worse (p99 7-10 ms).  Equal: 0.3-0.8 % late,
+# p99 1.25-1.6 ms.
+PRIORITY_OFFSET = {'feedforward_node': 0, 'ik_node': 0, 'plant_node': 0, 'fk_node': -1,
+                   'monitor': 0}
+
+
 def node_args(rate: float, friction: bool, integrator: str = 'frozen', priority: int = 0) -> dict:
     T = repr(1.0 / rate)
-    common = [f'control_period:={T}', 'diagnostics_period:=0.25', f'realtime_priority:={priority}']
+
+    def prio(n):
+        return f'realtime_priority:={max(0, priority + PRIORITY_OFFSET[n]) if priority else 0}'
+    common = [f'control_period:={T}', 'diagnostics_period:=0.25']
     return {
-        'plant_node': common + [f'integration_step:={T}', 'mode:=realtime', 'marker_period:=0.0',
-                                'effort:=motor', 'command_timeout:=0.1', f'integrator:={integrator}'],
-        'ik_node': common,
-        'fk_node': ['diagnostics_period:=0.25', f'realtime_priority:={max(0, priority - 1)}'],
-        'feedforward_node': common + ['sync:=latest', f'enable_friction:={str(friction).lower()}',
+        'plant_node': common + [prio('plant_node'), f'integration_step:={T}', 'mode:=realtime',
+                                'marker_period:=0.0', 'effort:=motor', 'command_timeout:=0.1',
+                                f'integrator:={integrator}'],
+        'ik_node': common + [prio('ik_node')],
+        'fk_node': ['diagnostics_period:=0.25', prio('fk_node')],
+        'feedforward_node': common + [prio('feedforward_node'), 'sync:=latest',
+                                      f'enable_friction:={str(friction).lower()}',
                                       'terms_decimation:=10'],
     }
 
@@ -253,7 +267,7 @@ def main(argv=None) -> int:
     from hexapod_control.nodes.common import set_realtime_priority
     model = load_model()
     if args.priority > 0:
-        refused = set_realtime_priority(args.priority)         # the monitor's threads
+        refused = set_realtime_priority(args.priority + PRIORITY_OFFSET['monitor'])   # the probe
         if refused:
             print(f'monitor: {refused}', file=sys.stderr)
     rows = []

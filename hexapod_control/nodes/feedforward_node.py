@@ -255,7 +255,10 @@ class FeedforwardNode(HexapodNode):
         p = params
         self.enabled = {t: bool(getattr(p, f'enable_{t}')) for t in dyn.TERM_KEYS}
         self.friction_on = self.enabled['friction'] and self.model.friction.enabled
-        self.all_enabled = all(self.enabled.values())
+        # the solve's own totals are the feedforward when every term it contains is
+        # enabled (without friction in the solve, enable_friction does not matter)
+        self.all_enabled = all(on for t, on in self.enabled.items()
+                               if t != 'friction' or self.friction_on)
         self.watchdog.timeout = p.feedback_timeout
 
     # -------------------------------------------------------------- inputs --
