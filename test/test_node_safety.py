@@ -173,6 +173,28 @@ def test_feedforward_step_bound_follows_the_stamp_gap_and_holds_on_a_jump(launch
         assert not np.any(m.velocity) and np.all(np.isfinite(m.effort))
 
 
+def test_realtime_priority_is_applied_to_every_thread_or_reported(launcher, probe):
+    """realtime_priority: every thread of the node runs SCHED_FIFO at it (the
+    executor's timer thread, created later, inherits it), or — where the OS
+    refuses — the node runs normally and WARNs with the reason."""
+    import os
+    require_install('fk_node')
+    node = launcher.start('fk_node', params={'realtime_priority': 7})
+    probe.sub('diagnostics')
+    d = diag_where(probe, 'fk_node', lambda v: 'scheduling' in v, timeout=20,
+                   what='fk_node diagnostics')
+    v = cv.status_values(d)
+    if v['scheduling'] == 'SCHED_FIFO 7':
+        tids = [int(t) for t in os.listdir(f'/proc/{node.pid}/task')]
+        assert len(tids) > 5                                # DDS threads and the timer thread
+        for tid in tids:
+            assert os.sched_getscheduler(tid) == os.SCHED_FIFO, tid
+            assert os.sched_getparam(tid).sched_priority == 7, tid
+    else:
+        assert v['scheduling'] == 'normal' and cv.status_level(d) >= 1, v
+        assert 'refused' in d.message, d.message
+
+
 def test_plant_coasts_and_reports_without_commands(launcher, probe):
     require_install('plant_node')
     pl = launcher.start('plant_node', params={'command_timeout': 0.2, 'marker_period': 0.0})
