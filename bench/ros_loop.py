@@ -41,7 +41,6 @@ import argparse
 import os
 import random
 import signal
-import struct
 import subprocess
 import sys
 import tempfile
@@ -129,13 +128,14 @@ class Monitor:
         self.n_v = 0
         self.targets = 0
         self.diag = {}                  # node name -> (stamp [ns], {key: value})
+        from hexapod_control import cdr
         from hexapod_control import conversions as cv
         self.cv = cv
 
         def on_forces(m):
             now = time.time_ns()
             if self.recording:
-                self.v_lat.append(now - _cdr_stamp_ns(m))
+                self.v_lat.append(now - cdr.header_stamp_ns(m))
             self.n_v += 1
 
         def on_diag(m):
@@ -177,15 +177,6 @@ class Monitor:
         self.ex.shutdown()
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.ctx)
-
-
-def _cdr_stamp_ns(raw: bytes) -> int:
-    """header.stamp [ns] of a serialized message whose first field is a
-    std_msgs/Header (JointState): the CDR encapsulation (4
-    bytes, byte 1 = 1 little-endian) then int32 sec, uint32 nanosec.  The
-    monitor subscribes raw, so it spends no CPU on deserializing at 1 kHz."""
-    sec, nsec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
-    return sec * 10 ** 9 + nsec
 
 
 COUNTERS = {'plant_node': ('steps', 'late_cycles'), 'ik_node': ('ticks', 'late_ticks'),

@@ -28,11 +28,20 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ['JointStateWriter', 'TrajectoryWriter', 'PoseStampedWriter', 'TwistStampedWriter',
-           'Float64ArrayWriter', 'ENCAPSULATION']
+           'Float64ArrayWriter', 'ENCAPSULATION', 'header_stamp_ns']
 
 ENCAPSULATION = b'\x00\x01\x00\x00'          # CDR, little-endian, no options
 _STAMP = struct.Struct('<iI')
 _NS = 1_000_000_000
+
+
+def header_stamp_ns(raw) -> int:
+    """Stamp [ns] of a serialized message that starts with a std_msgs/Header
+    (or a rosgraph_msgs/Clock): int32 sec, uint32 nanosec right after the
+    4-byte encapsulation header (byte 1 = 1: little-endian).  For raw
+    subscriptions that need only the stamp of a servo-rate message."""
+    sec, nsec = _STAMP.unpack_from(raw, 4) if raw[1] == 1 else struct.unpack_from('>iI', raw, 4)
+    return sec * _NS + nsec
 
 
 class _Layout:

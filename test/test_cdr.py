@@ -8,7 +8,6 @@ import pytest
 
 from hexapod_control import cdr
 from hexapod_control import conversions as cv
-from hexapod_control import kinematics as kin
 
 NAMES = [f'strut_{i}' for i in range(1, 7)]
 POSE = ['x', 'y', 'z', 'phi', 'theta', 'psi']
@@ -48,6 +47,7 @@ def test_joint_state(present, frame):
     ref.header.frame_id = frame
     _same(m, ref)
     assert cv.header_stamp_ns(m) == STAMP
+    assert cdr.header_stamp_ns(w.encode(STAMP, *vals)) == STAMP          # the raw reader
     # the template is reused: a second message carries only its own values
     vals2 = [None if v is None else v + 1.0 for v in vals]
     m2 = _de(w.encode(STAMP + 1, *vals2), JointState)

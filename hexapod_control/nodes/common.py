@@ -45,7 +45,8 @@ from ..model import ModelError, default_machine_file, load_model
 
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
-    'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'run',
+    'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'LateTicks',
+    'run',
     'INTERNAL_ERROR', 'set_realtime_priority',
 ]
 
@@ -344,6 +345,23 @@ class Watchdog:
     @property
     def expired(self) -> bool:
         return self.last is not None and self.age() > self.timeout
+
+
+class LateTicks:
+    """Counts the ticks of a ``period`` [s] timer that came more than 1.5
+    periods after the previous one (steady clock): ``tick()`` in the timer's
+    callback, ``count`` the late ones so far."""
+
+    def __init__(self, period: float):
+        self.period = period
+        self.count = 0
+        self._last = None
+
+    def tick(self) -> None:
+        now = time.monotonic()
+        if self._last is not None and now - self._last > 1.5 * self.period:
+            self.count += 1
+        self._last = now
 
 
 class Diagnostics:

@@ -269,16 +269,16 @@ class FeedforwardNode(HexapodNode):
         if self.last_sp is not None:
             dx = float(np.max(np.abs(q[:3] - self.last_sp[0][:3])))
             da = float(np.max(np.abs(q[3:] - self.last_sp[0][3:])))
-            # per period of stamp difference: a best-effort reader that fell
-            # behind drops samples of a smooth stream; at most MAX_GAP_PERIODS
-            gap = (stamp - self.sp_guard.last) * 1e-9 / self.p.control_period \
-                if self.sp_guard.last is not None else 1.0
+            # per period of stamp difference (since the last accepted setpoint,
+            # whose stamp the guard holds): a best-effort reader that fell behind
+            # drops samples of a smooth stream; at most MAX_GAP_PERIODS
+            gap = (stamp - self.sp_guard.last) * 1e-9 / self.p.control_period
             k = min(max(1.0, gap), MAX_GAP_PERIODS)
             if dx > k * self.p.max_setpoint_step or da > k * self.p.max_setpoint_rotation:
                 jump = (f'setpoint moved {dx:.6f} m / {da:.6f} rad in {gap:.3g} control periods '
                         f'(bounds {self.p.max_setpoint_step} m / {self.p.max_setpoint_rotation} '
                         f'rad per period, for at most {MAX_GAP_PERIODS}); holding the last one')
-                if self.sp_guard.last is not None and stamp < self.sp_guard.last:
+                if stamp < self.sp_guard.last:
                     raise cv.InputError(SETPOINT_JUMP, jump)    # stale too: nothing to hold for it
         self.sp_guard.check(stamp)
         if jump is None:

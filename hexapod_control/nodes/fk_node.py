@@ -49,7 +49,7 @@ class FkNode(HexapodNode):
         self.strut_names = c.joints('strut_feedback')
         self.guess = np.array(self.p.initial_guess, dtype=float)
         self.estimate = None            # last converged pose
-        self.commanded = None           # last commanded pose (setpoint/cartesian)
+        self.commanded = None           # last commanded pose (setpoint/pose)
         self.reseed = False
         self.fb_guard = cv.StampGuard()
         self.sp_guard = cv.StampGuard()

@@ -27,7 +27,6 @@ Publishes per tick ``setpoint/cartesian`` (q, q̇, q̈), ``setpoint/struts``
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
@@ -35,7 +34,7 @@ from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from ..trajectory import LinearMove
-from .common import OK, WARN, HexapodNode, ParameterError, ParamSpec, run
+from .common import OK, WARN, HexapodNode, LateTicks, ParameterError, ParamSpec, run
 
 NODE_NAME = 'ik_node'
 
@@ -112,8 +111,7 @@ class IkNode(HexapodNode):
         self.last_tick_ns = None
         self.last_msgs = None
         self.ticks = 0
-        self.late_ticks = 0             # real time: timer intervals > 1.5 control periods
-        self.last_wall = None
+        self.late = LateTicks(self.p.control_period)      # real-time timer ticks
         self.rejected_targets = 0
         self.target_guard = cv.StampGuard(allow_zero=True)
 
@@ -203,10 +201,7 @@ class IkNode(HexapodNode):
         self.tick(cv.clock_from_msg(msg))
 
     def on_timer(self):
-        now = time.monotonic()
-        if self.last_wall is not None and now - self.last_wall > 1.5 * self.p.control_period:
-            self.late_ticks += 1
-        self.last_wall = now
+        self.late.tick()
         self.tick(self.get_clock().now().nanoseconds)
 
     def tick(self, t_ns: int):
@@ -226,7 +221,7 @@ class IkNode(HexapodNode):
         self.ticks += 1
         q, qd, qdd, l, ld, ldd = self.advance(dt)
         pose = None
-        if self.ticks % self.p.pose_decimation == 1 or self.p.pose_decimation == 1:
+        if (self.ticks - 1) % self.p.pose_decimation == 0:                  # the first, then every N-th
             pose = cv.pose_stamped_bytes(self.w_pose, q, t_ns)
         msgs = (self.w_cart.encode(t_ns, q, qd, qdd), self.w_struts.encode(t_ns, l, ld, ldd), pose)
         self.last_msgs = msgs
@@ -313,7 +308,7 @@ class IkNode(HexapodNode):
         if self.last_tick_ns is None:
             level, msg = WARN, 'no servo tick yet' + (' (waiting for /clock)' if self.sim_time else '')
         vals = {'state': state, 'ticks': self.ticks, 'targets': self.seq,
-                **({} if self.sim_time else {'late_ticks': self.late_ticks}),
+                **({} if self.sim_time else {'late_ticks': self.late.count}),
                 'targets_rejected': self.rejected_targets,
                 'remaining_s': self.remaining(),
                 'setpoint': np.round(self.active.goal if self.active else self.hold, 9).tolist(),

@@ -47,7 +47,7 @@ from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import plant
-from .common import OK, WARN, HexapodNode, ParamSpec, Watchdog, run
+from .common import OK, WARN, HexapodNode, LateTicks, ParamSpec, Watchdog, run
 
 NODE_NAME = 'plant_node'
 
@@ -138,8 +138,7 @@ class PlantNode(HexapodNode):
         self.coasting = not self.lockstep
         self.step_time_max = 0.0
         self.step_time_sum = 0.0
-        self.late = 0
-        self.last_tick = None
+        self.late = LateTicks(p.control_period)     # realtime timer ticks
         self.last_pub = -np.inf
         self.matched = (0, 0)
         self.last_fb_msg = None                 # serialized JointState of the current state
@@ -184,10 +183,7 @@ class PlantNode(HexapodNode):
             self.publish_state()
 
     def on_timer(self):
-        now = time.monotonic()
-        if self.last_tick is not None and now - self.last_tick > 1.5 * self.p.control_period:
-            self.late += 1
-        self.last_tick = now
+        self.late.tick()
         if self.watchdog.expired:
             if not self.coasting:
                 self.coasting = True
@@ -237,6 +233,10 @@ class PlantNode(HexapodNode):
         if not math.isfinite(self.state.q.sum() + self.state.qd.sum()):
             raise FloatingPointError('plant state is not finite')
         self.last_fb_msg = self.feedback_msg()
+        self.send_state()
+
+    def send_state(self):
+        """Feedback, true pose and (lockstep) /clock of the current state."""
         self.pub_fb.publish(self.last_fb_msg)
         # every cycle, matched or not (serialized it costs a few µs; gated on the
         # matched count, recordings missed blocks of true poses the feedback had)
@@ -251,10 +251,7 @@ class PlantNode(HexapodNode):
         waited = time.monotonic() - self.last_pub
         if matched != self.matched or waited > self.p.republish_period:
             self.matched = matched
-            self.pub_fb.publish(self.last_fb_msg)
-            self.pub_pose.publish(cv.pose_stamped_bytes(self.w_pose, self.state.q, self.t_ns))
-            self.pub_clock.publish(cv.clock_to_msg(self.t_ns))
-            self.last_pub = time.monotonic()
+            self.send_state()
 
     def publish_markers(self):
         ip = kin.inverse_position(self.model, self.state.q)
@@ -277,7 +274,7 @@ class PlantNode(HexapodNode):
             elif self.watchdog.expired:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: time stopped'
         else:
-            vals['late_cycles'] = self.late
+            vals['late_cycles'] = self.late.count
             if self.coasting:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: coasting ' \
                                    'at zero voltage'

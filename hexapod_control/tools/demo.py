@@ -47,7 +47,6 @@ import argparse
 import math
 import os
 import shutil
-import struct
 import subprocess
 import sys
 import time
@@ -56,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _ros
+from .. import cdr
 from ..model import share_file
 
 __all__ = ['main', 'load_settings', 'DemoNode', 'DemoError']
@@ -99,17 +99,6 @@ def _circle_from(settings: dict, fraction: float):
                        turns=float(c.get('turns', 1.0)) * fraction)
 
 
-# ------------------------------------------------------------- raw helpers
-
-def cdr_stamp_ns(raw) -> int:
-    """Header stamp [ns] of a CDR message that starts with a std_msgs/Header
-    (or a rosgraph_msgs/Clock): int32 sec, uint32 nanosec after the 4-byte
-    encapsulation header."""
-    endian = '<' if raw[1] == 1 else '>'
-    sec, nsec = struct.unpack_from(endian + 'iI', raw, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 # --------------------------------------------------------------------- node
 
 class DemoNode:
@@ -144,6 +133,7 @@ class DemoNode:
         self.path_t0 = None
         self.path_last = None             # (t, msgs)
         self.path_block = None
+        self.path_k_end = None            # tick of the path's end (its end pose at rest)
         self.path_k_done = None           # last path tick published
         self.last_out = {}                # key -> newest stamp published (relay or path)
         self.hold_msgs = None
@@ -166,14 +156,14 @@ class DemoNode:
     def on_ik(self, key, raw):
         raw = bytes(raw)
         if self.mode == 'relay' and not self.gate:
-            self._publish(key, raw, cdr_stamp_ns(raw))
+            self._publish(key, raw, cdr.header_stamp_ns(raw))
             return
         self.held[key] = raw
         if key == 'setpoint_cartesian' and self.mode == 'relay' and self.gate:
-            self.paused_tick = cdr_stamp_ns(raw)
+            self.paused_tick = cdr.header_stamp_ns(raw)
 
     def on_clock(self, raw):
-        t = cdr_stamp_ns(bytes(raw))
+        t = cdr.header_stamp_ns(bytes(raw))
         if t != self.t_ns:
             self.t_ns = t
             self.ticks += 1
@@ -226,7 +216,7 @@ class DemoNode:
             held, self.held = self.held, {}
             for k in SETPOINT_KEYS:
                 if k in held:
-                    self._publish(k, held[k], cdr_stamp_ns(held[k]))
+                    self._publish(k, held[k], cdr.header_stamp_ns(held[k]))
         elif t is not None:
             self.publish_path(t)
 
@@ -235,6 +225,7 @@ class DemoNode:
         self.path_t0 = t0_ns
         self.path_last = None
         self.path_block = None
+        self.path_k_end = int(math.ceil(path.duration / self.period))
         self.path_k_done = None
         self.mode = 'path'
 
@@ -247,7 +238,7 @@ class DemoNode:
         """The last setpoint of the path (its end pose at rest) was published."""
         if self.path is None or self.path_k_done is None:
             return False
-        return self.path_k_done >= int(math.ceil(self.path.duration / self.period))
+        return self.path_k_done >= self.path_k_end
 
     def publish_path(self, t_ns: int):
         """Setpoints of the path at time t_ns (on the period grid)."""
@@ -258,7 +249,7 @@ class DemoNode:
         else:
             k = max(0, int(round((t_ns - self.path_t0) / self.period_ns)))
             T = self.period
-            k_end = int(math.ceil(self.path.duration / T))
+            k_end = self.path_k_end
             k = min(k, k_end)                     # after the end: the end pose at rest
             self.path_k_done = k
             b = self.path_block
@@ -647,13 +638,13 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     seq = None
     try:
         ik_remaps = {contract.name(k): f'{IK_PREFIX}/{contract.name(k)}' for k in SETPOINT_KEYS}
-        rate = {'control_period': period}
+        servo = {'control_period': period}     # plant, ik and feedforward
         if not sim and args.priority > 0:       # the servo loop's processes at SCHED_FIFO
-            rate['realtime_priority'] = args.priority
+            servo['realtime_priority'] = args.priority
         procs.start('plant_node', _node_args('plant_node', False, {
-            'mode': 'lockstep' if sim else 'realtime', 'friction': friction, **rate,
+            'mode': 'lockstep' if sim else 'realtime', 'friction': friction, **servo,
             **(node_cfg.get('plant_node') or {})}, ns))
-        procs.start('ik_node', _node_args('ik_node', sim, {**rate, **(node_cfg.get('ik_node') or {})},
+        procs.start('ik_node', _node_args('ik_node', sim, {**servo, **(node_cfg.get('ik_node') or {})},
                                           ns, ik_remaps))
         fk_prio = {'realtime_priority': args.priority - 1} if not sim and args.priority > 1 else {}
         procs.start('fk_node', _node_args('fk_node', sim, {**fk_prio, **(node_cfg.get('fk_node')
@@ -662,7 +653,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
         # less for the nodes and the recorder on a loaded machine)
         ff_rt = {} if sim else {'terms_decimation': 10}
         procs.start('feedforward_node', _node_args('feedforward_node', sim, {
-            'enable_friction': friction, **rate, **ff_rt, **(node_cfg.get('feedforward_node') or {})},
+            'enable_friction': friction, **servo, **ff_rt, **(node_cfg.get('feedforward_node') or {})},
             ns))
         ready_path = out / 'logs' / 'record.ready'
         rec_args = ['-o', str(mcap_path), '--stats', str(stats_path), '--all', '-q',
