@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _analysis as an
+from ..conversions import header_stamp_ns
 
 __all__ = ['analyse', 'write_outputs', 'table', 'read_topics']
 
@@ -50,11 +51,6 @@ def read_topics(path, wanted: dict):
     return {t: (np.array(lt, dtype=np.int64), m) for t, (lt, m) in out.items()}
 
 
-def _stamp(m):
-    from ..conversions import header_stamp_ns
-    return header_stamp_ns(m)
-
-
 def _poses(msgs):
     """(stamps (N,), positions (N, 3), rotations (N, 3, 3)) of PoseStamped messages."""
     from ..conversions import rotation_from_quaternion
@@ -63,7 +59,7 @@ def _poses(msgs):
     p = np.empty((n, 3))
     R = np.empty((n, 3, 3))
     for k, m in enumerate(msgs):
-        t[k] = _stamp(m)
+        t[k] = header_stamp_ns(m)
         pp, o = m.pose.position, m.pose.orientation
         p[k] = (pp.x, pp.y, pp.z)
         R[k] = rotation_from_quaternion((o.x, o.y, o.z, o.w))
@@ -71,7 +67,7 @@ def _poses(msgs):
 
 
 def _efforts(msgs):
-    t = np.array([_stamp(m) for m in msgs], dtype=np.int64)
+    t = np.array([header_stamp_ns(m) for m in msgs], dtype=np.int64)
     e = np.array([list(m.effort) for m in msgs]).reshape(len(msgs), -1)
     return t, e
 
@@ -115,10 +111,10 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
     tt, pt, Rt = _poses(data[full['true_pose']][1])
     te, pe, Re = _poses(data[full['pose_estimate']][1])
     sp_msgs = data[full['setpoint_cartesian']][1]
-    ts = np.array([_stamp(m) for m in sp_msgs], dtype=np.int64)
+    ts = np.array([header_stamp_ns(m) for m in sp_msgs], dtype=np.int64)
     qs = np.array([list(m.points[0].positions) for m in sp_msgs]).reshape(len(sp_msgs), 6)
     fb_msgs = data[full['strut_feedback']][1]
-    tf = np.array([_stamp(m) for m in fb_msgs], dtype=np.int64)
+    tf = np.array([header_stamp_ns(m) for m in fb_msgs], dtype=np.int64)
     ldf = np.array([list(m.velocity) for m in fb_msgs]).reshape(len(fb_msgs), 6)
     v_lt, v_msgs = data[full['motor_voltages']]
     V = np.array([list(m.data) for m in v_msgs]).reshape(len(v_msgs), 6)
