@@ -38,6 +38,7 @@ per step).
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import random
 import signal
@@ -202,6 +203,8 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.wait(lambda: mon.n_v > 50, 30, 'feedforward flowing')
         mon.wait(lambda: all(n in mon.diag for n in COUNTERS), 10, 'diagnostics of every node')
         mon.spin(1.0)                                           # settle after start-up
+        gc.collect()                    # as the nodes do (common.run): the start-up heap frozen
+        gc.freeze()
         c0 = counters(mon.diag)
         cpu0 = {n: cpu_seconds(p.pid) for n, (p, _) in procs.items()}
         cpu0['monitor'] = time.process_time()
@@ -216,6 +219,9 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.spin(0.3)                                           # one more report of each node
         c1 = counters(mon.diag)
         alive = {n: p.poll() is None for n, (p, _) in procs.items()}
+        gcs = {n: (int(mon.diag[n][1].get('gc_collections', -1)),
+                   float(mon.diag[n][1].get('gc_longest_pause_ms', 'nan')))
+               for n in NODES if n in mon.diag}
     finally:
         mon.close()
         for p, log in procs.values():
@@ -232,7 +238,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         'late_plant': late['plant_node'], 'late_ik': late['ik_node'],
         'lat_med': float(np.median(lat)) if lat.size else float('nan'),
         'lat_p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
-        'cpu': cpu, 'alive': alive,
+        'cpu': cpu, 'alive': alive, 'gc': gcs,
     }
 
 
@@ -284,6 +290,8 @@ def main(argv=None) -> int:
               f'{r["lat_p99"]:8.3f}ms   {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
               f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f} / {c["monitor"]:5.1f}'
               + (f'   DIED: {dead}' if dead else ''))
+        print(' ' * 8 + 'garbage collections since start-up (longest pause): '
+              + ', '.join(f'{n.split("_")[0]} {k} ({ms:.2f} ms)' for n, (k, ms) in r['gc'].items()))
     ok = [r for r in rows if r['rate'] >= 1000 and r['late_plant'] < 1.0 and r['lat_p99'] < 1.0]
     print(f'\ntarget (1 kHz, < 1 % late cycles, setpoint->voltage p99 < 1 ms): '
           f'{"met" if ok else "NOT met"}')

@@ -7,6 +7,7 @@
     mode: realtime                 # realtime | lockstep
     world_frame: world
     control_period: 0.001          # s per control cycle
+    timer_phase: 0.0               # fraction of a period where the realtime timer ticks
     integration_step: 0.001        # s, plant step (control_period must be a multiple)
     friction: false                # simulate joint friction (~10x the cost of a step)
     effort: actuator               # actuator (82) | motor (K_t i / K_a)

@@ -195,6 +195,51 @@ def test_realtime_priority_is_applied_to_every_thread_or_reported(launcher, prob
         assert 'refused' in d.message, d.message
 
 
+def test_servo_timers_tick_at_their_phase_of_the_period(launcher, probe):
+    """timer_phase: ik_node's setpoints are stamped (at the tick) half a period
+    after each multiple of the period on the system clock, plant_node's feedback
+    just after the multiple (its stamp is taken after the step); with another
+    phase the stamps move with it.  Period 10 ms, so that the wake-up latency of
+    a loaded machine (~0.1-1 ms) stays small against it."""
+    require_install('ik_node', 'plant_node')
+    P = 10_000_000
+    launcher.start('plant_node', params={'control_period': 0.01, 'integration_step': 0.01,
+                                         'marker_period': 0.0})
+    launcher.start('ik_node', params={'control_period': 0.01})
+    launcher.start('ik_node', params={'control_period': 0.01, 'timer_phase': 0.25},
+                   remaps={'__ns': '/quarter'})
+    sp = probe.sub('setpoint_cartesian')
+    fb = probe.sub('strut_feedback')
+    c = probe.contract
+    sp_q = []
+    probe.node.create_subscription(c.msg_type('setpoint_cartesian'),
+                                   '/quarter/' + c.name('setpoint_cartesian'),
+                                   lambda m: sp_q.append((time.monotonic(), m)),
+                                   c.qos('setpoint_cartesian'))
+    for q in (sp, fb, sp_q):
+        probe.wait_for(lambda: len(q) >= 60, 30, 'stamps')
+
+    def phase_ms(q):
+        ph = np.array([cv.header_stamp_ns(m) % P for _, m in list(q)[-50:]]) * 1e-6
+        return float(np.median(ph))
+    assert 5.0 <= phase_ms(sp) < 6.5, phase_ms(sp)
+    assert 2.5 <= phase_ms(sp_q) < 4.0, phase_ms(sp_q)
+    assert 0.0 <= phase_ms(fb) < 1.5, phase_ms(fb)
+
+
+def test_nodes_freeze_the_start_up_heap_and_report_collections(launcher, probe):
+    """common.run freezes what start-up built (gc.freeze): /diagnostics says how
+    many objects, and counts the collections of the loop and their longest pause."""
+    require_install('ik_node')
+    launcher.start('ik_node')
+    probe.sub('diagnostics')
+    d = diag_where(probe, 'ik_node', lambda v: 'gc_frozen_objects' in v, timeout=20,
+                   what='ik_node diagnostics')
+    v = cv.status_values(d)
+    assert int(v['gc_frozen_objects']) > 10000, v          # numpy, rclpy, the model, the node
+    assert int(v['gc_collections']) >= 0 and float(v['gc_longest_pause_ms']) < 50.0, v
+
+
 def test_plant_coasts_and_reports_without_commands(launcher, probe):
     require_install('plant_node')
     pl = launcher.start('plant_node', params={'command_timeout': 0.2, 'marker_period': 0.0})

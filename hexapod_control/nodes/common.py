@@ -20,6 +20,7 @@ external shutdown → ``destroy_node`` → ``rclpy.try_shutdown``.
 """
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import sys
@@ -46,6 +47,7 @@ from ..model import ModelError, default_machine_file, load_model
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
     'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'LateTicks',
+    'GcPauses',
     'run',
     'INTERNAL_ERROR', 'set_realtime_priority',
 ]
@@ -364,6 +366,42 @@ class LateTicks:
         self._last = now
 
 
+class GcPauses:
+    """Collections of Python's cyclic garbage collector in this process and the
+    longest pause [s] (``gc.callbacks``; costs nothing between collections).
+    :func:`run` freezes the start-up heap (``gc.freeze``), so in the loop a
+    collection scans only what the loop allocated; these counters on
+    /diagnostics show whether that holds."""
+
+    def __init__(self):
+        self.count = 0
+        self.longest = 0.0
+        self.frozen = 0
+        self._t0 = 0.0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == 'start':
+            self._t0 = time.perf_counter()
+        else:
+            self.count += 1
+            self.longest = max(self.longest, time.perf_counter() - self._t0)
+
+    def reset(self) -> None:
+        """Start counting (after the freeze); reads the frozen count once: it is a
+        walk over the frozen objects (~1 ms for 150k, too slow for every report)."""
+        self.count, self.longest = 0, 0.0
+        self.frozen = gc.get_freeze_count()
+
+    def values(self) -> dict:
+        return {'gc_collections': self.count, 'gc_longest_pause_ms': round(1e3 * self.longest, 3),
+                'gc_frozen_objects': self.frozen}
+
+    def close(self) -> None:
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+
+
 class Diagnostics:
     """One ``DiagnosticStatus`` per node on /diagnostics.
 
@@ -454,8 +492,13 @@ class HexapodNode(Node):
         self.faults: Counter = Counter()
         self.scheduling = 'normal'          # set by apply_scheduling()
         self.scheduling_refused = ''
+        self.gc_pauses = GcPauses()
         self.diag = Diagnostics(self, self._reported_status, self.p.diagnostics_period,
                                 hardware_id=self.model.name)
+
+    def destroy_node(self):
+        self.gc_pauses.close()
+        return super().destroy_node()
 
     # -- parameters
     def check_params(self, values: dict) -> str | None:
@@ -499,6 +542,29 @@ class HexapodNode(Node):
         return self.create_subscription(c.msg_type(key), c.name(key, **{}), guarded,
                                         c.qos(key, reader=not lossless))
 
+    def servo_timer(self, period: float, callback, phase: float = 0.0):
+        """Timer of the node clock at ``period`` [s] whose ticks fall ``phase``
+        [0, 1) of a period after each whole multiple of the period on that clock
+        (system time when not on sim time): the nodes of one machine agree on
+        where in the servo period each of them runs (plant_node's and ik_node's
+        ``timer_phase``), so their work does not pile up on the same instant of
+        every cycle.  rcl timers keep the phase of their creation time (a late
+        tick skips the missed periods, it does not shift the grid), so the timer
+        is created at that instant (sleep, then spin on the clock for the last
+        0.2 ms; within ~20 us)."""
+        clock = self.get_clock()
+        P = int(round(period * 1e9))
+        at = int(round((phase % 1.0) * P))
+        wait = (at - clock.now().nanoseconds) % P
+        if wait > 200_000:
+            time.sleep((wait - 200_000) * 1e-9)
+        while True:                      # to the instant: at most ~0.2 ms of spinning
+            d = (at - clock.now().nanoseconds) % P
+            if d == 0 or d > P - 20_000 or d > wait:
+                break
+            wait = d
+        return self.create_timer(period, callback)
+
     def steady_timer(self, period: float, callback):
         """Timer on the steady clock (fires in wall time also with use_sim_time)."""
         def guarded():
@@ -538,7 +604,7 @@ class HexapodNode(Node):
         """The node's own status, raised to WARN when the real-time priority was
         refused and to ERROR while internal errors exist."""
         level, msg, vals = self.diagnostic_status()
-        vals = {**vals, 'scheduling': self.scheduling}
+        vals = {**vals, 'scheduling': self.scheduling, **self.gc_pauses.values()}
         if self.scheduling_refused and level < WARN:
             level, msg = WARN, f'{msg}; {self.scheduling_refused}'
         if self.faults:
@@ -581,6 +647,14 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
         executor.add_node(node)
         if hasattr(node, 'apply_scheduling'):
             node.apply_scheduling()
+        # everything built so far (modules, rclpy, the model, the node) lives as
+        # long as the process: out of the collector's sight, a collection scans
+        # only what the loop itself allocates (a full collection of the ~150k
+        # start-up objects takes 20-35 ms here, a middle one ~0.5 ms)
+        gc.collect()
+        gc.freeze()
+        if hasattr(node, 'gc_pauses'):
+            node.gc_pauses.reset()          # count the loop's collections, not that one
         stop = Future()
 
         def on_sigterm(signum, frame):

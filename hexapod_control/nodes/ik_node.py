@@ -64,6 +64,10 @@ class IkNode(HexapodNode):
         ParamSpec('world_frame', 'world', 'frame_id of targets and setpoints (W)', read_only=True),
         ParamSpec('control_period', 0.001, 'servo period: setpoint rate without sim time and the '
                   'sampling grid of the motion', 's', range=(1e-4, 0.1), read_only=True),
+        ParamSpec('timer_phase', 0.5, 'real time: where in each control period (fraction, on the '
+                  'system clock) the servo timer ticks; half a period after plant_node (0.0), so '
+                  'that the setpoint -> voltage work and the plant\'s step do not share an instant',
+                  '', range=(0.0, 1.0), read_only=True),
         ParamSpec('linear_speed', 0.2, 'largest speed of p_o along the move (12 m/min as in '
                   'the paper)', 'm/s', range=(1e-6, 2.0), positive=True),
         ParamSpec('linear_acceleration', 1.0, 'largest linear acceleration (and deceleration)',
@@ -128,7 +132,7 @@ class IkNode(HexapodNode):
         if self.sim_time:
             self.subscription('clock', self.on_clock)
         else:
-            self.create_timer(self.p.control_period, self.on_timer)
+            self.servo_timer(self.p.control_period, self.on_timer, self.p.timer_phase)
         self.steady_timer(self.p.status_period, self.on_status_timer)
         self.publish_status()
         self.get_logger().info(

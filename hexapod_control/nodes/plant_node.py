@@ -74,6 +74,9 @@ class PlantNode(HexapodNode):
                   read_only=True),
         ParamSpec('control_period', 0.001, 'time advanced per control cycle (realtime: timer period; '
                   'lockstep: per voltage command)', 's', range=(1e-4, 0.1), read_only=True),
+        ParamSpec('timer_phase', 0.0, 'realtime: where in each control period (fraction, on the '
+                  'system clock) the timer ticks (ik_node ticks at 0.5)', '', range=(0.0, 1.0),
+                  read_only=True),
         ParamSpec('integration_step', 0.001, 'fixed integration step (RK4 or FrozenPlant); '
                   'control_period must be a whole multiple of it', 's', range=(1e-6, 0.1), read_only=True),
         ParamSpec('initial_pose', lambda model: model.home_pose.tolist(),
@@ -153,7 +156,7 @@ class PlantNode(HexapodNode):
         if self.lockstep:
             self.steady_timer(0.05, self.on_republish_timer)
         else:
-            self.create_timer(p.control_period, self.on_timer)
+            self.servo_timer(p.control_period, self.on_timer, p.timer_phase)
         if p.marker_period > 0:
             self.steady_timer(p.marker_period, self.publish_markers)
         self.publish_state()
