@@ -1,7 +1,8 @@
 """The topic contract (msg_configs/topics.yaml) as Python objects.
 
-Every node and tool takes topic names, message types, QoS and joint names
-from here; no topic name is spelled anywhere else in code::
+Every node and tool takes topic and service names, message and service
+types, QoS and joint names from here; no topic or service name is spelled
+anywhere else in code::
 
     from hexapod_control.contract import load_contract
     c = load_contract()
@@ -11,7 +12,9 @@ from here; no topic name is spelled anywhere else in code::
 Names are relative (``setpoint/cartesian``) so ``-r __ns:=/cell1`` and topic
 remaps work; ``/diagnostics`` and ``/clock`` are absolute by ROS convention.
 A templated name (``feedforward/terms/{term}``) is formatted with
-``c.name('feedforward_terms', term='gravity')``.
+``c.name('feedforward_terms', term='gravity')``.  Services (``services:``)
+are named the same way: ``c.service_name('reset_fault')``,
+``c.srv_type('reset_fault')``.
 
 The message classes and rclpy QoS objects are imported lazily, so reading the
 contract needs only PyYAML.
@@ -24,7 +27,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Mapping
 
-__all__ = ['ContractError', 'TopicSpec', 'Contract', 'default_contract_file', 'load_contract']
+__all__ = ['ContractError', 'TopicSpec', 'ServiceSpec', 'Contract', 'default_contract_file', 'load_contract']
 
 PACKAGE = 'hexapod_control'
 _NAME_RE = re.compile(r'^(/?)[a-z][a-z0-9_]*(/[a-z{][a-z0-9_{}]*)*$')
@@ -58,13 +61,32 @@ class TopicSpec:
 
 
 @dataclass(frozen=True)
+class ServiceSpec:
+    """One entry of ``services:``.
+
+    key: the entry's key (what code refers to); name: the service name
+    (relative, snake_case, like the topics: namespaces and remaps apply);
+    type: ``pkg/srv/Type``; description, units: documentation; extra: any
+    other fields (servers, clients).
+    """
+    key: str
+    name: str
+    type: str
+    units: str = ''
+    description: str = ''
+    extra: Mapping = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class Contract:
-    """The parsed contract: topics by key, QoS profiles, frames and joint names."""
+    """The parsed contract: topics and services by key, QoS profiles, frames
+    and joint names."""
     topics: Mapping[str, TopicSpec]
     qos_profiles: Mapping[str, Mapping]
     frames: Mapping[str, str]
     joint_names: Mapping[str, tuple]
     source: str = '<dict>'
+    services: Mapping[str, ServiceSpec] = field(default_factory=dict)
 
     def topic(self, key: str) -> TopicSpec:
         try:
@@ -85,6 +107,20 @@ class Contract:
     def msg_type(self, key: str):
         """The message class of ``key`` (imported on first use)."""
         return _import_type(self.topic(key).type)
+
+    def service(self, key: str) -> ServiceSpec:
+        try:
+            return self.services[key]
+        except KeyError:
+            raise ContractError(f'no service {key!r} in the contract ({self.source})') from None
+
+    def service_name(self, key: str) -> str:
+        """Service name of ``key`` (relative: resolved in the node's namespace)."""
+        return self.service(key).name
+
+    def srv_type(self, key: str):
+        """The service class of ``key`` (imported on first use)."""
+        return _import_type(self.service(key).type)
 
     def qos(self, key: str, reader: bool = False):
         """rclpy QoSProfile of ``key``: the writer's (``depth``: the history a
@@ -166,8 +202,30 @@ class Contract:
                 frame=t.get('frame'), joints=t.get('joints'), units=str(t.get('units', '')),
                 description=str(t.get('description', '')),
                 extra={k: v for k, v in t.items() if k not in known})
+        services = {}
+        for key, t in (d.get('services') or {}).items():
+            where = f'{source}: services.{key}'
+            if not isinstance(t, Mapping):
+                raise ContractError(f'{where}: must be a mapping')
+            for req in ('name', 'type'):
+                if req not in t:
+                    raise ContractError(f'{where}: missing {req!r}')
+            name = str(t['name'])
+            if not _NAME_RE.match(name) or name.startswith('/') or '{' in name:
+                raise ContractError(f'{where}: name {name!r} must be relative snake_case')
+            if name in seen:
+                raise ContractError(f'{where}: name {name!r} already used by {seen[name]!r}')
+            seen[name] = key
+            parts = str(t['type']).split('/')
+            if len(parts) != 3 or parts[1] != 'srv':
+                raise ContractError(f'{where}: type must be pkg/srv/Type (got {t["type"]!r})')
+            known = {'name', 'type', 'units', 'description'}
+            services[key] = ServiceSpec(
+                key=key, name=name, type=str(t['type']), units=str(t.get('units', '')),
+                description=str(t.get('description', '')),
+                extra={k: v for k, v in t.items() if k not in known})
         return cls(topics=topics, qos_profiles=profiles, frames=frames, joint_names=joints,
-                   source=source)
+                   source=source, services=services)
 
 
 def default_contract_file() -> str:
@@ -195,7 +253,8 @@ def _import_type(type_name: str):
     try:
         return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
     except (ImportError, AttributeError) as e:
-        raise ContractError(f'cannot import message type {type_name}: {e}') from None
+        what = 'service' if kind == 'srv' else 'message'
+        raise ContractError(f'cannot import {what} type {type_name}: {e}') from None
 
 
 def _qos_profile(p: Mapping):

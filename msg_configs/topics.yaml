@@ -1,6 +1,7 @@
-# Topic contract of hexapod_control: the one place where topic names, message
-# types, units, frames and QoS are written.  Nodes and tools read this file
-# (hexapod_control.contract); no topic name is spelled in code.
+# Topic contract of hexapod_control: the one place where topic and service
+# names, message and service types, units, frames and QoS are written.  Nodes
+# and tools read this file (hexapod_control.contract); no topic or service
+# name is spelled in code.
 #
 # Names are relative (snake_case) so that namespaces (-r __ns:=/cell1) and
 # remaps (-r pose_target:=/my/target) work; /diagnostics and /clock are
@@ -196,3 +197,18 @@ topics:
     description: 'Simulated time, published by plant_node in lockstep mode (nodes run with use_sim_time).'
     publishers: [plant_node]
     subscribers: [ik_node, fk_node, feedforward_node]
+
+services:
+  # Relative like the topics (namespaces and -r remaps apply), under the
+  # feedforward/ prefix of the node's other endpoints rather than ~/ (private
+  # to the node's name): a tool finds it from the contract and the namespace
+  # without knowing what the node was named (-r __node:=...), as it finds
+  # feedforward/joint_forces.  One feedforward_node per namespace, as its
+  # topics already require.
+  reset_fault:
+    name: feedforward/reset_fault
+    type: std_srvs/srv/Trigger
+    units: 'response: success (true: the fault is cleared and the node follows setpoints again; also true when there is no fault), message (the reason of a refusal and what to do)'
+    description: 'Clears a latched following-error trip of feedforward_node (FOLLOWING_ERROR_HOLD or FOLLOWING_ERROR_STOP).  Refused while the setpoint strut lengths are farther than following_error_limit from the measured ones (resuming would jump): bring the setpoint back to the machine first (a pose_target at pose_estimate).'
+    servers: [feedforward_node]
+    clients: [user]

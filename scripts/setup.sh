@@ -42,7 +42,7 @@ if [ "$FORCE" = 1 ] || [ ! -x "$VENV/bin/python" ] || [ ! -f "$venv_stamp" ] \
     "$VENV/bin/python" -c "import rclpy, numpy, yaml, mcap, rosbags, matplotlib, catkin_pkg; \
 from geometry_msgs.msg import PoseStamped; from sensor_msgs.msg import JointState; \
 from diagnostic_msgs.msg import DiagnosticArray; from trajectory_msgs.msg import JointTrajectory; \
-from visualization_msgs.msg import MarkerArray"
+from visualization_msgs.msg import MarkerArray; from std_srvs.srv import Trigger"
     echo "$req_hash" >"$venv_stamp"
     say "venv ready ($((SECONDS - t0)) s)"
 else

@@ -27,6 +27,10 @@ def test_contract_loads_and_names_are_relative_snake_case():
         assert not t.name.startswith('/') or t.name in ('/diagnostics', '/clock'), key
         c.msg_type(key)           # every type imports
         c.qos(key)
+    assert c.service_name('reset_fault') == 'feedforward/reset_fault'
+    for key, sv in c.services.items():
+        assert not sv.name.startswith('/'), key
+        assert c.srv_type(key).__name__ == sv.type.split('/')[-1]    # every service type imports
 
 
 def test_qos_writer_and_reader_depth():
@@ -62,10 +66,30 @@ def test_contract_refuses_malformed_entries(broken, match):
         Contract.from_dict(d)
 
 
+@pytest.mark.parametrize('broken, match', [
+    ({'name': '/abs/service'}, 'relative'),
+    ({'name': 'Reset'}, 'snake_case'),
+    ({'name': 'ok_topic'}, 'already used'),
+    ({'type': 'std_srvs/msg/Trigger'}, 'pkg/srv/Type'),
+    ({'type': None}, 'missing'),
+])
+def test_contract_refuses_malformed_services(broken, match):
+    d = {'qos_profiles': {'stream': {'reliability': 'reliable', 'depth': 1}},
+         'topics': {'t': {'name': 'ok_topic', 'type': 'std_msgs/msg/Empty', 'qos': 'stream'}},
+         'services': {'s': {'name': 'ok/service', 'type': 'std_srvs/srv/Trigger', **broken}}}
+    d['services']['s'] = {k: v for k, v in d['services']['s'].items() if v is not None}
+    with pytest.raises(ContractError, match=match):
+        Contract.from_dict(d)
+    with pytest.raises(ContractError, match='no service'):
+        load_contract().service_name('nope')
+
+
 def test_no_topic_name_is_spelled_in_node_code():
-    """Topic names come from the contract only (ROS topic literals in code are a bug)."""
+    """Topic and service names come from the contract only (ROS name literals in
+    code are a bug)."""
     c = load_contract()
     names = {t.name for t in c.topics.values()} | {c.name('feedforward_terms', term=t) for t in c.terms()}
+    names |= {sv.name for sv in c.services.values()}
     for path in list(NODES.glob('*.py')) + [ROOT / 'hexapod_control' / 'conversions.py']:
         text = path.read_text()
         literals = set(re.findall(r"""['"]([a-z_/{}]+)['"]""", text))
@@ -304,7 +328,8 @@ def test_loop_poles_match_the_continuous_loop_at_a_short_period(model):
 
 
 def test_docs_list_every_parameter_and_topic():
-    """The README documents every declared parameter and every topic of the contract."""
+    """The README documents every declared parameter and every topic and service of
+    the contract."""
     from hexapod_control.nodes import feedforward_node, fk_node, ik_node, plant_node
     from hexapod_control.nodes.common import COMMON_PARAMS, machine_file_spec
     text = (ROOT / 'README.md').read_text()
@@ -327,6 +352,13 @@ def test_docs_list_every_parameter_and_topic():
         assert rows.get(name) == t.qos, (name, rows.get(name), t.qos)
     for profile in {t.qos for t in c.topics.values()}:
         assert f'`{profile}`' in text, profile          # and what it means
+    # the service table names each service with its type as the contract does
+    types = {cells[1].strip('` '): cells[2].strip() for cells in
+             (line.split('|') for line in text.splitlines() if line.startswith('| `'))
+             if len(cells) > 4}
+    assert c.services
+    for sv in c.services.values():
+        assert types.get(sv.name) == sv.type, (sv.name, types.get(sv.name), sv.type)
 
 
 @pytest.mark.parametrize('node', ['ik_node', 'fk_node', 'feedforward_node', 'plant_node'])

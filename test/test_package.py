@@ -15,7 +15,7 @@ INSTALL_PREFIX = ROOT / 'install' / PKG
 REQUIRED_EXEC_DEPENDS = {
     'rclpy', 'geometry_msgs', 'sensor_msgs', 'std_msgs', 'trajectory_msgs',
     'diagnostic_msgs', 'visualization_msgs', 'builtin_interfaces',
-    'rosgraph_msgs', 'python3-numpy', 'python3-yaml', 'python3-matplotlib',
+    'rosgraph_msgs', 'std_srvs', 'python3-numpy', 'python3-yaml', 'python3-matplotlib',
 }
 EXPECTED_SCRIPTS = {
     'ik_node', 'fk_node', 'feedforward_node', 'plant_node',

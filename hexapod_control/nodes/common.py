@@ -499,6 +499,26 @@ class HexapodNode(Node):
         return self.create_subscription(c.msg_type(key), c.name(key, **{}), guarded,
                                         c.qos(key, reader=not lossless))
 
+    def service(self, key: str, callback):
+        """Server of contract service ``key``; ``callback(request, response)``
+        fills and returns the response.  Guarded: any exception is logged
+        with its traceback (throttled) and reported as INTERNAL_ERROR, and
+        answers a failed response with the reason (``success``/``message``
+        fields, when the type has them)."""
+        c = self.contract
+
+        def guarded(request, response):
+            try:
+                return callback(request, response)
+            except Exception as e:  # noqa: BLE001 - a control node must survive its own bugs
+                self.fault(key, e)
+                if hasattr(response, 'success'):
+                    response.success = False
+                    response.message = f'internal error {type(e).__name__}: {e}'
+                return response
+
+        return self.create_service(c.srv_type(key), c.service_name(key), guarded)
+
     def steady_timer(self, period: float, callback):
         """Timer on the steady clock (fires in wall time also with use_sim_time)."""
         def guarded():
