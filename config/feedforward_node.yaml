@@ -21,6 +21,7 @@
     integral_limit: 2000.0         # N, anti-windup bound of |ki * integral|
     inductance_compensation: true  # add L di/dt
     feedback_timeout: 0.5          # s, watchdog -> zero voltage
+    following_error_limit: 0.005   # m, |l_set - l| of any strut -> latched hold (0: off)
     max_setpoint_step: 0.005       # m per control period of stamp difference (<= 10 periods)
     max_setpoint_rotation: 0.02    # rad per control period of stamp difference
     terms_decimation: 1            # publish the per-term topics every N-th cycle

@@ -135,10 +135,13 @@ def test_feedforward_step_bound_follows_the_stamp_gap_and_holds_on_a_jump(launch
     """The step bound is per control period of stamp difference (a real-time
     reader drops samples of a smooth stream): 20 mm after 10 periods passes,
     20 mm after one period is refused, and the machine is then held, under
-    control, at the last accepted pose (setpoint lengths of it, at rest)."""
+    control, at the last accepted pose (setpoint lengths of it, at rest).
+    The feedback here is made up (it jumps with the setpoint, 20 mm from the
+    hold): the following-error trip, which would take over, is off."""
     require_install('feedforward_node')
     model = load_model()
-    launcher.start('feedforward_node', params={'feedback_timeout': 5.0})
+    launcher.start('feedforward_node', params={'feedback_timeout': 5.0,
+                                               'following_error_limit': 0.0})
     jf = probe.sub('joint_forces')
     probe.sub('diagnostics')
     pub_fb = probe.wait_matched('strut_feedback', timeout=20)

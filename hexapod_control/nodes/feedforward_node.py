@@ -34,6 +34,17 @@ accepted pose (at rest) — for it and for every later setpoint as far from
 that pose; no feedback for
 ``feedback_timeout`` s → zero voltage, integrator reset, ERROR on
 /diagnostics; the output is always finite and within ±voltage_limit.
+
+Following-error trip (``following_error_limit``, latched, see
+:meth:`FeedforwardNode.supervise`): a strut error |l_set − l| beyond the
+limit (a loop that cannot keep up, a stuck or overloaded strut) stops the
+machine under control — stage 1, FOLLOWING_ERROR_HOLD: the struts are
+regulated to their measured lengths at the trip, at rest, with the
+feedforward at rest at the last accepted pose; setpoints are still validated
+and taken but drive nothing — and, when even that hold loses the limit,
+stage 2, FOLLOWING_ERROR_STOP: zero voltage.  The ``reset_fault`` service
+(std_srvs/Trigger, name in the contract) clears it once the setpoint is back
+within the limit of the measured lengths.
 """
 from __future__ import annotations
 
@@ -54,6 +65,9 @@ NODE_NAME = 'feedforward_node'
 
 SETPOINT_JUMP = 'SETPOINT_JUMP'
 SETPOINT_OUT_OF_RANGE = 'SETPOINT_OUT_OF_RANGE'
+# following-error trip stages (the diagnostics' `fault` value; '' when none)
+FOLLOWING_ERROR_HOLD = 'FOLLOWING_ERROR_HOLD'      # stage 1: controlled stop at the measured lengths
+FOLLOWING_ERROR_STOP = 'FOLLOWING_ERROR_STOP'      # stage 2: the hold failed too, zero voltage
 F_TERMS = ('rigid_inertial', 'coriolis', 'gravity', 'friction')    # parts of fᵢ (70)
 MAX_GAP_PERIODS = 10      # the step bound scales with the stamp gap up to this many periods
 
@@ -198,6 +212,10 @@ class FeedforwardNode(HexapodNode):
                   'current over one control period'),
         ParamSpec('feedback_timeout', 0.5, 'watchdog: no strut_feedback for this long -> zero '
                   'voltage and an ERROR on /diagnostics (wall clock)', 's', range=(0.001, 60.0)),
+        ParamSpec('following_error_limit', 0.005, 'following-error trip: largest strut length error '
+                  'abs(l_set - l); beyond it the node holds the struts at their measured lengths, and '
+                  'zeroes the voltage if they leave those by as much again (latched until the '
+                  'reset_fault service; 0: off)', 'm', range=(0.0, 1.0)),
         ParamSpec('max_setpoint_step', 0.005, 'step bound: largest change of X, Y or Z per '
                   'control period of stamp difference between two setpoints (at most '
                   f'{MAX_GAP_PERIODS} periods: samples a real-time reader dropped)', 'm',
@@ -233,6 +251,14 @@ class FeedforwardNode(HexapodNode):
         self.last_v = np.zeros(6)
         self.last_output_zero = True
         self.friction_on = False
+        # following-error trip (supervise): fault '' / FOLLOWING_ERROR_HOLD / _STOP,
+        # the setpoint held while tripped (q at the trip, at rest, the measured l),
+        # what tripped (strut index, |e| [m]), the trip count, the largest |e| seen
+        self.fault_code = ''
+        self.hold_sp = None
+        self.fault_at = (0, 0.0)
+        self.fe_trips = 0
+        self.fe_max = 0.0
         self.params_changed(self.p, set())
 
         self.w_v = cdr.Float64ArrayWriter(6)                 # messages serialized once per cycle
@@ -242,6 +268,7 @@ class FeedforwardNode(HexapodNode):
         self.pub_terms = {t: self.publisher('feedforward_terms', term=t) for t in self.terms}
         self.subscription('setpoint_cartesian', self.on_setpoint)
         self.subscription('strut_feedback', self.on_feedback)
+        self.srv_reset = self.service('reset_fault', self.on_reset_fault)
         self.steady_timer(0.02, self.on_watchdog_timer)
         g = default_gains(self.model, self.p.control_period)
         self.get_logger().info(
@@ -353,6 +380,11 @@ class FeedforwardNode(HexapodNode):
             # at the setpoint's stamp, l extrapolated by l̇ over at most 2 periods
             dt = min(max((stamp - t_fb) * 1e-9, -2.0 * p.control_period), 2.0 * p.control_period)
             l = l + ld * dt
+        sp = self.supervise(sp, l)
+        if sp is None:
+            self.output_zero()                      # FOLLOWING_ERROR_STOP (latched)
+            return
+        q, qd, qdd, l_set = sp
         # the term split costs ~40 % of the solve: only when it is published or summed
         publish_terms = (self.cycles + 1) % p.terms_decimation == 0
         res = dyn.inverse_dynamics(model, q, qd, qdd, friction=self.friction_on,
@@ -390,6 +422,97 @@ class FeedforwardNode(HexapodNode):
             for t, pub in self.pub_terms.items():
                 val = terms[t] if self.enabled[t] else np.zeros(6)
                 pub.publish(self.w_js.encode(stamp, effort=val))
+
+    def supervise(self, sp, l):
+        """Following-error trip, latched: the setpoint this cycle regulates to,
+        or None for zero voltage.
+
+        Normal operation: ``sp``, unless max|l_set − l| > following_error_limit
+        (0: off).  Then stage 1, FOLLOWING_ERROR_HOLD: from this cycle on the
+        struts are regulated to ``l`` — their lengths at the trip — at rest,
+        with the feedforward at rest at the last accepted pose, the shape of
+        the SETPOINT_JUMP hold, ``(q, 0, 0, l)``; integrator and di/dt
+        restart.  Stage 2, FOLLOWING_ERROR_STOP: the struts left the held
+        lengths by more than the limit (the controller cannot hold them):
+        None from then on.  Only the reset_fault service clears either."""
+        lim = self.p.following_error_limit
+        if self.hold_sp is None:
+            e = np.abs(sp[3] - l)
+            emax = float(e.max())
+            if emax > self.fe_max:
+                self.fe_max = emax
+            if lim <= 0 or not emax > lim:
+                return sp
+            z = np.zeros(6)
+            self.hold_sp = (sp[0], z, z, l.copy())
+            self.integral[:] = 0.0
+            self.i_prev = None
+            self.fe_trips += 1
+            self.fault_code = FOLLOWING_ERROR_HOLD
+            self.fault_at = (int(np.argmax(e)), emax)
+            self.log.error('following_error', self.fault_message())
+            self.diag.soon()
+            return self.hold_sp
+        if self.fault_code == FOLLOWING_ERROR_STOP:
+            return None
+        e = np.abs(self.hold_sp[3] - l)
+        emax = float(e.max())
+        if lim > 0 and emax > lim:
+            self.fault_code = FOLLOWING_ERROR_STOP
+            self.fault_at = (int(np.argmax(e)), emax)
+            self.log.error('following_error.stop', self.fault_message())
+            self.diag.soon()
+            return None
+        return self.hold_sp
+
+    def fault_message(self) -> str:
+        k, e = self.fault_at
+        lim = self.p.following_error_limit
+        if self.fault_code == FOLLOWING_ERROR_HOLD:
+            what = (f'following error: strut_{k + 1} {e:.6f} m from its setpoint (limit {lim} m): '
+                    f'controlled stop, holding the struts at their measured lengths at the trip '
+                    f'({FOLLOWING_ERROR_HOLD}, stage 1)')
+        else:
+            what = (f'following error: strut_{k + 1} {e:.6f} m from its held length (limit {lim} '
+                    f'm): the hold failed, zero voltage ({FOLLOWING_ERROR_STOP}, stage 2)')
+        return (f'{what}; to reset, publish a pose_target at the estimated pose so that the '
+                f'setpoint comes back to the machine, then call {self.srv_reset.service_name} '
+                f'(std_srvs/Trigger)')
+
+    def on_reset_fault(self, request, response):
+        """reset_fault (std_srvs/Trigger): clear a following-error trip when the
+        current setpoint's strut lengths are within the limit of the measured
+        ones (resuming would not jump)."""
+        if not self.fault_code:
+            response.success, response.message = True, 'no fault: nothing to reset'
+            return response
+        if self.fb is None or self.watchdog.expired or self.last_sp is None:
+            response.success = False
+            response.message = (f'{self.fault_code} not reset: no current strut_feedback or '
+                                f'setpoint to check the resumption against')
+            return response
+        e = self.last_sp[3] - self.fb[1]
+        k = int(np.argmax(np.abs(e)))
+        lim = self.p.following_error_limit
+        if lim > 0 and abs(e[k]) > lim:
+            response.success = False
+            response.message = (
+                f'{self.fault_code} not reset: the setpoint of strut_{k + 1} is {e[k]:+.6f} m '
+                f'from its measured length (limit {lim} m): resuming would jump.  Publish a '
+                f'pose_target at the estimated pose (pose_estimate) so that ik_node brings the '
+                f'setpoint back to the machine, then call this service again')
+            return response
+        fault = self.fault_code
+        self.fault_code = ''
+        self.hold_sp = None
+        self.integral[:] = 0.0
+        self.i_prev = None
+        msg = (f'{fault} reset: following setpoints again (largest setpoint - measured strut '
+               f'length {abs(e[k]):.6f} m, strut_{k + 1})')
+        self.get_logger().info(msg)
+        self.diag.soon()
+        response.success, response.message = True, msg
+        return response
 
     def send(self, v):
         self.last_v = v
@@ -433,7 +556,9 @@ class FeedforwardNode(HexapodNode):
                 'feedback_age_s': self.watchdog.age(),
                 'last_voltages_V': np.round(self.last_v, 6).tolist(),
                 'integral_force_N': np.round(self.p.ki * self.integral, 6).tolist(),
-                'kp': self.p.kp, 'kd': self.p.kd, 'ki': self.p.ki}
+                'kp': self.p.kp, 'kd': self.p.kd, 'ki': self.p.ki,
+                'fault': self.fault_code, 'following_error_trips': self.fe_trips,
+                'following_error_max_m': self.fe_max}
         if self.fb is not None and self.last_sp is not None:
             vals['strut_error_m'] = (self.last_sp[3] - self.fb[1]).tolist()
         level, msg = OK, 'running'
@@ -444,6 +569,8 @@ class FeedforwardNode(HexapodNode):
                                  f'zero voltage')
         elif self.last_sp is None:
             level, msg = WARN, 'waiting for setpoint/cartesian'
+        if self.fault_code:
+            level, msg = ERROR, self.fault_message() + ('' if level < ERROR else f'; {msg}')
         return level, msg, vals
 
 
