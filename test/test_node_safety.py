@@ -293,3 +293,181 @@ def test_nodes_stop_cleanly_on_signals(launcher, probe, sig):
         p.proc.send_signal(sig)
     for p in procs:
         assert p.wait(10) == 0, p.output()[-2000:]
+
+
+# ------------------------------------------------------ following error ----
+
+def _rest_voltages(model, q):
+    """The voltages of a cycle at rest at pose q with no strut error: the
+    feedforward at rest (q̇ = q̈ = 0) through (94), (95) — no PD+I, no di/dt,
+    no back-emf."""
+    from hexapod_control import drives
+    from hexapod_control import dynamics as dyn
+    z = np.zeros(6)
+    res = dyn.inverse_dynamics(model, q, z, z, friction=model.friction.enabled)
+    i = drives.motor_current_from_torque(model, res.motor_torques)
+    return drives.clamp_voltage(model, drives.motor_voltage(model, i, z, z))
+
+
+class _Rig:
+    """feedforward_node alone in real time (sync latest), fed by hand: ``send(q,
+    l)`` publishes feedback lengths l (at rest) and the setpoint q (at rest)
+    with one stamp, 2 control periods after the previous (the step bound
+    then allows 10 mm)."""
+
+    def __init__(self, launcher, probe):
+        require_install('feedforward_node')
+        from std_srvs.srv import Trigger
+        self.model = load_model()
+        self.probe = probe
+        self.ff = launcher.start('feedforward_node', params={'feedback_timeout': 5.0})
+        self.jf = probe.sub('joint_forces')
+        probe.sub('motor_voltages')
+        probe.sub('diagnostics')
+        self.pub_fb = probe.wait_matched('strut_feedback', timeout=20)
+        self.pub_sp = probe.wait_matched('setpoint_cartesian', timeout=20)
+        self.t = 1_000_000_000
+        self.Trigger = Trigger
+        self.q0 = self.model.home_pose
+        self.l0 = kin.strut_lengths(self.model, self.q0)
+
+    def send(self, q, l):
+        self.t += 2_000_000
+        z = np.zeros(6)
+        self.pub_fb.publish(cv.joint_state_to_msg(NAMES, l, z, z, self.t))
+        self.pub_sp.publish(cv.trajectory_to_msg(POSE, q, z, z, self.t, 'world'))
+
+    def pump(self, seconds, q, l):
+        pump(self.probe, seconds, lambda: self.send(q, l))
+
+    def reset(self):
+        c = self.probe.contract
+        return self.probe.call(self.Trigger, c.service_name('reset_fault'), self.Trigger.Request())
+
+    def diag(self, pred, what, timeout=5.0):
+        return diag_where(self.probe, 'feedforward_node', pred, timeout, what)
+
+    def trip(self, q1):
+        """Flow at home, then a setpoint at q1 with the feedback left at home:
+        the strut error l(q1) - l(q0) trips the node; returns its diagnostics."""
+        probe = self.probe
+        probe.wait_for(lambda: self.send(self.q0, self.l0) or len(self.jf) > 5, 10,
+                       'feedforward flowing')
+        d = self.diag(lambda v: 'fault' in v, 'diagnostics with the fault value')
+        v = cv.status_values(d)
+        assert v['fault'] == '' and v['following_error_trips'] == '0', v
+        assert cv.status_level(d) == 0, d.message
+        self.send(q1, self.l0)
+        return self.diag(lambda v: v['fault'] == 'FOLLOWING_ERROR_HOLD', 'the trip reported')
+
+
+def test_following_error_trips_into_a_hold_and_resets_only_near_the_machine(launcher, probe):
+    """A setpoint 8 mm above the machine (every strut ~7 mm off, beyond the
+    5 mm default) trips feedforward_node: ERROR, fault FOLLOWING_ERROR_HOLD, and
+    from then on the struts are regulated to their lengths at the trip, at rest,
+    whatever the setpoint: with the feedback at those lengths the voltages are
+    those of a cycle at rest at the last accepted pose.  The reset is refused
+    while the setpoint is far from the machine and accepted once it is back;
+    the node then follows setpoints again."""
+    rig = _Rig(launcher, probe)
+    model, q0, l0 = rig.model, rig.q0, rig.l0
+    q1 = q0 + np.array([0.0, 0.008, 0.0, 0.0, 0.0, 0.0])
+    e = kin.strut_lengths(model, q1) - l0
+    k = int(np.argmax(np.abs(e)))
+    assert np.all(np.abs(e) > 0.005)                       # every strut beyond the limit
+    d = rig.trip(q1)
+    v = cv.status_values(d)
+    assert cv.status_level(d) == 2, d.message
+    assert v['following_error_trips'] == '1', v
+    assert f'strut_{k + 1} {abs(e[k]):.6f} m' in d.message and 'limit 0.005 m' in d.message, \
+        d.message
+    assert 'stage 1' in d.message and 'reset_fault' in d.message, d.message
+    # the largest error of normal operation: the tripping one (after 0 at home)
+    assert float(v['following_error_max_m']) == pytest.approx(abs(e[k]), rel=1e-8)
+    # holding: the setpoint stays far, the feedback at the held lengths
+    t1 = time.monotonic()
+    rig.pump(0.5, q1, l0)
+    volts = voltages_since(probe, t1)
+    rest = _rest_voltages(model, q1)
+    lim = model.motor.voltage_limit
+    assert len(volts) > 10
+    for x in volts:
+        assert np.all(np.isfinite(x)) and np.all(np.abs(x) <= lim)
+        np.testing.assert_allclose(x, rest, atol=1e-6)     # not the far setpoint's saturated pull
+    assert np.max(np.abs(rest)) < 0.5 * lim and np.all(np.abs(rest) > 0.1)
+    held = [m for a, m in rig.jf if a >= t1]
+    assert len(held) > 10
+    for m in held:                                          # joint_forces: the hold's feedforward
+        np.testing.assert_allclose(m.position, l0, atol=1e-12)
+        assert not np.any(m.velocity) and np.all(np.isfinite(m.effort))
+    # reset refused while the setpoint is 7 mm away: says how far and what to do
+    r = rig.reset()
+    assert not r.success, r.message
+    assert f'strut_{k + 1} is {e[k]:+.6f} m' in r.message and 'pose_target' in r.message, r.message
+    probe.spin(0.2)
+    assert cv.status_values(diagnostics_of(probe, 'feedforward_node'))['fault'] == \
+        'FOLLOWING_ERROR_HOLD'
+    # the setpoint comes back to the machine (within the step bound): still held
+    # until the reset, then accepted
+    q2 = q0 + np.array([0.0, 0.001, 0.0, 0.0, 0.0, 0.0])
+    rig.pump(0.3, q2, l0)
+    assert rig.ff.alive()
+    r = rig.reset()
+    assert r.success, r.message
+    d = rig.diag(lambda v: v['fault'] == '', 'the fault cleared')
+    assert cv.status_level(d) == 0 and cv.status_values(d)['following_error_trips'] == '1', \
+        d.message
+    # following setpoints again: joint_forces at the setpoint q2, not the hold
+    t2 = time.monotonic()
+    rig.pump(0.3, q2, l0)
+    after = [m for a, m in rig.jf if a >= t2]
+    assert len(after) > 5
+    np.testing.assert_allclose(after[-1].position, kin.strut_lengths(model, q2), atol=1e-12)
+    volts = voltages_since(probe, t2)
+    assert np.all(np.isfinite(volts[-1])) and np.max(np.abs(volts[-1] - rest)) > 0.1
+    assert rig.reset().success                              # no fault: nothing to reset
+
+
+def test_following_error_hold_lost_zeroes_the_voltage_latched(launcher, probe):
+    """Stage 2: while holding, a strut that leaves its held length by less than
+    the limit is pulled back (its voltage below the rest value, the others
+    at it); by more than the limit the hold has failed: zero voltage,
+    FOLLOWING_ERROR_STOP, latched also when the strut comes back."""
+    rig = _Rig(launcher, probe)
+    model, q0, l0 = rig.model, rig.q0, rig.l0
+    q1 = q0 + np.array([0.0, 0.008, 0.0, 0.0, 0.0, 0.0])
+    rig.trip(q1)
+    rest = _rest_voltages(model, q1)
+    lim = model.motor.voltage_limit
+    # strut 3 pushed 3 mm out of its held length: pulled back, still holding
+    l_out = l0 + np.array([0.0, 0.0, 0.003, 0.0, 0.0, 0.0])
+    t1 = time.monotonic()
+    rig.pump(0.3, q1, l_out)
+    volts = voltages_since(probe, t1)
+    assert len(volts) > 5
+    x = volts[-1]
+    assert np.all(np.isfinite(x)) and np.all(np.abs(x) <= lim)
+    assert x[2] < rest[2] - 1.0, (x, rest)
+    np.testing.assert_allclose(np.delete(x, 2), np.delete(rest, 2), atol=1e-6)
+    assert cv.status_values(diagnostics_of(probe, 'feedforward_node'))['fault'] == \
+        'FOLLOWING_ERROR_HOLD'
+    # 6 mm out: the hold is lost
+    l_lost = l0 + np.array([0.0, 0.0, 0.006, 0.0, 0.0, 0.0])
+    rig.pump(0.1, q1, l_lost)
+    d = rig.diag(lambda v: v['fault'] == 'FOLLOWING_ERROR_STOP', 'stage 2 reported')
+    assert cv.status_level(d) == 2
+    assert 'strut_3 0.006000 m' in d.message and 'stage 2' in d.message, d.message
+    # latched: zero voltage also with the strut back at the held length
+    t2 = time.monotonic()
+    rig.pump(0.3, q1, l0)
+    volts = voltages_since(probe, t2)
+    assert len(volts) > 5 and all(not np.any(x) for x in volts), volts[-1]
+    assert not rig.reset().success                          # setpoint still 7 mm away
+    rig.pump(0.2, q0, l0)
+    r = rig.reset()
+    assert r.success and 'FOLLOWING_ERROR_STOP' in r.message, r.message
+    t3 = time.monotonic()
+    rig.pump(0.3, q0, l0)
+    volts = voltages_since(probe, t3)
+    assert len(volts) > 5
+    np.testing.assert_allclose(volts[-1], _rest_voltages(model, q0), atol=1e-3)   # holding home
