@@ -85,6 +85,10 @@ def test_demo_is_lockstep_and_complete(demo):
     for run in s['runs'].values():
         assert run['loop']['late_cycles'] == 0 and run['loop']['rate_hz'] > 10
     assert int(s['plant_final']['clamped_commands']) == 0
+    # the default following-error limit (5 mm) is far above the circle's error
+    ff = s['feedforward_final']
+    assert ff['following_error_trips'] == '0' and ff['fault'] == '', ff
+    assert 0 < float(ff['following_error_max_m']) < 1e-3, ff
 
 
 def test_every_file_written(demo):

@@ -47,13 +47,16 @@ def demo_rt(tmp_path_factory):
     require_install('demo', 'plant_node', 'ik_node', 'fk_node', 'feedforward_node', 'record')
     # One retry, only for a run the controller stopped by refusing a setpoint
     # jump (a process of the loop stalled for more than the 10 periods the step
-    # bound allows for, 40 ms here); a second such run fails the tests.
+    # bound allows for, 40 ms here) or by a following-error trip (a stall that
+    # let a strut fall 5 mm behind: 25 ms at 0.2 m/s); a second such run fails
+    # the tests.
     for attempt in range(2):
         out = tmp_path_factory.mktemp('demo_rt')
         r = subprocess.run([str(LIB / 'demo'), '--realtime', '--quick', '--rate', f'{RATE:g}',
                             '--out', str(out), '--no-setup', '--no-plots', '--quiet'],
                            capture_output=True, text=True, timeout=600, env=dict(os.environ))
-        if not (r.returncode == 1 and 'refused setpoint jumps' in r.stderr):
+        if not (r.returncode == 1 and ('refused setpoint jumps' in r.stderr
+                                       or 'tripped on following error' in r.stderr)):
             break
     return out, r
 
@@ -69,6 +72,10 @@ def test_realtime_demo_runs_through_and_writes_every_file(demo_rt):
     out, _ = demo_rt
     assert s['mode'] == 'realtime' and s['control_period_s'] == pytest.approx(1 / RATE)
     assert s['feedforward_rejected'] == {}                    # no refused setpoint
+    # at most the start-up trip the demo recovers from (the plant sagged while
+    # the graph came up), and no fault latched at the end
+    assert s['feedforward_final']['following_error_trips'] in ('0', '1')
+    assert s['feedforward_final']['fault'] == ''
     for f in s['files']:
         assert (out / f).exists(), f
     assert {'summary.json', 'demo.mcap', 'logs/'} <= set(s['files'])

@@ -235,6 +235,10 @@ def test_closed_loop_reaches_the_target(loop):
     qe, qt = loop.wait_settled(goal)
     assert np.max(np.abs(qe[:3] - goal[:3])) < POS_TOL and rotation_error(qe, goal) < ROT_TOL
     assert np.max(np.abs(qt[:3] - goal[:3])) < POS_TOL and rotation_error(qt, goal) < ROT_TOL
+    # the default following-error limit (5 mm) is far above a normal move's error
+    assert loop.diag_value('feedforward_node', 'fault', None) == ''
+    assert loop.diag_value('feedforward_node', 'following_error_trips', None) == '0'
+    assert 0 < float(loop.diag_value('feedforward_node', 'following_error_max_m')) < 1e-3
 
 
 def test_a_target_during_a_move_is_queued(loop):

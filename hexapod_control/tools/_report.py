@@ -205,7 +205,9 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                                                        'step_time_mean_ms', 'step_time_max_ms',
                                                        'late_cycles', 'clamped_commands')},
         'feedforward_final': {k: ff_diag.get(k) for k in ('cycles', 'clamped_cycles', 'kp', 'kd',
-                                                          'ki', 'zero_outputs')},
+                                                          'ki', 'zero_outputs', 'fault',
+                                                          'following_error_trips',
+                                                          'following_error_max_m')},
         # inputs feedforward_node refused (a real-time loop that stalls makes the
         # next setpoint jump; the controller then holds the last one)
         'feedforward_rejected': {k[len('rejected.'):]: int(float(v)) for k, v in ff_diag.items()

@@ -38,8 +38,9 @@ stdout, path.png (path and contour error along the circle for both runs),
 fig8_feedforward_terms.png, fig10_friction.png, voltages_currents.png,
 demo.mcap (every topic; rosbag2, Foxglove and rosbags read it) and logs/.
 Exit status: 0 success, 1 failure (a node died, a phase timed out, a target
-was refused), 2 usage, 130 interrupted — every started process is stopped
-in all cases.
+was refused, the controller held the machine: a setpoint jump or a
+following-error trip), 2 usage, 130 interrupted — every started process is
+stopped in all cases.
 """
 from __future__ import annotations
 
@@ -197,6 +198,15 @@ class DemoNode:
 
     def on_true(self, raw):
         self.true_raw = raw
+
+    def true_pose(self):
+        """q (6,) of the newest plant/true_pose (None before the first)."""
+        if self.true_raw is None:
+            return None
+        from rclpy.serialization import deserialize_message
+        from ..conversions import pose_from_msg
+        m = deserialize_message(bytes(self.true_raw), self.c.msg_type('true_pose'))
+        return pose_from_msg(m, self.c.frame('true_pose'), reference=self.model.home_pose)
 
     def true_position(self):
         if self.true_raw is None:
@@ -404,6 +414,38 @@ class Sequencer:
                   f'the {phase} move to finish', self.timeouts['phase'])
         if record:
             self._record(phase, box['t0'], box['w0'])
+
+    def recover_following_error(self):
+        """Real time: the plant coasts at zero voltage from its start until the
+        loop starts (seconds, while the graph comes up), and the platform sags;
+        beyond following_error_limit feedforward_node trips at its first cycle
+        and holds the machine where it is.  Then the operator's procedure
+        (README, Safety): the setpoint to the machine (a target at its pose —
+        the true pose here, the estimate on a machine), then reset_fault.
+        Returns the number of trips recovered (0 or 1)."""
+        dn = self.dn
+        t0 = time.monotonic()
+        self.wait(lambda: dn.diag.get('feedforward_node', (0, '', {}, 0))[3] > t0 + 0.2,
+                  'feedforward_node diagnostics after the start', 10.0)
+        if dn.diag['feedforward_node'][2].get('fault') != 'FOLLOWING_ERROR_HOLD':
+            return 0
+        q = dn.true_pose()
+        self.note(f'start-up: {dn.diag["feedforward_node"][1].split(";")[0]} (the plant sagged '
+                  f'while the graph came up); setpoint to the machine, then reset')
+        self.move(q, 'recover', record=False)
+        srv = dn.c.srv_type('reset_fault')
+        cli = dn.node.create_client(srv, dn.c.service_name('reset_fault'))
+        try:
+            self.wait(cli.service_is_ready, 'the reset_fault service', 10.0)
+            fut = cli.call_async(srv.Request())
+            self.wait(fut.done, 'the reset_fault response', 10.0)
+        finally:
+            dn.node.destroy_client(cli)
+        r = fut.result()
+        if not r.success:
+            raise DemoError(f'feedforward_node refused the reset: {r.message}')
+        self.note(f'start-up: {r.message}')
+        return 1
 
     def _record(self, phase, t0, w0):
         self.phases.append({'run': self.run, 'phase': phase, 't0_ns': int(t0),
@@ -685,6 +727,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
             print(f'[demo] graph up in {time.monotonic() - wall0:.1f} s: plant_node, ik_node, '
                   f'fk_node, feedforward_node, record', flush=True)
             dn.release()                                    # the loop starts
+            recovered = 0 if sim else seq.recover_following_error()
             home = np.asarray(model.home_pose, dtype=float)
             start_q = circle.sample(0.0)[0]
             dwell = float(settings.get('dwell', 0.1))
@@ -744,6 +787,13 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     if summary['feedforward_rejected'].get('setpoint_cartesian.SETPOINT_JUMP'):
         print('[demo] FAILED: the controller refused setpoint jumps and held the machine '
               '(the real-time loop stalled)', file=sys.stderr)
+        return 1
+    trips = int(float(summary['feedforward_final'].get('following_error_trips') or 0))
+    if trips > recovered:
+        print(f'[demo] FAILED: feedforward_node tripped on following error {trips} time(s) and '
+              f'stopped the machine (fault {summary["feedforward_final"].get("fault") or "reset"}; '
+              f'largest error {summary["feedforward_final"].get("following_error_max_m")} m)',
+              file=sys.stderr)
         return 1
     return 0
 
