@@ -17,6 +17,7 @@
     velocity_noise: 0.0            # m/s (std)
     noise_seed: 0
     command_timeout: 0.1           # s, realtime: coast after this without a command
+    hold_until_commanded: true     # realtime: braked (still) until the first command
     republish_period: 0.25         # s, lockstep: re-publish feedback and /clock while waiting
     marker_period: 0.1             # s, MarkerArray period (0: off)
     diagnostics_period: 0.5        # s

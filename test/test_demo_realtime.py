@@ -72,9 +72,9 @@ def test_realtime_demo_runs_through_and_writes_every_file(demo_rt):
     out, _ = demo_rt
     assert s['mode'] == 'realtime' and s['control_period_s'] == pytest.approx(1 / RATE)
     assert s['feedforward_rejected'] == {}                    # no refused setpoint
-    # at most the start-up trip the demo recovers from (the plant sagged while
-    # the graph came up), and no fault latched at the end
-    assert s['feedforward_final']['following_error_trips'] in ('0', '1')
+    # no trip: the plant stands on its brakes until the loop's first command
+    # (hold_until_commanded), so nothing sags while the graph comes up
+    assert s['feedforward_final']['following_error_trips'] == '0'
     assert s['feedforward_final']['fault'] == ''
     for f in s['files']:
         assert (out / f).exists(), f

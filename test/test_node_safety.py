@@ -250,6 +250,12 @@ def test_plant_coasts_and_reports_without_commands(launcher, probe):
     probe.sub('diagnostics')
     pub = probe.wait_matched('motor_voltages', timeout=20)
     probe.wait_for(lambda: len(fb) > 10, 20, 'feedback')
+    # before its first command the machine stands on its brakes: time goes on, the
+    # struts do not move (zero voltage would let gravity pull them in)
+    d = diag_where(probe, 'plant_node', lambda v: v.get('commands') == '0', what='braked')
+    assert 'brakes' in d.message, d.message
+    assert len({tuple(m.position) for _, m in fb}) == 1
+    assert len({cv.header_stamp_ns(m) for _, m in fb}) == len(fb)
     hold = [1.0] * 6
     pump(probe, 0.5, lambda: pub.publish(cv.float_array_to_msg(hold)))
     diag_where(probe, 'plant_node', lambda v: v.get('coasting') == 'false', what='commands taken')

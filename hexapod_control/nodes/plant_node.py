@@ -22,8 +22,11 @@ Modes (``mode``):
 
 * ``realtime`` — a timer at ``control_period`` advances the plant by one
   period with the newest voltage command; feedback is stamped with the node
-  clock.  Watchdog: no valid command for ``command_timeout`` s → zero
-  voltage (the drives coast) and a WARN on /diagnostics.
+  clock.  Until the first valid command the machine stands still, as a real
+  one does on its brakes at power-up (``hold_until_commanded``; otherwise it
+  would sag under gravity while the graph comes up).  Watchdog: no valid
+  command for ``command_timeout`` s → zero voltage (the drives coast) and a
+  WARN on /diagnostics.
 * ``lockstep`` — every valid ``motor_voltages`` message advances the plant by
   exactly one ``control_period``; the plant then publishes feedback and true
   pose stamped with the new simulated time and ``/clock`` (the other nodes run
@@ -103,6 +106,10 @@ class PlantNode(HexapodNode):
         ParamSpec('command_timeout', 0.1, 'watchdog: realtime coasts (zero voltage) after this '
                   'long without a valid command; lockstep reports waiting (wall clock)', 's',
                   range=(0.001, 60.0)),
+        ParamSpec('hold_until_commanded', True, 'realtime: the machine stands still (its brakes '
+                  'hold it) until the first valid motor_voltages command; false: it coasts at zero '
+                  'voltage from the start (and sags under gravity while the graph comes up)',
+                  read_only=True),
         ParamSpec('republish_period', 0.25, 'lockstep: publish the current feedback and /clock '
                   'again after this long without a command (wall clock)', 's', range=(0.01, 60.0)),
         ParamSpec('marker_period', 0.1, 'period of the MarkerArray (wall clock; 0: off)', 's',
@@ -187,6 +194,10 @@ class PlantNode(HexapodNode):
 
     def on_timer(self):
         self.late.tick()
+        if self.commands == 0 and self.p.hold_until_commanded:
+            self.t_ns = self.get_clock().now().nanoseconds        # braked: time only
+            self.publish_state()
+            return
         if self.watchdog.expired:
             if not self.coasting:
                 self.coasting = True
@@ -278,7 +289,9 @@ class PlantNode(HexapodNode):
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: time stopped'
         else:
             vals['late_cycles'] = self.late.count
-            if self.coasting:
+            if self.commands == 0 and self.p.hold_until_commanded:
+                level, msg = OK, 'holding (brakes) until the first motor_voltages'
+            elif self.coasting:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: coasting ' \
                                    'at zero voltage'
         return level, msg, vals
