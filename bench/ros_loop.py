@@ -202,9 +202,9 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.wait(lambda: mon.pub_target.get_subscription_count() > 0, 30, 'ik_node subscription')
         mon.wait(lambda: mon.n_v > 50, 30, 'feedforward flowing')
         mon.wait(lambda: all(n in mon.diag for n in COUNTERS), 10, 'diagnostics of every node')
-        mon.spin(1.0)                                           # settle after start-up
         gc.collect()                    # as the nodes do (common.run): the start-up heap frozen
-        gc.freeze()
+        gc.freeze()                     # (~30 ms: before the settling, not into the window)
+        mon.spin(1.0)                                           # settle after start-up
         c0 = counters(mon.diag)
         cpu0 = {n: cpu_seconds(p.pid) for n, (p, _) in procs.items()}
         cpu0['monitor'] = time.process_time()

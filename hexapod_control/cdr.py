@@ -16,6 +16,14 @@ as uint32 count + elements.  Padding is written as zeros.  The layouts are
 those of common_interfaces (Jazzy): test/test_cdr.py checks every writer
 against rclpy's own deserializer.
 
+Reading: :class:`LayoutReader` parses a message laid out exactly as a
+writer lays it out (the servo-rate messages between our own nodes) by its
+offsets — a comparison of the fixed bytes and one ``frombuffer`` per array —
+and answers None for anything else (another layout, padding or encapsulation
+written differently by another serializer, a non-finite number); the caller
+then takes the general path (rclpy's deserializer and the validating
+conversion), so every refusal keeps its reason.
+
 Pure Python (struct, numpy): no rclpy import.  Arrays are checked for their
 length only; validating values is the caller's job, as for
 :mod:`hexapod_control.conversions`' building functions.
@@ -28,11 +36,12 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ['JointStateWriter', 'TrajectoryWriter', 'PoseStampedWriter', 'TwistStampedWriter',
-           'Float64ArrayWriter', 'ENCAPSULATION', 'header_stamp_ns']
+           'Float64ArrayWriter', 'LayoutReader', 'ENCAPSULATION', 'header_stamp_ns']
 
 ENCAPSULATION = b'\x00\x01\x00\x00'          # CDR, little-endian, no options
 _STAMP = struct.Struct('<iI')
 _NS = 1_000_000_000
+_INF = float('inf')
 
 
 def header_stamp_ns(raw) -> int:
@@ -138,6 +147,10 @@ class JointStateWriter:
             t = self._templates[present] = lay.done()
         return t
 
+    def reader(self, position: bool = True, velocity: bool = True, effort: bool = True):
+        """:class:`LayoutReader` of this writer's messages with those fields present."""
+        return LayoutReader(self._template((position, velocity, effort)))
+
     def encode(self, stamp_ns: int, position=None, velocity=None, effort=None) -> bytes:
         fields = {k: v for k, v in (('position', position), ('velocity', velocity),
                                     ('effort', effort)) if v is not None}
@@ -162,6 +175,10 @@ class TrajectoryWriter:
         lay.u32(0)                                   # time_from_start: Duration sec (int32) 0
         lay.u32(0)                                   # and nanosec 0
         self._t = lay.done()
+
+    def reader(self):
+        """:class:`LayoutReader` of this writer's messages."""
+        return LayoutReader(self._t)
 
     def encode(self, stamp_ns: int, positions, velocities, accelerations) -> bytes:
         return self._t.fill(stamp_ns, positions=positions, velocities=velocities,
@@ -211,5 +228,63 @@ class Float64ArrayWriter:
         lay.sequence('data', n)
         self._t = lay.done()
 
+    def reader(self):
+        """:class:`LayoutReader` of this writer's messages."""
+        return LayoutReader(self._t)
+
     def encode(self, values) -> bytes:
         return self._t.fill(None, data=values)
+
+
+class LayoutReader:
+    """Reads the messages of one writer's layout (``writer.template(...)``):
+    ``read(raw) -> (stamp_ns, {name: (n,) float64 array})`` when ``raw`` has
+    exactly that layout (same length; every byte outside the stamp and the
+    arrays equal: encapsulation, frame_id, names, counts, padding) and every
+    value is finite; else None (the caller parses it the general way).
+
+    ``hits`` / ``misses`` count the two outcomes."""
+
+    __slots__ = ('size', 'fixed', 'stamp', 'arrays', 'hits', 'misses')
+
+    def __init__(self, template: '_Template'):
+        data = template.data
+        self.size = len(data)
+        self.stamp = template.stamp
+        self.arrays = tuple(sorted(((name, off, n) for name, (off, n) in template.slots.items()),
+                                   key=lambda x: x[1]))
+        spans = sorted(([(template.stamp, 8)] if template.stamp is not None else [])
+                       + [(off, 8 * n) for _, off, n in self.arrays])
+        fixed, pos = [], 0
+        for off, size in spans:
+            if off > pos:
+                fixed.append((pos, off, data[pos:off]))
+            pos = off + size
+        if pos < len(data):
+            fixed.append((pos, len(data), data[pos:]))
+        self.fixed = tuple(fixed)
+        self.hits = 0
+        self.misses = 0
+
+    def read(self, raw):
+        if len(raw) != self.size:
+            self.misses += 1
+            return None
+        for a, b, seg in self.fixed:
+            if raw[a:b] != seg:
+                self.misses += 1
+                return None
+        out = {}
+        total = 0.0
+        for name, off, n in self.arrays:
+            v = np.frombuffer(raw, '<f8', n, off)
+            total += float(v.sum())          # nan/inf anywhere makes the sum non-finite
+            out[name] = v
+        if total != total or total in (_INF, -_INF):
+            self.misses += 1                 # (a finite sum overflowing: the general path decides)
+            return None
+        self.hits += 1
+        if self.stamp is None:
+            return None, out
+        sec, nsec = _STAMP.unpack_from(raw, self.stamp)
+        return sec * _NS + nsec, out

@@ -26,7 +26,7 @@ from . import kinematics as kin
 
 __all__ = [
     'InputError', 'NON_FINITE', 'BAD_LENGTH', 'BAD_JOINT_NAMES', 'BAD_QUATERNION', 'BAD_FRAME',
-    'BAD_LAYOUT', 'STAMP_BACKWARDS', 'QUATERNION_TOLERANCE',
+    'BAD_LAYOUT', 'BAD_MESSAGE', 'STAMP_BACKWARDS', 'QUATERNION_TOLERANCE',
     'stamp_to_ns', 'ns_to_stamp', 'ns_to_sec', 'header_stamp_ns',
     'quaternion_from_rotation', 'quaternion_from_euler_zxz', 'rotation_from_quaternion',
     'pose_to_msg', 'pose_from_msg', 'pose_stamped_to_msg', 'pose_stamped_bytes',
@@ -45,6 +45,7 @@ BAD_JOINT_NAMES = 'BAD_JOINT_NAMES'
 BAD_QUATERNION = 'BAD_QUATERNION'
 BAD_FRAME = 'BAD_FRAME'
 BAD_LAYOUT = 'BAD_LAYOUT'
+BAD_MESSAGE = 'BAD_MESSAGE'
 STAMP_BACKWARDS = 'STAMP_BACKWARDS'
 
 # |‖q‖ − 1| above this is refused as "not a unit quaternion" (a float32

@@ -47,7 +47,7 @@ from ..model import ModelError, default_machine_file, load_model
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
     'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'LateTicks',
-    'GcPauses',
+    'GcPauses', 'RawInput',
     'run',
     'INTERNAL_ERROR', 'set_realtime_priority',
 ]
@@ -366,6 +366,42 @@ class LateTicks:
         self._last = now
 
 
+class RawInput:
+    """Parser of a raw subscription's message (serialized bytes) into
+    ``(stamp_ns, values)``.
+
+    The servo-rate streams between the nodes carry the canonical layout of
+    :mod:`hexapod_control.cdr`'s writers: ``reader`` (a cdr.LayoutReader)
+    parses those by their offsets (~5 µs, against ~20-25 µs for rclpy's
+    message objects and the conversion).  Anything else — another publisher's
+    serializer, a wrong name, length, frame or a non-finite value — goes the
+    general way: rclpy's deserializer and ``convert(msg) -> values``, the
+    validating conversion, so every refusal keeps its code and reason.
+    ``fields``: the reader's arrays, in the order ``convert`` returns them."""
+
+    __slots__ = ('reader', 'msg_type', 'convert', 'fields', 'stamped')
+
+    def __init__(self, reader, msg_type, convert: Callable, fields: Sequence[str],
+                 stamped: bool = True):
+        self.reader = reader
+        self.msg_type = msg_type
+        self.convert = convert
+        self.fields = tuple(fields)
+        self.stamped = stamped
+
+    def __call__(self, raw):
+        r = self.reader.read(raw)
+        if r is not None:
+            stamp, arrays = r
+            return stamp, tuple(arrays[f] for f in self.fields)
+        from rclpy.serialization import deserialize_message
+        try:
+            msg = deserialize_message(raw, self.msg_type)
+        except Exception as e:  # noqa: BLE001 - bytes from the wire
+            raise cv.InputError(cv.BAD_MESSAGE, f'cannot deserialize: {e}') from None
+        return (cv.header_stamp_ns(msg) if self.stamped else None), self.convert(msg)
+
+
 class GcPauses:
     """Collections of Python's cyclic garbage collector in this process and the
     longest pause [s] (``gc.callbacks``; costs nothing between collections).
@@ -519,8 +555,9 @@ class HexapodNode(Node):
         c = self.contract
         return self.create_publisher(c.msg_type(key), c.name(key, **fields), c.qos(key))
 
-    def subscription(self, key: str, callback, raw_errors: bool = False):
-        """Subscription of contract topic ``key``; ``callback(msg)`` is guarded:
+    def subscription(self, key: str, callback, raw_errors: bool = False, raw: bool = False):
+        """Subscription of contract topic ``key`` (``raw``: the callback gets the
+        serialized bytes; see :class:`RawInput`); ``callback(msg)`` is guarded:
         an InputError is counted and reported, any other exception is logged
         with its traceback (throttled) and reported as INTERNAL_ERROR; the
         node keeps running either way."""
@@ -540,7 +577,7 @@ class HexapodNode(Node):
         # profile's reader_depth
         lossless = bool(self.get_parameter('use_sim_time').value)
         return self.create_subscription(c.msg_type(key), c.name(key, **{}), guarded,
-                                        c.qos(key, reader=not lossless))
+                                        c.qos(key, reader=not lossless), raw=raw)
 
     def servo_timer(self, period: float, callback, phase: float = 0.0):
         """Timer of the node clock at ``period`` [s] whose ticks fall ``phase``

@@ -59,7 +59,7 @@ from .. import drives
 from .. import dynamics as dyn
 from .. import kinematics as kin
 from .. import plant
-from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, Watchdog, run
+from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, RawInput, Watchdog, run
 
 NODE_NAME = 'feedforward_node'
 
@@ -266,8 +266,18 @@ class FeedforwardNode(HexapodNode):
         self.pub_v = self.publisher('motor_voltages')
         self.pub_f = self.publisher('joint_forces')
         self.pub_terms = {t: self.publisher('feedforward_terms', term=t) for t in self.terms}
-        self.subscription('setpoint_cartesian', self.on_setpoint)
-        self.subscription('strut_feedback', self.on_feedback)
+        # raw subscriptions: our writers' layout read by offsets, anything else the general way
+        names, frame = self.pose_names, self.p.world_frame
+        self.in_sp = RawInput(cdr.TrajectoryWriter(names, frame).reader(),
+                              c.msg_type('setpoint_cartesian'),
+                              lambda m: cv.trajectory_from_msg(m, names, frame),
+                              ('positions', 'velocities', 'accelerations'))
+        struts = self.strut_names
+        self.in_fb = RawInput(cdr.JointStateWriter(struts).reader(), c.msg_type('strut_feedback'),
+                              lambda m: cv.joint_state_from_msg(m, struts, velocity=True)[:2],
+                              ('position', 'velocity'))
+        self.subscription('setpoint_cartesian', self.on_setpoint, raw=True)
+        self.subscription('strut_feedback', self.on_feedback, raw=True)
         self.srv_reset = self.service('reset_fault', self.on_reset_fault)
         self.steady_timer(0.02, self.on_watchdog_timer)
         g = default_gains(self.model, self.p.control_period)
@@ -289,9 +299,8 @@ class FeedforwardNode(HexapodNode):
         self.watchdog.timeout = p.feedback_timeout
 
     # -------------------------------------------------------------- inputs --
-    def on_setpoint(self, msg):
-        q, qd, qdd = cv.trajectory_from_msg(msg, self.pose_names, self.p.world_frame)
-        stamp = cv.header_stamp_ns(msg)
+    def on_setpoint(self, raw):
+        stamp, (q, qd, qdd) = self.in_sp(raw)
         jump = None
         if self.last_sp is not None:
             dx = float(np.max(np.abs(q[:3] - self.last_sp[0][:3])))
@@ -334,9 +343,8 @@ class FeedforwardNode(HexapodNode):
         if jump is not None:
             raise cv.InputError(SETPOINT_JUMP, jump)
 
-    def on_feedback(self, msg):
-        l, ld, _ = cv.joint_state_from_msg(msg, self.strut_names, velocity=True)
-        stamp = cv.header_stamp_ns(msg)
+    def on_feedback(self, raw):
+        stamp, (l, ld) = self.in_fb(raw)
         self.fb_guard.check(stamp)
         self.fb_guard.accept(stamp)
         self.fb = (stamp, l, ld)

@@ -21,7 +21,7 @@ import numpy as np
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
-from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, run
+from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, RawInput, run
 
 NODE_NAME = 'fk_node'
 
@@ -64,7 +64,11 @@ class FkNode(HexapodNode):
         self.w_twist = cdr.TwistStampedWriter(self.p.world_frame)
         self.pub_pose = self.publisher('pose_estimate')
         self.pub_twist = self.publisher('twist_estimate')
-        self.subscription('strut_feedback', self.on_feedback)
+        struts = self.strut_names
+        self.in_fb = RawInput(cdr.JointStateWriter(struts).reader(), c.msg_type('strut_feedback'),
+                              lambda m: cv.joint_state_from_msg(m, struts, velocity=True)[:2],
+                              ('position', 'velocity'))
+        self.subscription('strut_feedback', self.on_feedback, raw=True)
         self.subscription('setpoint_pose', self.on_setpoint)
         self.get_logger().info('ready')
 
@@ -81,9 +85,8 @@ class FkNode(HexapodNode):
         return kin.forward_kinematics(self.model, l, guess, tol=p.tolerance, max_iter=p.max_iterations,
                                       max_step=p.max_step)
 
-    def on_feedback(self, msg):
-        l, ld, _ = cv.joint_state_from_msg(msg, self.strut_names, velocity=True)
-        stamp = cv.header_stamp_ns(msg)
+    def on_feedback(self, raw):
+        stamp, (l, ld) = self.in_fb(raw)
         self.fb_guard.check(stamp)
         self.fb_guard.accept(stamp)
         guess = self.commanded if (self.reseed and self.commanded is not None) else self.guess

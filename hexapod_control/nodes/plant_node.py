@@ -50,7 +50,7 @@ from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import plant
-from .common import OK, WARN, HexapodNode, LateTicks, ParamSpec, Watchdog, run
+from .common import OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog, run
 
 NODE_NAME = 'plant_node'
 
@@ -159,7 +159,9 @@ class PlantNode(HexapodNode):
         self.pub_pose = self.publisher('true_pose')
         self.pub_clock = self.publisher('clock') if self.lockstep else None
         self.pub_markers = self.publisher('markers')
-        self.subscription('motor_voltages', self.on_voltages)
+        self.in_v = RawInput(cdr.Float64ArrayWriter(6).reader(), c.msg_type('motor_voltages'),
+                             lambda m: (cv.float_array_from_msg(m, 6),), ('data',), stamped=False)
+        self.subscription('motor_voltages', self.on_voltages, raw=True)
         if self.lockstep:
             self.steady_timer(0.05, self.on_republish_timer)
         else:
@@ -175,8 +177,8 @@ class PlantNode(HexapodNode):
             f'{np.round(q0, 6).tolist()}')
 
     # ------------------------------------------------------------ commands --
-    def on_voltages(self, msg):
-        v = cv.float_array_from_msg(msg, 6)
+    def on_voltages(self, raw):
+        _, (v,) = self.in_v(raw)
         lim = self.model.motor.voltage_limit
         if np.any(np.abs(v) > lim):
             self.clamped += 1
