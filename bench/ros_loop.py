@@ -10,7 +10,9 @@ The four installed executables run as separate processes exactly as
 fresh DDS domain (LOCALHOST discovery, logs in a temp dir), with
 ``realtime_priority`` (SCHED_FIFO) ``--priority`` for plant, ik and
 feedforward and one less for fk_node, which is off the loop's critical path
-(``--priority 0``: normal scheduling).  A monitor node (own Context,
+(``--priority 0``: normal scheduling), and — with 2 cores or more, unless
+``--no-pin`` — ``cpu_affinity`` (PIN: plant and fk_node on CPU 0, ik and
+feedforward on CPU 1; the monitor on any).  A monitor node (own Context,
 rclpy.experimental.EventsExecutor spun with finite timeouts, the same
 priority) sends a target every second (±30 mm, back and forth) and records:
 
@@ -65,21 +67,31 @@ PRIORITY_OFFSET = {'feedforward_node': 0, 'ik_node': 0, 'plant_node': 0, 'fk_nod
                    'monitor': 0}
 
 
-def node_args(rate: float, friction: bool, integrator: str = 'frozen', priority: int = 0) -> dict:
+# cpu_affinity of each node with --pin (2 cores or more): each core gets one
+# timer-driven node and one that reacts to another's messages, and the
+# setpoint -> voltage chain (ik -> feedforward) shares a core, as do the plant
+# and its observer.  Tried (1 kHz, 2026-12-15, 3 runs each): unpinned p99
+# 0.89-0.96 ms, median 0.60 ms; plant+fk / ik+ff 0.83-0.96 ms, median 0.49-0.51
+# ms, ~25 % less CPU; plant+ik / fk+ff 0.85-1.01 ms but 1.2-1.5 % late ik ticks.
+PIN = {'plant_node': '0', 'fk_node': '0', 'ik_node': '1', 'feedforward_node': '1'}
+
+
+def node_args(rate: float, friction: bool, integrator: str = 'frozen', priority: int = 0,
+              pin: bool = False) -> dict:
     T = repr(1.0 / rate)
 
-    def prio(n):
-        return f'realtime_priority:={max(0, priority + PRIORITY_OFFSET[n]) if priority else 0}'
+    def sched(n):
+        prio = max(0, priority + PRIORITY_OFFSET[n]) if priority else 0
+        return [f'realtime_priority:={prio}'] + ([f"cpu_affinity:='{PIN[n]}'"] if pin else [])
     common = [f'control_period:={T}', 'diagnostics_period:=0.25']
     return {
-        'plant_node': common + [prio('plant_node'), f'integration_step:={T}', 'mode:=realtime',
-                                'marker_period:=0.0', 'effort:=motor', 'command_timeout:=0.1',
-                                f'integrator:={integrator}'],
-        'ik_node': common + [prio('ik_node')],
-        'fk_node': ['diagnostics_period:=0.25', prio('fk_node')],
-        'feedforward_node': common + [prio('feedforward_node'), 'sync:=latest',
-                                      f'enable_friction:={str(friction).lower()}',
-                                      'terms_decimation:=10'],
+        'plant_node': common + sched('plant_node') + [
+            f'integration_step:={T}', 'mode:=realtime', 'marker_period:=0.0', 'effort:=motor',
+            'command_timeout:=0.1', f'integrator:={integrator}'],
+        'ik_node': common + sched('ik_node'),
+        'fk_node': ['diagnostics_period:=0.25'] + sched('fk_node'),
+        'feedforward_node': common + sched('feedforward_node') + [
+            'sync:=latest', f'enable_friction:={str(friction).lower()}', 'terms_decimation:=10'],
     }
 
 
@@ -194,9 +206,9 @@ def counters(diag: dict) -> dict:
 
 
 def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
-             integrator: str = 'frozen', priority: int = 0) -> dict:
+             integrator: str = 'frozen', priority: int = 0, pin: bool = False) -> dict:
     procs = {n: start(n, a, logdir) for n, a in
-             node_args(rate, friction, integrator, priority).items()}
+             node_args(rate, friction, integrator, priority, pin).items()}
     mon = Monitor(model)
     try:
         mon.wait(lambda: mon.pub_target.get_subscription_count() > 0, 30, 'ik_node subscription')
@@ -251,6 +263,9 @@ def main(argv=None) -> int:
                     help="plant_node integrator (default frozen, the node's default)")
     ap.add_argument('--priority', type=int, default=50,
                     help='SCHED_FIFO priority of the loop (nodes and monitor; 0: normal scheduling)')
+    ap.add_argument('--pin', action=argparse.BooleanOptionalAction, default=(os.cpu_count() or 1) >= 2,
+                    help='cpu_affinity per node (PIN: plant+fk on CPU 0, ik+feedforward on CPU 1); '
+                         'default on with 2 or more CPUs')
     args = ap.parse_args(argv)
     for n in NODES:
         if not (LIB / n).is_file():
@@ -272,11 +287,12 @@ def main(argv=None) -> int:
         logdir = tmp / f'{int(rate)}Hz'
         logdir.mkdir(parents=True)
         r = run_rate(rate, args.duration, args.friction, logdir, model, args.integrator,
-                     args.priority)
+                     args.priority, args.pin)
         rows.append(r)
     print(f'\nROS closed loop, real time, {args.duration:g} s per rate, {os.cpu_count()} cores, '
           f'friction in feedforward: {"on" if args.friction else "off"}, plant integrator: '
-          f'{args.integrator}, SCHED_FIFO priority: {args.priority or "off"} (logs: {tmp})')
+          f'{args.integrator}, SCHED_FIFO priority: {args.priority or "off"}, '
+          f'CPUs: {"pinned " + str(PIN) if args.pin else "any"} (logs: {tmp})')
     hdr = (f'{"rate":>7s} {"plant Hz":>9s} {"ik Hz":>8s} {"ff Hz":>8s} {"late plant":>11s} '
            f'{"late ik":>8s} {"sp->V med":>10s} {"sp->V p99":>10s}   CPU % of a core '
            f'(plant / ik / fk / ff / this monitor)')

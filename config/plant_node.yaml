@@ -23,3 +23,4 @@
     diagnostics_period: 0.5        # s
     log_throttle: 2.0              # s
     realtime_priority: 0           # SCHED_FIFO priority (1-99), 0: normal scheduling
+    cpu_affinity: ''               # CPU list ("1", "0-1"), '': any CPU

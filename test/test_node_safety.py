@@ -177,16 +177,21 @@ def test_feedforward_step_bound_follows_the_stamp_gap_and_holds_on_a_jump(launch
 
 
 def test_realtime_priority_is_applied_to_every_thread_or_reported(launcher, probe):
-    """realtime_priority: every thread of the node runs SCHED_FIFO at it (the
+    """cpu_affinity pins every thread of the node; realtime_priority: every thread of the node runs SCHED_FIFO at it (the
     executor's timer thread, created later, inherits it), or — where the OS
     refuses — the node runs normally and WARNs with the reason."""
     import os
     require_install('fk_node')
-    node = launcher.start('fk_node', params={'realtime_priority': 7})
+    cpu = os.cpu_count() - 1
+    node = launcher.start('fk_node', params={'realtime_priority': 7, 'cpu_affinity': f"'{cpu}'"})
     probe.sub('diagnostics')
     d = diag_where(probe, 'fk_node', lambda v: 'scheduling' in v, timeout=20,
                    what='fk_node diagnostics')
     v = cv.status_values(d)
+    # cpu_affinity: every thread on that CPU (the DDS threads, the timer thread)
+    assert v['cpus'] == str(cpu), v
+    for tid in os.listdir(f'/proc/{node.pid}/task'):
+        assert os.sched_getaffinity(int(tid)) == {cpu}, tid
     if v['scheduling'] == 'SCHED_FIFO 7':
         tids = [int(t) for t in os.listdir(f'/proc/{node.pid}/task')]
         assert len(tids) > 5                                # DDS threads and the timer thread
@@ -319,6 +324,7 @@ STARTUP_REFUSALS = [
     ('fk_node', {'initial_guess': [0.0, 0.3]}, None, 'expected 6'),
     ('feedforward_node', {'machine_file': '/nonexistent/hexapod.yaml'}, None, 'machine_file'),
     ('plant_node', {}, _bad_params_file, 'encoder_resolution'),
+    ('fk_node', {'cpu_affinity': '3-1'}, None, 'CPU list'),
 ]
 
 

@@ -49,7 +49,7 @@ __all__ = [
     'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'LateTicks',
     'GcPauses', 'RawInput',
     'run',
-    'INTERNAL_ERROR', 'set_realtime_priority',
+    'INTERNAL_ERROR', 'set_realtime_priority', 'set_cpu_affinity', 'parse_cpu_list',
 ]
 
 OK = int.from_bytes(DiagnosticStatus.OK, 'little')
@@ -261,6 +261,31 @@ def machine_file_spec() -> ParamSpec:
                      read_only=True)
 
 
+def parse_cpu_list(text: str) -> set[int]:
+    """CPUs of a Linux cpu list ('1', '0-1', '0,2-3'; '' = none) as a set;
+    ValueError with the reason when malformed."""
+    cpus: set[int] = set()
+    for part in filter(None, (p.strip() for p in str(text).split(','))):
+        lo, _, hi = part.partition('-')
+        a, b = int(lo), int(hi) if hi else int(lo)
+        if a < 0 or b < a:
+            raise ValueError(f'bad CPU range {part!r}')
+        cpus.update(range(a, b + 1))
+    return cpus
+
+
+def _check_cpu_list(value) -> str | None:
+    try:
+        cpus = parse_cpu_list(value)
+    except ValueError as e:
+        return f'{value!r} is not a CPU list like "1", "0-1" or "0,2" ({e})'
+    import os
+    have = os.cpu_count() or 1
+    if cpus and max(cpus) >= have:
+        return f'CPU {max(cpus)} does not exist (this machine has {have})'
+    return None
+
+
 COMMON_PARAMS = (
     ParamSpec('diagnostics_period', 0.5, 'period of the /diagnostics report (wall clock)', 's',
               range=(0.01, 60.0)),
@@ -270,7 +295,32 @@ COMMON_PARAMS = (
               'it starts spinning (1-99; 0: normal scheduling).  Needs CAP_SYS_NICE or an rtprio '
               'limit (ulimit -r); when refused the node runs normally and WARNs on /diagnostics',
               range=(0, 99), read_only=True),
+    ParamSpec('cpu_affinity', '', 'CPUs every thread of the node runs on, a Linux CPU list such '
+              'as "1", "0-1" or "0,2", set when it starts spinning (empty: any CPU).  With '
+              'realtime_priority: the benchmark pins plant and fk to one core, ik and '
+              'feedforward to the other (less migration, warm caches: ~25 % less CPU).  A '
+              'string: in a params file cpu_affinity: "1", on the command line '
+              '-p "cpu_affinity:=\'1\'"',
+              check=_check_cpu_list, read_only=True),
 )
+
+
+def set_cpu_affinity(cpus: set[int]) -> str | None:
+    """Pin every thread of this process to ``cpus`` (Linux); threads created
+    later inherit it.  None on success, else the reason."""
+    import os
+    try:
+        tids = [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except ProcessLookupError:
+            continue
+        except (OSError, AttributeError) as e:
+            return f'CPU affinity {sorted(cpus)} refused ({e}); running on every CPU'
+    return None
 
 
 def set_realtime_priority(priority: int) -> str | None:
@@ -528,6 +578,7 @@ class HexapodNode(Node):
         self.faults: Counter = Counter()
         self.scheduling = 'normal'          # set by apply_scheduling()
         self.scheduling_refused = ''
+        self.affinity = 'any'               # CPUs, set by apply_scheduling()
         self.gc_pauses = GcPauses()
         self.diag = Diagnostics(self, self._reported_status, self.p.diagnostics_period,
                                 hardware_id=self.model.name)
@@ -644,9 +695,17 @@ class HexapodNode(Node):
         self.diag.reject(where, INTERNAL_ERROR, f'{type(exc).__name__}: {exc}')
 
     def apply_scheduling(self) -> None:
-        """``realtime_priority`` for all the node's threads (called by :func:`run`
-        before it spins; the executor's timer thread, created by the first spin,
-        inherits it)."""
+        """``cpu_affinity`` and ``realtime_priority`` for all the node's threads
+        (called by :func:`run` before it spins; the executor's timer thread,
+        created by the first spin, inherits both)."""
+        cpus = parse_cpu_list(self.p.cpu_affinity)
+        if cpus:
+            reason = set_cpu_affinity(cpus)
+            if reason is None:
+                self.affinity = ','.join(map(str, sorted(cpus)))
+            else:
+                self.scheduling_refused = reason
+                self.get_logger().warning(reason)
         prio = int(self.p.realtime_priority)
         if prio <= 0:
             return
@@ -654,14 +713,15 @@ class HexapodNode(Node):
         if reason is None:
             self.scheduling = f'SCHED_FIFO {prio}'
         else:
-            self.scheduling_refused = reason
+            self.scheduling_refused = '; '.join(filter(None, (self.scheduling_refused, reason)))
             self.get_logger().warning(reason)
 
     def _reported_status(self):
         """The node's own status, raised to WARN when the real-time priority was
         refused and to ERROR while internal errors exist."""
         level, msg, vals = self.diagnostic_status()
-        vals = {**vals, 'scheduling': self.scheduling, **self.gc_pauses.values()}
+        vals = {**vals, 'scheduling': self.scheduling, 'cpus': self.affinity,
+                **self.gc_pauses.values()}
         if self.scheduling_refused and level < WARN:
             level, msg = WARN, f'{msg}; {self.scheduling_refused}'
         if self.faults:

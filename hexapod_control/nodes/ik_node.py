@@ -206,6 +206,7 @@ class IkNode(HexapodNode):
 
     def on_timer(self):
         self.late.tick()
+        self.prefetch()
         self.tick(self.get_clock().now().nanoseconds)
 
     def tick(self, t_ns: int):
@@ -230,6 +231,19 @@ class IkNode(HexapodNode):
         msgs = (self.w_cart.encode(t_ns, q, qd, qdd), self.w_struts.encode(t_ns, l, ld, ldd), pose)
         self.last_msgs = msgs
         self.publish(msgs)
+
+    def prefetch(self):
+        """Before a tick takes its stamp: sample the next block of the move when
+        this tick leaves the current one, so that the vectorised call (~0.2-0.4
+        ms for 256 setpoints) never sits between a tick's stamp and its
+        publication (nor, after it, in the feedforward's cycle of that setpoint)."""
+        m = self.active
+        if m is None or m.block is None:
+            return
+        k = int(round(m.elapsed_ns / self.period_ns)) + 1
+        end = m.block_k0 + len(m.block[0])
+        if k >= end and k * self.p.control_period < m.move.duration:
+            self.sample(m, k)
 
     def publish(self, msgs):
         self.pub_cart.publish(msgs[0])
