@@ -231,6 +231,10 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.spin(0.3)                                           # one more report of each node
         c1 = counters(mon.diag)
         alive = {n: p.poll() is None for n, (p, _) in procs.items()}
+        ffd = mon.diag.get('feedforward_node', (0, {}))[1]
+        ff_timing = {k: float(ffd.get(k, 'nan')) for k in (
+            'setpoint_age_mean_ms', 'setpoint_age_max_ms', 'setpoint_callback_mean_ms',
+            'setpoint_callback_max_ms')}
         gcs = {n: (int(mon.diag[n][1].get('gc_collections', -1)),
                    float(mon.diag[n][1].get('gc_longest_pause_ms', 'nan')))
                for n in NODES if n in mon.diag}
@@ -250,7 +254,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         'late_plant': late['plant_node'], 'late_ik': late['ik_node'],
         'lat_med': float(np.median(lat)) if lat.size else float('nan'),
         'lat_p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
-        'cpu': cpu, 'alive': alive, 'gc': gcs,
+        'cpu': cpu, 'alive': alive, 'gc': gcs, 'ff_timing': ff_timing,
     }
 
 
@@ -306,6 +310,11 @@ def main(argv=None) -> int:
               f'{r["lat_p99"]:8.3f}ms   {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
               f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f} / {c["monitor"]:5.1f}'
               + (f'   DIED: {dead}' if dead else ''))
+        t = r['ff_timing']
+        print(' ' * 8 + f'feedforward, last 0.25 s report: setpoint stamp -> its callback '
+              f'{t["setpoint_age_mean_ms"]:.3f} ms mean / {t["setpoint_age_max_ms"]:.3f} max; '
+              f'callback (parse, cycle, publish) {t["setpoint_callback_mean_ms"]:.3f} / '
+              f'{t["setpoint_callback_max_ms"]:.3f} ms')
         print(' ' * 8 + 'garbage collections since start-up (longest pause): '
               + ', '.join(f'{n.split("_")[0]} {k} ({ms:.2f} ms)' for n, (k, ms) in r['gc'].items()))
     ok = [r for r in rows if r['rate'] >= 1000 and r['late_plant'] < 1.0 and r['lat_p99'] < 1.0]

@@ -47,7 +47,7 @@ from ..model import ModelError, default_machine_file, load_model
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
     'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'LateTicks',
-    'GcPauses', 'RawInput',
+    'GcPauses', 'RawInput', 'WindowStats',
     'run',
     'INTERNAL_ERROR', 'set_realtime_priority', 'set_cpu_affinity', 'parse_cpu_list',
 ]
@@ -414,6 +414,29 @@ class LateTicks:
         if self._last is not None and now - self._last > 1.5 * self.period:
             self.count += 1
         self._last = now
+
+
+class WindowStats:
+    """Mean and largest of a duration [s] over one /diagnostics report window:
+    ``add(x)`` on the hot path (three operations), ``report(name)`` ->
+    {name_mean_ms, name_max_ms} and a new window."""
+
+    __slots__ = ('n', 'total', 'largest')
+
+    def __init__(self):
+        self.n, self.total, self.largest = 0, 0.0, 0.0
+
+    def add(self, x: float) -> None:
+        self.n += 1
+        self.total += x
+        if x > self.largest:
+            self.largest = x
+
+    def report(self, name: str) -> dict:
+        out = {f'{name}_mean_ms': round(1e3 * self.total / self.n, 4) if self.n else float('nan'),
+               f'{name}_max_ms': round(1e3 * self.largest, 4) if self.n else float('nan')}
+        self.n, self.total, self.largest = 0, 0.0, 0.0
+        return out
 
 
 class RawInput:

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 
 import numpy as np
 
@@ -59,7 +60,7 @@ from .. import drives
 from .. import dynamics as dyn
 from .. import kinematics as kin
 from .. import plant
-from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, RawInput, Watchdog, run
+from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, RawInput, Watchdog, WindowStats, run
 
 NODE_NAME = 'feedforward_node'
 
@@ -234,6 +235,9 @@ class FeedforwardNode(HexapodNode):
         self.strut_names = c.joints('strut_feedback')
         self.terms = c.terms()
         sim = self.get_parameter('use_sim_time').value
+        self.sim_time = bool(sim)
+        self.sp_age = WindowStats()           # setpoint stamp -> its callback (real time)
+        self.cycle_time = WindowStats()       # setpoint callback: parse, cycle, publish
         self.stamp_sync = self.p.sync == 'stamp' or (self.p.sync == 'auto' and sim)
         self.sp_guard = cv.StampGuard()
         self.fb_guard = cv.StampGuard()
@@ -242,6 +246,7 @@ class FeedforwardNode(HexapodNode):
         self.fb = None                     # (stamp, l, ld)
         self.done_stamp = None
         self.pending = None                # voltages computed before the plant subscribed
+        self.v_matched = False             # the voltage topic has had a subscriber
         self.integral = np.zeros(6)
         self.i_prev = None
         self.watchdog = Watchdog(self.p.feedback_timeout)
@@ -300,11 +305,21 @@ class FeedforwardNode(HexapodNode):
 
     # -------------------------------------------------------------- inputs --
     def on_setpoint(self, raw):
+        t0 = time.perf_counter()
+        if not self.sim_time:
+            self.sp_age.add((time.time_ns() - cdr.header_stamp_ns(raw)) * 1e-9)
+        try:
+            self.take_setpoint(raw)
+        finally:
+            self.cycle_time.add(time.perf_counter() - t0)
+
+    def take_setpoint(self, raw):
         stamp, (q, qd, qdd) = self.in_sp(raw)
         jump = None
         if self.last_sp is not None:
-            dx = float(np.max(np.abs(q[:3] - self.last_sp[0][:3])))
-            da = float(np.max(np.abs(q[3:] - self.last_sp[0][3:])))
+            # on floats: six numbers (each numpy call costs µs in a cache-cold cycle)
+            d = [abs(a - b) for a, b in zip(q.tolist(), self.last_sp[0].tolist())]
+            dx, da = max(d[:3]), max(d[3:])
             # per period of stamp difference (since the last accepted setpoint,
             # whose stamp the guard holds): a best-effort reader that fell behind
             # drops samples of a smooth stream; at most MAX_GAP_PERIODS
@@ -526,15 +541,20 @@ class FeedforwardNode(HexapodNode):
         self.last_v = v
         self.last_output_zero = not np.any(v)
         msg = self.w_v.encode(v)
-        if self.pub_v.get_subscription_count() == 0:
-            self.pending = msg                     # sent once the plant has subscribed
-            return
+        # until the plant has subscribed once, hold the newest command back (never
+        # lost to discovery); after that, no matched-count query on the hot path
+        if not self.v_matched:
+            if self.pub_v.get_subscription_count() == 0:
+                self.pending = msg                 # sent once the plant has subscribed
+                return
+            self.v_matched = True
         self.pending = None
         self.pub_v.publish(msg)
 
     def flush(self):
         if self.pending is not None and self.pub_v.get_subscription_count() > 0:
             msg, self.pending = self.pending, None
+            self.v_matched = True
             self.pub_v.publish(msg)
 
     def output_zero(self):
@@ -566,7 +586,10 @@ class FeedforwardNode(HexapodNode):
                 'integral_force_N': np.round(self.p.ki * self.integral, 6).tolist(),
                 'kp': self.p.kp, 'kd': self.p.kd, 'ki': self.p.ki,
                 'fault': self.fault_code, 'following_error_trips': self.fe_trips,
-                'following_error_max_m': self.fe_max}
+                'following_error_max_m': self.fe_max,
+                **self.cycle_time.report('setpoint_callback')}
+        if not self.sim_time:
+            vals.update(self.sp_age.report('setpoint_age'))
         if self.fb is not None and self.last_sp is not None:
             vals['strut_error_m'] = (self.last_sp[3] - self.fb[1]).tolist()
         level, msg = OK, 'running'
