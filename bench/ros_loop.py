@@ -20,11 +20,17 @@ priority) sends a target every second (±30 mm, back and forth) and records:
   from the nodes' /diagnostics counters over the window;
 * late cycles: plant timer intervals (and ik timer intervals) longer than 1.5
   control periods, in % of cycles, counted by the nodes themselves;
-* setpoint -> voltage latency: arrival of each ``feedforward/joint_forces``
-  message (published right after the voltages of the same cycle and stamped
-  with the setpoint it was computed from) minus that stamp (ik stamps a
-  setpoint when it publishes it; includes the monitor's own receive delay),
-  median / p99;
+* setpoint -> voltage latency, two ways, both from the setpoint's stamp (ik
+  stamps a setpoint when it computes it) on the same system clock:
+  - ``sp->V sent``: until feedforward_node has published the voltages
+    computed from it (the command is on the wire), measured by the node itself
+    (/diagnostics ``setpoint_to_voltage_*`` of each 0.25 s report): the median
+    of the reports' medians, and the share of all cycles over one control
+    period (1 ms at 1 kHz: p99 < 1 ms exactly when it is under 1 %);
+  - ``sp->forces at probe``: until the monitor receives the
+    ``feedforward/joint_forces`` message published right after the voltages of
+    the same cycle — one DDS delivery more, the kind the voltages take to the
+    plant, and the monitor's own wake-up; median / p99 over all messages;
 * CPU per node: utime + stime from /proc/<pid>/stat over the window, in %
   of one core, and the monitor's own.  The monitor subscribes to one
   servo-rate topic only (raw; it reads the header stamp), so that measuring
@@ -141,6 +147,7 @@ class Monitor:
         self.n_v = 0
         self.targets = 0
         self.diag = {}                  # node name -> (stamp [ns], {key: value})
+        self.ff_reports = []            # feedforward_node's reports during the window
         from hexapod_control import cdr
         from hexapod_control import conversions as cv
         self.cv = cv
@@ -154,7 +161,10 @@ class Monitor:
         def on_diag(m):
             t = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
             for st in m.status:
-                self.diag[st.name.rsplit('/', 1)[-1]] = (t, {kv.key: kv.value for kv in st.values})
+                name = st.name.rsplit('/', 1)[-1]
+                self.diag[name] = (t, {kv.key: kv.value for kv in st.values})
+                if self.recording and name == 'feedforward_node':
+                    self.ff_reports.append(self.diag[name][1])
 
         self.node.create_subscription(c.msg_type('joint_forces'), c.name('joint_forces'), on_forces,
                                       c.qos('joint_forces'), raw=True)
@@ -231,6 +241,9 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.spin(0.3)                                           # one more report of each node
         c1 = counters(mon.diag)
         alive = {n: p.poll() is None for n, (p, _) in procs.items()}
+        sent = [(float(r['setpoint_to_voltage_p50_ms']), int(r['setpoint_to_voltage_n']),
+                 int(r['setpoint_to_voltage_over_period']), float(r['setpoint_to_voltage_max_ms']))
+                for r in mon.ff_reports if 'setpoint_to_voltage_n' in r]
         ffd = mon.diag.get('feedforward_node', (0, {}))[1]
         ff_timing = {k: float(ffd.get(k, 'nan')) for k in (
             'setpoint_age_mean_ms', 'setpoint_age_max_ms', 'setpoint_callback_mean_ms',
@@ -252,6 +265,10 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         'rate': rate, 'wall': wall,
         'fb_rate': hz['plant_node'], 'sp_rate': hz['ik_node'], 'v_rate': hz['feedforward_node'],
         'late_plant': late['plant_node'], 'late_ik': late['ik_node'],
+        'sent_med': float(np.median([x[0] for x in sent])) if sent else float('nan'),
+        'sent_over': (100.0 * sum(x[2] for x in sent) / max(1, sum(x[1] for x in sent))
+                      if sent else float('nan')),
+        'sent_max': max(x[3] for x in sent) if sent else float('nan'),
         'lat_med': float(np.median(lat)) if lat.size else float('nan'),
         'lat_p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
         'cpu': cpu, 'alive': alive, 'gc': gcs, 'ff_timing': ff_timing,
@@ -298,16 +315,17 @@ def main(argv=None) -> int:
           f'{args.integrator}, SCHED_FIFO priority: {args.priority or "off"}, '
           f'CPUs: {"pinned " + str(PIN) if args.pin else "any"} (logs: {tmp})')
     hdr = (f'{"rate":>7s} {"plant Hz":>9s} {"ik Hz":>8s} {"ff Hz":>8s} {"late plant":>11s} '
-           f'{"late ik":>8s} {"sp->V med":>10s} {"sp->V p99":>10s}   CPU % of a core '
-           f'(plant / ik / fk / ff / this monitor)')
+           f'{"late ik":>8s}  {"sp->V sent med, >T":>18s}  {"sp->forces at probe":>19s}   '
+           f'CPU % of a core (plant / ik / fk / ff / monitor)')
     print(hdr)
     print('-' * len(hdr))
     for r in rows:
         c = r['cpu']
         dead = [n for n, a in r['alive'].items() if not a]
         print(f'{r["rate"]:7.0f} {r["fb_rate"]:9.1f} {r["sp_rate"]:8.1f} {r["v_rate"]:8.1f} '
-              f'{r["late_plant"]:10.2f}% {r["late_ik"]:7.2f}% {r["lat_med"]:8.3f}ms '
-              f'{r["lat_p99"]:8.3f}ms   {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
+              f'{r["late_plant"]:10.2f}% {r["late_ik"]:7.2f}%  '
+              f'{r["sent_med"]:6.3f} ms, {r["sent_over"]:5.2f}%  {r["lat_med"]:6.3f} / '
+              f'{r["lat_p99"]:5.3f} ms    {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
               f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f} / {c["monitor"]:5.1f}'
               + (f'   DIED: {dead}' if dead else ''))
         t = r['ff_timing']
@@ -317,9 +335,11 @@ def main(argv=None) -> int:
               f'{t["setpoint_callback_max_ms"]:.3f} ms')
         print(' ' * 8 + 'garbage collections since start-up (longest pause): '
               + ', '.join(f'{n.split("_")[0]} {k} ({ms:.2f} ms)' for n, (k, ms) in r['gc'].items()))
-    ok = [r for r in rows if r['rate'] >= 1000 and r['late_plant'] < 1.0 and r['lat_p99'] < 1.0]
+    ok = [r for r in rows if r['rate'] >= 1000 and r['late_plant'] < 1.0 and r['sent_over'] < 1.0]
+    e2e = [r for r in ok if r['lat_p99'] < 1.0]
     print(f'\ntarget (1 kHz, < 1 % late cycles, setpoint->voltage p99 < 1 ms): '
-          f'{"met" if ok else "NOT met"}')
+          f'{"met" if ok else "NOT met"} (voltages sent); with one more delivery (forces at '
+          f'the probe): {"also < 1 ms" if e2e else "p99 >= 1 ms"}')
     return 0
 
 

@@ -235,6 +235,37 @@ def test_servo_timers_tick_at_their_phase_of_the_period(launcher, probe):
     assert 0.0 <= phase_ms(fb) < 1.5, phase_ms(fb)
 
 
+def test_feedforward_reports_its_own_latency_in_real_time(launcher, probe):
+    """Real time: feedforward_node measures, on the system clock that stamps the
+    setpoints, how old each setpoint is when its callback starts and when the
+    voltages computed from it are sent; /diagnostics carries the window's
+    median, p99, largest and the count over one control period (bench/ros_loop.py
+    reads them).  Setpoints from ik_node at 100 Hz, feedback by hand."""
+    require_install('ik_node', 'feedforward_node')
+    model = load_model()
+    launcher.start('ik_node', params={'control_period': 0.01})
+    launcher.start('feedforward_node', params={'control_period': 0.01, 'diagnostics_period': 0.2})
+    probe.sub('diagnostics')
+    pub = probe.wait_matched('strut_feedback', timeout=20)
+    l0 = kin.strut_lengths(model, model.home_pose)
+
+    def feed():
+        pub.publish(cv.joint_state_to_msg(NAMES, l0, np.zeros(6), np.zeros(6),
+                                          stamp_ns=time.time_ns()))
+    v = {}
+    end = time.monotonic() + 20
+    while int(v.get('setpoint_to_voltage_n', 0)) < 10 and time.monotonic() < end:
+        pump(probe, 0.2, feed)
+        d = diagnostics_of(probe, 'feedforward_node')
+        v = cv.status_values(d) if d is not None else {}
+    assert int(v.get('setpoint_to_voltage_n', 0)) >= 10, v
+    p50, p99, mx = (float(v[f'setpoint_to_voltage_{k}_ms']) for k in ('p50', 'p99', 'max'))
+    assert 0.0 < p50 <= p99 <= mx < 1000.0, v                  # ms, causal and plausible
+    assert 0 <= int(v['setpoint_to_voltage_over_period']) <= int(v['setpoint_to_voltage_n'])
+    age, cb = float(v['setpoint_age_mean_ms']), float(v['setpoint_callback_mean_ms'])
+    assert 0.0 < age <= mx and 0.0 < cb < 1000.0, v            # the delivery is part of it
+
+
 def test_nodes_freeze_the_start_up_heap_and_report_collections(launcher, probe):
     """common.run freezes what start-up built (gc.freeze): /diagnostics says how
     many objects, and counts the collections of the loop and their longest pause."""

@@ -207,7 +207,10 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
         'feedforward_final': {k: ff_diag.get(k) for k in ('cycles', 'clamped_cycles', 'kp', 'kd',
                                                           'ki', 'zero_outputs', 'fault',
                                                           'following_error_trips',
-                                                          'following_error_max_m')},
+                                                          'following_error_max_m',
+                                                          'setpoint_to_voltage_p50_ms',
+                                                          'setpoint_to_voltage_p99_ms',
+                                                          'setpoint_callback_mean_ms')},
         # inputs feedforward_node refused (a real-time loop that stalls makes the
         # next setpoint jump; the controller then holds the last one)
         'feedforward_rejected': {k[len('rejected.'):]: int(float(v)) for k, v in ff_diag.items()
