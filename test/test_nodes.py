@@ -116,7 +116,19 @@ def loop(request):
     probe.wait_matched('setpoint_pose', timeout=30)                # fk (re-seed)
     probe.wait_matched('motor_voltages', timeout=30)               # plant
     vq = probe.sub('motor_voltages')
-    probe.wait_for(lambda: len(vq) > 20, 60, 'the lockstep loop to run')
+    try:
+        probe.wait_for(lambda: len(vq) > 20, 60, 'the lockstep loop to run')
+    except TimeoutError:
+        # seen twice in ~30 runs on 2026-12-15, cause not found: say where it stuck
+        counts = {k: len(probe.sub(k)) for k in ('strut_feedback', 'setpoint_cartesian',
+                                                 'motor_voltages')}
+        stamps = {k: [cv.header_stamp_ns(m) for _, m in list(probe.sub(k))[-3:]]
+                  for k in ('strut_feedback', 'setpoint_cartesian')}
+        diags = {n: (lambda d: None if d is None else (d.message, cv.status_values(d)))(
+            diagnostics_of(probe, n)) for n in NODES}
+        logs = {n: p.output()[-1500:] for n, p in procs.items()}
+        pytest.fail(f'the lockstep loop did not run: messages {counts}, last stamps {stamps}, '
+                    f'diagnostics {diags}, logs {logs}')
     lp = Loop(probe, procs, model)
     yield lp
     for n, p in procs.items():
