@@ -305,9 +305,10 @@ COMMON_PARAMS = (
 )
 
 
-def set_cpu_affinity(cpus: set[int]) -> str | None:
-    """Pin every thread of this process to ``cpus`` (Linux); threads created
-    later inherit it.  None on success, else the reason."""
+def _each_thread(apply, refused: str) -> str | None:
+    """``apply(tid)`` for every thread of this process (Linux; threads created
+    later inherit what their creator has).  None on success, else ``refused``
+    with the OS's reason."""
     import os
     try:
         tids = [int(t) for t in os.listdir('/proc/self/task')]
@@ -315,32 +316,28 @@ def set_cpu_affinity(cpus: set[int]) -> str | None:
         tids = [0]
     for tid in tids:
         try:
-            os.sched_setaffinity(tid, cpus)
-        except ProcessLookupError:
-            continue
-        except (OSError, AttributeError) as e:
-            return f'CPU affinity {sorted(cpus)} refused ({e}); running on every CPU'
-    return None
-
-
-def set_realtime_priority(priority: int) -> str | None:
-    """SCHED_FIFO ``priority`` for every thread of this process (Linux);
-    threads created later inherit it from their creator.  None on success,
-    else the reason.  0 restores normal scheduling (SCHED_OTHER)."""
-    import os
-    policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
-    try:
-        tids = [int(t) for t in os.listdir('/proc/self/task')]
-    except OSError:
-        tids = [0]
-    for tid in tids:
-        try:
-            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+            apply(tid)
         except ProcessLookupError:
             continue                    # the thread ended meanwhile
         except (OSError, AttributeError) as e:
-            return f'SCHED_FIFO {priority} refused ({e}); running with normal scheduling'
+            return refused.format(e)
     return None
+
+
+def set_cpu_affinity(cpus: set[int]) -> str | None:
+    """Pin every thread of this process to ``cpus``.  None on success, else the reason."""
+    import os
+    return _each_thread(lambda tid: os.sched_setaffinity(tid, cpus),
+                        f'CPU affinity {sorted(cpus)} refused ({{}}); running on every CPU')
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """SCHED_FIFO ``priority`` for every thread of this process.  None on
+    success, else the reason.  0 restores normal scheduling (SCHED_OTHER)."""
+    import os
+    policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
+    return _each_thread(lambda tid: os.sched_setscheduler(tid, policy, os.sched_param(priority)),
+                        f'SCHED_FIFO {priority} refused ({{}}); running with normal scheduling')
 
 
 # ------------------------------------------------------------- helpers ----
