@@ -160,6 +160,15 @@ topics:
     publishers: [feedforward_node]
     subscribers: [plant_node, monitor]
 
+  drive_enable:
+    name: drive_enable
+    type: std_msgs/msg/Bool
+    qos: latched
+    units: 'true: drives enabled, holding brakes released; false: drives disabled, brakes engaged'
+    description: 'Drive enable from feedforward_node: false while it has stopped the drives (following-error stop, no strut_feedback within feedback_timeout), when a machine must hold on its brakes instead of falling at zero voltage; true otherwise.  Published on every change, the last one kept for late joiners.'
+    publishers: [feedforward_node]
+    subscribers: [plant_node, monitor]
+
   true_pose:
     name: plant/true_pose
     type: geometry_msgs/msg/PoseStamped

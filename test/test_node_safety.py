@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 import yaml
+from std_msgs.msg import Bool
 
 from hexapod_control import conversions as cv
 from hexapod_control import kinematics as kin
@@ -51,6 +52,7 @@ def test_feedforward_watchdog_zeroes_the_voltage_without_feedback(launcher, prob
     ff = launcher.start('feedforward_node', params={'feedback_timeout': 0.3})
     probe.sub('motor_voltages')
     probe.sub('diagnostics')
+    enable = probe.sub('drive_enable')
     pub_fb = probe.wait_matched('strut_feedback', timeout=20)
     pub_sp = probe.wait_matched('setpoint_cartesian', timeout=20)
     q = model.home_pose
@@ -77,11 +79,13 @@ def test_feedforward_watchdog_zeroes_the_voltage_without_feedback(launcher, prob
     assert late and all(not np.any(x) for x in late), late[-1]
     d = diagnostics_of(probe, 'feedforward_node')
     assert cv.status_level(d) == 2 and 'no strut_feedback' in d.message, d.message
-    # feedback back: control resumes
+    assert [m.data for _, m in enable] == [True, False]         # the brakes hold the machine
+    # feedback back: control resumes, the drives are enabled again
     t2 = time.monotonic()
     pump(probe, 0.5, both)
     v = voltages_since(probe, t2)
     assert np.any(v[-1] != 0)
+    assert [m.data for _, m in enable] == [True, False, True]
     assert ff.alive()
 
 
@@ -312,6 +316,39 @@ def test_plant_coasts_and_reports_without_commands(launcher, probe):
     assert pl.alive()
 
 
+def test_plant_stands_on_its_brakes_while_the_drives_are_disabled(launcher, probe):
+    """drive_enable false engages plant_node's holding brakes: the struts stop
+    and stay, whatever voltage comes; true releases them and the voltages act
+    again."""
+    require_install('plant_node')
+    launcher.start('plant_node', params={'marker_period': 0.0})
+    fb = probe.sub('strut_feedback')
+    probe.sub('diagnostics')
+    pub_v = probe.wait_matched('motor_voltages', timeout=20)
+    pub_en = probe.wait_matched('drive_enable', timeout=20)
+    push = [30.0] * 6                                    # far from holding: the struts run
+    send = lambda: pub_v.publish(cv.float_array_to_msg(push))     # noqa: E731
+
+    def moved(since):
+        ls = np.array([m.position for t, m in fb if t >= since])
+        return float(np.ptp(ls, axis=0).max()) if len(ls) > 1 else 0.0
+    t0 = time.monotonic()
+    pump(probe, 0.3, send)
+    assert moved(t0) > 1e-4                              # released: it moves
+    pub_en.publish(Bool(data=False))
+    diag_where(probe, 'plant_node', lambda v: v.get('brakes') == 'true', what='brakes engaged')
+    t1 = time.monotonic()
+    pump(probe, 0.5, send)
+    assert moved(t1) == 0.0                              # braked: not a nanometre
+    d = diagnostics_of(probe, 'plant_node')
+    assert cv.status_level(d) == 1 and 'brakes' in d.message, d.message
+    pub_en.publish(Bool(data=True))
+    diag_where(probe, 'plant_node', lambda v: v.get('brakes') == 'false', what='brakes released')
+    t2 = time.monotonic()
+    pump(probe, 0.3, send)
+    assert moved(t2) > 1e-4
+
+
 def test_path_through_a_singularity_is_refused(launcher, probe, tmp_path):
     """A target whose end pose is fine but whose straight path crosses the
     Euler formulation singularity (a machine file with a wide |sin θ| margin)."""
@@ -410,6 +447,7 @@ class _Rig:
         self.probe = probe
         self.ff = launcher.start('feedforward_node', params={'feedback_timeout': 5.0})
         self.jf = probe.sub('joint_forces')
+        self.enable = probe.sub('drive_enable')
         probe.sub('motor_voltages')
         probe.sub('diagnostics')
         self.pub_fb = probe.wait_matched('strut_feedback', timeout=20)
@@ -544,6 +582,10 @@ def test_following_error_hold_lost_zeroes_the_voltage_latched(launcher, probe):
     rig.pump(0.1, q1, l_lost)
     d = rig.diag(lambda v: v['fault'] == 'FOLLOWING_ERROR_STOP', 'stage 2 reported')
     assert cv.status_level(d) == 2
+    # the drives are stopped: drive_enable false, so a machine holds on its brakes
+    probe.wait_for(lambda: rig.enable and rig.enable[-1][1].data is False, 5,
+                   'drive_enable false')
+    assert [m.data for _, m in rig.enable][0] is True            # enabled until then
     assert 'strut_3 0.006000 m' in d.message and 'stage 2' in d.message, d.message
     # latched: zero voltage also with the strut back at the held length
     t2 = time.monotonic()
@@ -554,6 +596,7 @@ def test_following_error_hold_lost_zeroes_the_voltage_latched(launcher, probe):
     rig.pump(0.2, q0, l0)
     r = rig.reset()
     assert r.success and 'FOLLOWING_ERROR_STOP' in r.message, r.message
+    probe.wait_for(lambda: rig.enable[-1][1].data is True, 5, 'drive_enable true after the reset')
     t3 = time.monotonic()
     rig.pump(0.3, q0, l0)
     volts = voltages_since(probe, t3)

@@ -272,6 +272,9 @@ class FeedforwardNode(HexapodNode):
         self.pub_v = self.publisher('motor_voltages')
         self.pub_f = self.publisher('joint_forces')
         self.pub_terms = {t: self.publisher('feedforward_terms', term=t) for t in self.terms}
+        self.pub_enable = self.publisher('drive_enable')
+        self.drive_enabled = None                 # last published drive_enable
+        self.update_drive_enable()
         # raw subscriptions: our writers' layout read by offsets, anything else the general way
         names, frame = self.pose_names, self.p.world_frame
         self.in_sp = RawInput(cdr.TrajectoryWriter(names, frame).reader(),
@@ -486,6 +489,7 @@ class FeedforwardNode(HexapodNode):
         if lim > 0 and emax > lim:
             self.fault_code = FOLLOWING_ERROR_STOP
             self.fault_at = (int(np.argmax(e)), emax)
+            self.update_drive_enable()
             self.log.error('following_error.stop', self.fault_message())
             self.diag.soon()
             return None
@@ -531,6 +535,7 @@ class FeedforwardNode(HexapodNode):
         fault = self.fault_code
         self.fault_code = ''
         self.hold_sp = None
+        self.update_drive_enable()
         self.integral[:] = 0.0
         self.i_prev = None
         msg = (f'{fault} reset: following setpoints again (largest setpoint - measured strut '
@@ -539,6 +544,19 @@ class FeedforwardNode(HexapodNode):
         self.diag.soon()
         response.success, response.message = True, msg
         return response
+
+    def update_drive_enable(self):
+        """drive_enable: false while the drives are stopped — a following-error
+        stop (latched until reset_fault) or no strut_feedback within
+        feedback_timeout (until it returns) — so that a machine holds on its
+        brakes rather than sinking at zero voltage; published on each change."""
+        on = not (self.fault_code == FOLLOWING_ERROR_STOP or self.watchdog.expired)
+        if on != self.drive_enabled:
+            from std_msgs.msg import Bool
+            self.drive_enabled = on
+            self.pub_enable.publish(Bool(data=on))
+            if self.cycles or not on:
+                self.get_logger().info(f'drive_enable: {str(on).lower()}')
 
     def send(self, v):
         self.last_v = v
@@ -568,6 +586,7 @@ class FeedforwardNode(HexapodNode):
 
     def on_watchdog_timer(self):
         self.flush()
+        self.update_drive_enable()
         if self.watchdog.expired and not self.watchdog.tripped:
             self.watchdog.tripped = True
             self.log.error('watchdog', f'no strut_feedback for {self.watchdog.age():.3f} s '
@@ -589,6 +608,7 @@ class FeedforwardNode(HexapodNode):
                 'integral_force_N': np.round(self.p.ki * self.integral, 6).tolist(),
                 'kp': self.p.kp, 'kd': self.p.kd, 'ki': self.p.ki,
                 'fault': self.fault_code, 'following_error_trips': self.fe_trips,
+                'drive_enable': self.drive_enabled,
                 'following_error_max_m': self.fe_max,
                 **self.cycle_time.report('setpoint_callback')}
         if not self.sim_time:

@@ -35,6 +35,11 @@ Modes (``mode``):
   and clock are published again with the same stamp, so the loop starts and
   late joiners are never stuck.  Time does not advance without a command.
 
+Holding brakes: ``drive_enable`` false (feedforward_node stopped the drives:
+a following-error stop, or no feedback) engages them — the struts stop where
+they are, at rest, and stay until true releases them with the currents that
+hold the platform there (in lockstep, time still advances per command).
+
 Refused commands (non-finite, wrong length or layout) are counted, reported
 and ignored (realtime: the previous command stays until the watchdog
 expires); voltages beyond the rail are clamped by the plant (counted).
@@ -162,6 +167,8 @@ class PlantNode(HexapodNode):
         self.in_v = RawInput(cdr.Float64ArrayWriter(6).reader(), c.msg_type('motor_voltages'),
                              lambda m: (cv.float_array_from_msg(m, 6),), ('data',), stamped=False)
         self.subscription('motor_voltages', self.on_voltages, raw=True)
+        self.brakes = False                     # drive_enable false: holding brakes engaged
+        self.subscription('drive_enable', self.on_drive_enable)
         if self.lockstep:
             self.steady_timer(0.05, self.on_republish_timer)
         else:
@@ -190,13 +197,39 @@ class PlantNode(HexapodNode):
         self.watchdog.feed()
         self.coasting = False
         if self.lockstep:
-            self.advance(v)
+            if not self.brakes:
+                self.advance(v)
             self.t_ns += self.period_ns
             self.publish_state()
 
+    def on_drive_enable(self, msg):
+        """drive_enable (the controller's): false engages the holding brakes —
+        the struts stop where they are, at rest — true releases them, with the
+        currents that hold the platform there (the drives take over)."""
+        brakes = not bool(msg.data)
+        if brakes == self.brakes:
+            return
+        self.brakes = brakes
+        self.set_rest(self.state.q)
+        self.log.warn('brakes', 'drive_enable false: holding brakes engaged' if brakes else
+                      'drive_enable true: brakes released')
+        self.diag.soon()
+
+    def set_rest(self, q):
+        """The machine at rest at q, with the currents that hold it."""
+        self.state = plant.initial_state(self.model, np.asarray(q, dtype=float))
+        if self.fast is not None:
+            self.fast = plant.FrozenPlant(self.model, self.state, self.p.integration_step)
+
+    @property
+    def braked(self) -> bool:
+        """Standing on the brakes: drive_enable false, or (realtime) no command yet."""
+        return self.brakes or (self.commands == 0 and self.p.hold_until_commanded
+                               and not self.lockstep)
+
     def on_timer(self):
         self.late.tick()
-        if self.commands == 0 and self.p.hold_until_commanded:
+        if self.braked:
             self.t_ns = self.get_clock().now().nanoseconds        # braked: time only
             self.publish_state()
             return
@@ -282,16 +315,21 @@ class PlantNode(HexapodNode):
                 'step_time_mean_ms': 1e3 * self.step_time_sum / max(1, self.steps),
                 'step_time_max_ms': 1e3 * self.step_time_max,
                 'pose': np.round(s.q, 9).tolist(), 'currents_A': np.round(s.i, 6).tolist(),
-                'friction': self.friction, 'integrator': self.integrator}
+                'friction': self.friction, 'integrator': self.integrator,
+                'brakes': self.braked}
         level, msg = OK, 'running'
         if self.lockstep:
             if self.commands == 0:
                 level, msg = OK, 'waiting for the first motor_voltages'
             elif self.watchdog.expired:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: time stopped'
+            if self.brakes:
+                level, msg = WARN, 'drive_enable false: standing on the holding brakes'
         else:
             vals['late_cycles'] = self.late.count
-            if self.commands == 0 and self.p.hold_until_commanded:
+            if self.brakes:
+                level, msg = WARN, 'drive_enable false: standing on the holding brakes'
+            elif self.commands == 0 and self.p.hold_until_commanded:
                 level, msg = OK, 'holding (brakes) until the first motor_voltages'
             elif self.coasting:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: coasting ' \
