@@ -237,7 +237,9 @@ class Probe:
         return p
 
     def wait_publishers(self, key: str, timeout: float = 15.0, n: int = 1, **fields):
-        """Wait until our subscription of ``key`` sees >= n publishers."""
+        """Wait until our subscription of ``key`` sees >= n publishers (the
+        writers may not have matched our reader yet: for a stream that flows,
+        wait_message is the sure sign)."""
         self.sub(key, **fields)
         topic = self.contract.name(key, **fields)
         self.wait_for(lambda: self.node.count_publishers(topic) >= n, timeout,

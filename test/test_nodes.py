@@ -176,10 +176,14 @@ def test_every_node_reports_on_diagnostics(loop):
 
 def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
     model, probe = loop.model, loop.probe
+    # a message on every stream before the move: the probe seeing a writer does
+    # not mean the writer has matched the probe's reader yet (discovery is not
+    # symmetric, ~1-3 s at worst); until then the writer sends the probe
+    # nothing, and a move of ~1 s wall could pass unseen (failed this way once)
     for key in ('twist_estimate', 'setpoint_struts', 'joint_forces'):
-        probe.wait_publishers(key)
+        probe.wait_message(key, timeout=20)
     for t in probe.contract.terms():
-        probe.wait_publishers('feedforward_terms', term=t)
+        probe.wait_message('feedforward_terms', timeout=20, term=t)
     t0 = time.monotonic()
     goal = model.home_pose + np.array([0.02, -0.015, 0.01, 0.01, 0.015, -0.01])
     loop.move_to(goal)

@@ -658,19 +658,30 @@ class HexapodNode(Node):
         ``timer_phase``), so their work does not pile up on the same instant of
         every cycle.  rcl timers keep the phase of their creation time (a late
         tick skips the missed periods, it does not shift the grid), so the timer
-        is created at that instant (sleep, then spin on the clock for the last
-        0.2 ms; within ~20 us)."""
+        is created at that instant: sleep, spin on the clock for the last 0.2
+        ms, create, and check — a process preempted there (a loaded machine)
+        tries again, up to 5 times, and says so if it never got within
+        max(0.1 period, 0.3 ms) (at most a quarter period)."""
         clock = self.get_clock()
         P = int(round(period * 1e9))
         at = int(round((phase % 1.0) * P))
-        wait = (at - clock.now().nanoseconds) % P
-        if wait > 200_000:
-            time.sleep((wait - 200_000) * 1e-9)
-        while True:                      # to the instant: at most ~0.2 ms of spinning
-            d = (at - clock.now().nanoseconds) % P
-            if d == 0 or d > P - 20_000 or d > wait:
-                break
-            wait = d
+        tol = min(P // 4, max(P // 10, 300_000))
+        for _ in range(5):
+            wait = (at - clock.now().nanoseconds) % P
+            if wait > 200_000:
+                time.sleep((wait - 200_000) * 1e-9)
+            while True:                  # to the instant: at most ~0.2 ms of spinning
+                d = (at - clock.now().nanoseconds) % P
+                if d == 0 or d > P - 20_000 or d > wait:
+                    break
+                wait = d
+            timer = self.create_timer(period, callback)
+            late = (clock.now().nanoseconds - at) % P
+            if late <= tol:
+                return timer
+            self.destroy_timer(timer)
+        self.get_logger().warning(f'servo timer {late * 1e-6:.3f} ms past its phase '
+                                  f'{phase:g} of the {period * 1e3:g} ms period (machine busy)')
         return self.create_timer(period, callback)
 
     def service(self, key: str, callback):
