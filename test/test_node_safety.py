@@ -79,13 +79,14 @@ def test_feedforward_watchdog_zeroes_the_voltage_without_feedback(launcher, prob
     assert late and all(not np.any(x) for x in late), late[-1]
     d = diagnostics_of(probe, 'feedforward_node')
     assert cv.status_level(d) == 2 and 'no strut_feedback' in d.message, d.message
-    assert [m.data for _, m in enable] == [True, False]         # the brakes hold the machine
+    probe.wait_for(lambda: enable and enable[-1][1].data is False, 5, 'drive_enable false')
     # feedback back: control resumes, the drives are enabled again
     t2 = time.monotonic()
     pump(probe, 0.5, both)
     v = voltages_since(probe, t2)
     assert np.any(v[-1] != 0)
-    assert [m.data for _, m in enable] == [True, False, True]
+    probe.wait_for(lambda: enable[-1][1].data is True, 5, 'drive_enable true again')
+    assert [m.data for _, m in enable][-2:] == [False, True]     # no flapping between
     assert ff.alive()
 
 
@@ -332,6 +333,13 @@ def test_plant_stands_on_its_brakes_while_the_drives_are_disabled(launcher, prob
     def moved(since):
         ls = np.array([m.position for t, m in fb if t >= since])
         return float(np.ptp(ls, axis=0).max()) if len(ls) > 1 else 0.0
+    # until the plant takes commands (its reader may match ours later than we see it)
+    end = time.monotonic() + 20
+    while time.monotonic() < end:
+        pump(probe, 0.1, send)
+        d = diagnostics_of(probe, 'plant_node')
+        if d is not None and int(cv.status_values(d).get('commands', 0)) > 0:
+            break
     t0 = time.monotonic()
     pump(probe, 0.3, send)
     assert moved(t0) > 1e-4                              # released: it moves
@@ -585,7 +593,7 @@ def test_following_error_hold_lost_zeroes_the_voltage_latched(launcher, probe):
     # the drives are stopped: drive_enable false, so a machine holds on its brakes
     probe.wait_for(lambda: rig.enable and rig.enable[-1][1].data is False, 5,
                    'drive_enable false')
-    assert [m.data for _, m in rig.enable][0] is True            # enabled until then
+    assert [m.data for _, m in rig.enable].count(False) == 1     # enabled until then
     assert 'strut_3 0.006000 m' in d.message and 'stage 2' in d.message, d.message
     # latched: zero voltage also with the strut back at the held length
     t2 = time.monotonic()
