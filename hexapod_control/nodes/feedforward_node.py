@@ -412,10 +412,12 @@ class FeedforwardNode(HexapodNode):
             self.output_zero()                      # FOLLOWING_ERROR_STOP (latched)
             return
         q, qd, qdd, l_set = sp
-        # the term split costs ~40 % of the solve: only when it is published or summed
+        # the term split costs ~40 % of the solve: only when it is published or
+        # summed; decimated, it is computed after the voltages went out (its cycle
+        # would otherwise be the slow one in ten, the tail of the latency)
         publish_terms = (self.cycles + 1) % p.terms_decimation == 0
-        res = dyn.inverse_dynamics(model, q, qd, qdd, friction=self.friction_on,
-                                   terms=publish_terms or not self.all_enabled)
+        split_now = not self.all_enabled or (publish_terms and p.terms_decimation == 1)
+        res = dyn.inverse_dynamics(model, q, qd, qdd, friction=self.friction_on, terms=split_now)
         terms = res.terms
         ld_set = res.ld                                                        # (15)
         if self.all_enabled:
@@ -448,6 +450,9 @@ class FeedforwardNode(HexapodNode):
         self.cycles += 1
         self.pub_f.publish(self.w_js.encode(stamp, l_set, ld_set, f))
         if publish_terms:
+            if terms is None:
+                terms = dyn.inverse_dynamics(model, q, qd, qdd, friction=self.friction_on,
+                                             terms=True).terms
             for t, pub in self.pub_terms.items():
                 val = terms[t] if self.enabled[t] else np.zeros(6)
                 pub.publish(self.w_js.encode(stamp, effort=val))
