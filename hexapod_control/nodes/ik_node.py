@@ -225,12 +225,13 @@ class IkNode(HexapodNode):
         self.last_tick_ns = t_ns
         self.ticks += 1
         q, qd, qdd, l, ld, ldd = self.advance(dt)
+        cart = self.w_cart.encode(t_ns, q, qd, qdd)
+        self.pub_cart.publish(cart)             # the loop's input first, the rest after it
         pose = None
         if (self.ticks - 1) % self.p.pose_decimation == 0:                  # the first, then every N-th
             pose = cv.pose_stamped_bytes(self.w_pose, q, t_ns)
-        msgs = (self.w_cart.encode(t_ns, q, qd, qdd), self.w_struts.encode(t_ns, l, ld, ldd), pose)
-        self.last_msgs = msgs
-        self.publish(msgs)
+        self.last_msgs = (cart, self.w_struts.encode(t_ns, l, ld, ldd), pose)
+        self.publish(self.last_msgs, cart=False)
 
     def prefetch(self):
         """Before a tick takes its stamp: sample the next block of the move when
@@ -245,8 +246,9 @@ class IkNode(HexapodNode):
         if k >= end and k * self.p.control_period < m.move.duration:
             self.sample(m, k)
 
-    def publish(self, msgs):
-        self.pub_cart.publish(msgs[0])
+    def publish(self, msgs, cart=True):
+        if cart:
+            self.pub_cart.publish(msgs[0])
         self.pub_struts.publish(msgs[1])
         if msgs[2] is not None:
             self.pub_pose.publish(msgs[2])
