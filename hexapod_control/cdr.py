@@ -30,6 +30,7 @@ length only; validating values is the caller's job, as for
 """
 from __future__ import annotations
 
+import math
 import struct
 from typing import Sequence
 
@@ -41,7 +42,6 @@ __all__ = ['JointStateWriter', 'TrajectoryWriter', 'PoseStampedWriter', 'TwistSt
 ENCAPSULATION = b'\x00\x01\x00\x00'          # CDR, little-endian, no options
 _STAMP = struct.Struct('<iI')
 _NS = 1_000_000_000
-_INF = float('inf')
 
 
 def header_stamp_ns(raw) -> int:
@@ -237,7 +237,7 @@ class Float64ArrayWriter:
 
 
 class LayoutReader:
-    """Reads the messages of one writer's layout (``writer.template(...)``):
+    """Reads the messages of one writer's layout (``writer.reader()``):
     ``read(raw) -> (stamp_ns, {name: (n,) float64 array})`` when ``raw`` has
     exactly that layout (same length; every byte outside the stamp and the
     arrays equal: encapsulation, frame_id, names, counts, padding) and every
@@ -280,7 +280,7 @@ class LayoutReader:
             v = np.frombuffer(raw, '<f8', n, off)
             total += float(v.sum())          # nan/inf anywhere makes the sum non-finite
             out[name] = v
-        if total != total or total in (_INF, -_INF):
+        if not math.isfinite(total):
             self.misses += 1                 # (a finite sum overflowing: the general path decides)
             return None
         self.hits += 1

@@ -176,18 +176,9 @@ class Contract:
         seen = {}
         for key, t in (d.get('topics') or {}).items():
             where = f'{source}: topics.{key}'
-            if not isinstance(t, Mapping):
-                raise ContractError(f'{where}: must be a mapping')
-            for req in ('name', 'type', 'qos'):
-                if req not in t:
-                    raise ContractError(f'{where}: missing {req!r}')
-            name = str(t['name'])
-            if not _NAME_RE.match(name) or (name.startswith('/') and name not in _ABSOLUTE_OK):
-                raise ContractError(f'{where}: name {name!r} must be relative snake_case '
-                                    f'(absolute only for {sorted(_ABSOLUTE_OK)})')
-            if name in seen:
-                raise ContractError(f'{where}: name {name!r} already used by {seen[name]!r}')
-            seen[name] = key
+            name = _entry(where, key, t, ('name', 'type', 'qos'), seen, lambda n: (
+                _NAME_RE.match(n) and not (n.startswith('/') and n not in _ABSOLUTE_OK)),
+                f'must be relative snake_case (absolute only for {sorted(_ABSOLUTE_OK)})')
             if t['qos'] not in profiles:
                 raise ContractError(f'{where}: unknown qos profile {t["qos"]!r}')
             if t.get('frame') is not None and t['frame'] not in frames:
@@ -205,17 +196,9 @@ class Contract:
         services = {}
         for key, t in (d.get('services') or {}).items():
             where = f'{source}: services.{key}'
-            if not isinstance(t, Mapping):
-                raise ContractError(f'{where}: must be a mapping')
-            for req in ('name', 'type'):
-                if req not in t:
-                    raise ContractError(f'{where}: missing {req!r}')
-            name = str(t['name'])
-            if not _NAME_RE.match(name) or name.startswith('/') or '{' in name:
-                raise ContractError(f'{where}: name {name!r} must be relative snake_case')
-            if name in seen:
-                raise ContractError(f'{where}: name {name!r} already used by {seen[name]!r}')
-            seen[name] = key
+            name = _entry(where, key, t, ('name', 'type'), seen, lambda n: (
+                _NAME_RE.match(n) and not n.startswith('/') and '{' not in n),
+                'must be relative snake_case')
             parts = str(t['type']).split('/')
             if len(parts) != 3 or parts[1] != 'srv':
                 raise ContractError(f'{where}: type must be pkg/srv/Type (got {t["type"]!r})')
@@ -226,6 +209,25 @@ class Contract:
                 extra={k: v for k, v in t.items() if k not in known})
         return cls(topics=topics, qos_profiles=profiles, frames=frames, joint_names=joints,
                    source=source, services=services)
+
+
+def _entry(where: str, key: str, t, required, seen: dict, name_ok, name_rule: str) -> str:
+    """The checks every topic and service entry shares: a mapping with the
+    ``required`` keys, a name that passes ``name_ok`` (else ``name_rule`` says
+    why) and is not taken by another entry (``seen``: name -> key, updated).
+    Returns the name."""
+    if not isinstance(t, Mapping):
+        raise ContractError(f'{where}: must be a mapping')
+    for req in required:
+        if req not in t:
+            raise ContractError(f'{where}: missing {req!r}')
+    name = str(t['name'])
+    if not name_ok(name):
+        raise ContractError(f'{where}: name {name!r} {name_rule}')
+    if name in seen:
+        raise ContractError(f'{where}: name {name!r} already used by {seen[name]!r}')
+    seen[name] = key
+    return name
 
 
 def default_contract_file() -> str:

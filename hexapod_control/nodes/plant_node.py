@@ -138,10 +138,8 @@ class PlantNode(HexapodNode):
         self.period_ns = int(round(p.control_period * 1e9))
         self.friction = bool(p.friction and self.model.friction.enabled)
         q0 = np.array(p.initial_pose, dtype=float)
-        self.state = plant.initial_state(self.model, q0)
         self.integrator = 'rk4' if self.friction else p.integrator
-        self.fast = (plant.FrozenPlant(self.model, self.state, p.integration_step)
-                     if self.integrator == 'frozen' else None)
+        self.set_rest(q0)                       # self.state, and self.fast (frozen) or None
         self.Ka_inv = 1.0 / self.model.drive.K_a
         self.rng = np.random.default_rng(p.noise_seed)
         self.t_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
@@ -216,10 +214,11 @@ class PlantNode(HexapodNode):
         self.diag.soon()
 
     def set_rest(self, q):
-        """The machine at rest at q, with the currents that hold it."""
+        """The machine at rest at q, with the currents that hold it (and the
+        FrozenPlant integrator started there)."""
         self.state = plant.initial_state(self.model, np.asarray(q, dtype=float))
-        if self.fast is not None:
-            self.fast = plant.FrozenPlant(self.model, self.state, self.p.integration_step)
+        self.fast = (plant.FrozenPlant(self.model, self.state, self.p.integration_step)
+                     if self.integrator == 'frozen' else None)
 
     @property
     def braked(self) -> bool:
@@ -323,17 +322,15 @@ class PlantNode(HexapodNode):
                 level, msg = OK, 'waiting for the first motor_voltages'
             elif self.watchdog.expired:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: time stopped'
-            if self.brakes:
-                level, msg = WARN, 'drive_enable false: standing on the holding brakes'
         else:
             vals['late_cycles'] = self.late.count
-            if self.brakes:
-                level, msg = WARN, 'drive_enable false: standing on the holding brakes'
-            elif self.commands == 0 and self.p.hold_until_commanded:
+            if self.braked:
                 level, msg = OK, 'holding (brakes) until the first motor_voltages'
             elif self.coasting:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: coasting ' \
                                    'at zero voltage'
+        if self.brakes:                          # the controller's stop, either mode
+            level, msg = WARN, 'drive_enable false: standing on the holding brakes'
         return level, msg, vals
 
 

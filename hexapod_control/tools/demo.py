@@ -416,10 +416,11 @@ class Sequencer:
             self._record(phase, box['t0'], box['w0'])
 
     def recover_following_error(self):
-        """Real time: the plant coasts at zero voltage from its start until the
-        loop starts (seconds, while the graph comes up), and the platform sags;
-        beyond following_error_limit feedforward_node trips at its first cycle
-        and holds the machine where it is.  Then the operator's procedure
+        """Real time, a plant that coasts at zero voltage from its start until
+        the loop starts (plant_node ``hold_until_commanded: false``; by default
+        it stands on its brakes): the platform sags while the graph comes up
+        (seconds), and beyond following_error_limit feedforward_node trips at
+        its first cycle and holds the machine where it is.  Then the operator's procedure
         (README, Safety): the setpoint to the machine (a target at its pose —
         the true pose here, the estimate on a machine), then reset_fault.
         Returns the number of trips recovered (0 or 1)."""
