@@ -196,19 +196,27 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
         return sp, ff, st, [s for s in common if np.any(np.array(sp[s].points[0].velocities) != 0)]
 
     def fk_pairs():
+        mv = set(moving_stamps()[3])             # the move so far, not as first seen
         est, true = window('pose_estimate'), window('true_pose')
-        return est, true, [s for s in sorted(set(est) & set(true)) if s in sp and s in moving]
+        return est, true, [s for s in sorted(set(est) & set(true)) if s in mv]
     # the probe takes each topic from its own queue: let every one catch up
     # with the end of the move before comparing them stamp by stamp
-    probe.wait_for(lambda: len(moving_stamps()[3]) > 100, 20, 'the move in every stream')
-    sp, ff, st, moving = moving_stamps()
+    try:
+        probe.wait_for(lambda: len(moving_stamps()[3]) > 100, 20, 'the move in every stream')
+    except TimeoutError:
+        sp, ff, st, moving = moving_stamps()
+        n_moving = sum(np.any(np.array(m.points[0].velocities) != 0) for m in sp.values())
+        pytest.fail(f'{len(moving)} moving stamps common to setpoint_cartesian ({len(sp)} in the '
+                    f'window, {n_moving} moving), joint_forces ({len(ff)}) and setpoint_struts '
+                    f'({len(st)}); ik_node: {loop.diag("ik_node")}')
     try:
         probe.wait_for(lambda: len(fk_pairs()[2]) > 100, 20, 'estimates and true poses of the move')
     except TimeoutError:
         est, true, pairs = fk_pairs()
-        pytest.fail(f'{len(pairs)} estimate/true pairs of {len(moving)} moving stamps '
+        pytest.fail(f'{len(pairs)} estimate/true pairs of {len(moving_stamps()[3])} moving stamps '
                     f'({len(est)} estimates, {len(true)} true poses in the window); fk_node: '
                     f'{loop.diag("fk_node")}')
+    sp, ff, st, moving = moving_stamps()
     assert len(moving) > 100, len(moving)
     q, qd, qdd = (np.array([getattr(sp[s].points[0], f) for s in moving])
                   for f in ('positions', 'velocities', 'accelerations'))
