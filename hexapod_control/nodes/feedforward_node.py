@@ -15,6 +15,7 @@ Inputs: ``setpoint/cartesian`` (q, q̇, q̈ at the servo rate) and
    v = R i + K_b θ̇_m(l̇_set) (95), (96) [+ L di/dt with di/dt the change of i
    over one control period, ``inductance_compensation``], clamped to the
    machine's voltage limit, published on ``motor_voltages``.
+   Steps 2 and 3 are the core's :class:`hexapod_control.control.JointServo`.
 
 Synchronisation (``sync``): ``stamp`` computes a cycle only when it holds a
 feedback message and a setpoint with the *same* stamp (the lockstep loop is
@@ -56,7 +57,7 @@ import numpy as np
 
 from .. import cdr
 from .. import conversions as cv
-from .. import drives
+from .. import control
 from .. import dynamics as dyn
 from .. import kinematics as kin
 from .. import plant
@@ -248,8 +249,9 @@ class FeedforwardNode(HexapodNode):
         self.done_stamp = None
         self.pending = None                # voltages computed before the plant subscribed
         self.v_matched = False             # the voltage topic has had a subscriber
-        self.integral = np.zeros(6)
-        self.i_prev = None
+        self.servo = control.JointServo(self.model, self.p.kp, self.p.kd, self.p.ki,
+                                        self.p.integral_limit, self.p.control_period,
+                                        self.p.inductance_compensation)    # ∫e, i_prev
         self.watchdog = Watchdog(self.p.feedback_timeout)
         self.cycles = 0
         self.zero_outputs = 0
@@ -306,6 +308,9 @@ class FeedforwardNode(HexapodNode):
         self.all_enabled = all(on for t, on in self.enabled.items()
                                if t != 'friction' or self.friction_on)
         self.watchdog.timeout = p.feedback_timeout
+        if hasattr(self, 'servo'):
+            self.servo.set_gains(p.kp, p.kd, p.ki, p.integral_limit)
+            self.servo.inductance_compensation = bool(p.inductance_compensation)
 
     # -------------------------------------------------------------- inputs --
     def on_setpoint(self, raw):
@@ -426,25 +431,13 @@ class FeedforwardNode(HexapodNode):
         else:
             f = sum(terms[t] for t in F_TERMS if self.enabled[t]) + np.zeros(6)
             ff = sum(terms[t] for t in dyn.TERM_KEYS if self.enabled[t]) + np.zeros(6)
-        e = l_set - l
-        T = p.control_period
-        if p.ki > 0:
-            self.integral += e * T
-            lim = p.integral_limit / p.ki
-            np.clip(self.integral, -lim, lim, out=self.integral)
-        F_fb = p.kp * e + p.kd * (ld_set - ld) + p.ki * self.integral
-        tau_m = model.drive.K_a * (ff + F_fb)                                  # (82)
-        i = drives.motor_current_from_torque(model, tau_m)                     # (94)
-        di = (i - self.i_prev) / T if (p.inductance_compensation and self.i_prev is not None) \
-            else np.zeros(6)
-        self.i_prev = i
-        v = drives.motor_voltage(model, i, di, ld_set)                         # (95), (96)
-        if not np.all(np.isfinite(v)):
-            raise FloatingPointError(f'non-finite voltage {v.tolist()} at stamp {stamp}')
-        vc = drives.clamp_voltage(model, v)
-        if np.any(vc != v):
+        try:
+            v, clamped = self.servo.step(ff, l_set, ld_set, l, ld)             # PD+I, (82), (94)-(96)
+        except FloatingPointError as ex:                                       # nothing sent, state kept
+            raise FloatingPointError(f'{ex} at stamp {stamp}') from None
+        if clamped:
             self.clamped += 1
-        self.send(vc)
+        self.send(v)
         if self.sp_to_v is not None and len(self.sp_to_v) < 20000:
             self.sp_to_v.append(time.time_ns() - stamp)    # real time: stamp -> voltages sent
         self.cycles += 1
@@ -479,8 +472,7 @@ class FeedforwardNode(HexapodNode):
                 return sp
             z = np.zeros(6)
             self.hold_sp = (sp[0], z, z, l.copy())
-            self.integral[:] = 0.0
-            self.i_prev = None
+            self.servo.reset()
             self.fe_trips += 1
             self.fault_code = FOLLOWING_ERROR_HOLD
             self.fault_at = (int(np.argmax(e)), emax)
@@ -541,8 +533,7 @@ class FeedforwardNode(HexapodNode):
         self.fault_code = ''
         self.hold_sp = None
         self.update_drive_enable()
-        self.integral[:] = 0.0
-        self.i_prev = None
+        self.servo.reset()
         msg = (f'{fault} reset: following setpoints again (largest setpoint - measured strut '
                f'length {abs(e[k]):.6f} m, strut_{k + 1})')
         self.get_logger().info(msg)
@@ -584,8 +575,7 @@ class FeedforwardNode(HexapodNode):
             self.pub_v.publish(msg)
 
     def output_zero(self):
-        self.integral[:] = 0.0
-        self.i_prev = None
+        self.servo.reset()
         self.zero_outputs += 1
         self.send(np.zeros(6))
 
@@ -599,8 +589,7 @@ class FeedforwardNode(HexapodNode):
             if not self.last_output_zero:
                 self.output_zero()
             else:
-                self.integral[:] = 0.0
-                self.i_prev = None
+                self.servo.reset()
             self.diag.soon()
 
     # --------------------------------------------------------- diagnostics --
@@ -610,7 +599,7 @@ class FeedforwardNode(HexapodNode):
                 'friction': self.friction_on,
                 'feedback_age_s': self.watchdog.age(),
                 'last_voltages_V': np.round(self.last_v, 6).tolist(),
-                'integral_force_N': np.round(self.p.ki * self.integral, 6).tolist(),
+                'integral_force_N': [round(x, 6) for x in self.servo.integral_force()],
                 'kp': self.p.kp, 'kd': self.p.kd, 'ki': self.p.ki,
                 'fault': self.fault_code, 'following_error_trips': self.fe_trips,
                 'drive_enable': self.drive_enabled,
