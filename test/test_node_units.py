@@ -379,3 +379,29 @@ def test_params_file_names_only_declared_parameters(node):
         assert k in specs, f'{node}.yaml: {k} is not a parameter of {node}'
         assert type(v) is type(specs[k].default), (k, v, specs[k].default)
         assert specs[k].validate(v) is None, (k, v, specs[k].validate(v))
+
+
+@pytest.mark.parametrize('n', [1, 2, 7, 250, 1001])
+def test_window_samples_percentiles_equal_numpy(n):
+    """feedforward_node's latency report: numpy's linear-interpolation
+    percentiles (without numpy), the count strictly over the period, and a new
+    window after each report."""
+    from hexapod_control.nodes.common import WindowSamples
+    rng = np.random.default_rng(n)
+    x = rng.integers(50_000, 3_000_000, n).tolist()
+    x[0] = 1_000_000                          # exactly one period: not over it
+    w = WindowSamples()
+    for v in x:
+        w.add(v)
+    r = w.report('lat', 1_000_000)
+    a = np.array(x) * 1e-6
+    p50, p99 = np.percentile(a, (50, 99))
+    assert r['lat_p50_ms'] == pytest.approx(round(p50, 4), abs=1e-12)
+    assert r['lat_p99_ms'] == pytest.approx(round(p99, 4), abs=1e-12)
+    assert r['lat_max_ms'] == round(a.max(), 4) and r['lat_n'] == n
+    assert r['lat_over_period'] == int(np.count_nonzero(a > 1.0))
+    assert w.report('lat', 1_000_000) == {}
+    capped = WindowSamples(cap=3)
+    for v in x:
+        capped.add(v)
+    assert capped.report('lat', 0).get('lat_n', 0) == min(n, 3)

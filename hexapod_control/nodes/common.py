@@ -20,6 +20,7 @@ external shutdown → ``destroy_node`` → ``rclpy.try_shutdown``.
 """
 from __future__ import annotations
 
+import bisect
 import gc
 import math
 import signal
@@ -47,7 +48,7 @@ from ..model import ModelError, default_machine_file, load_model
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
     'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'LateTicks',
-    'GcPauses', 'RawInput', 'WindowStats',
+    'GcPauses', 'RawInput', 'WindowSamples', 'WindowStats',
     'run',
     'INTERNAL_ERROR', 'set_realtime_priority', 'set_cpu_affinity', 'parse_cpu_list',
 ]
@@ -434,6 +435,44 @@ class WindowStats:
                f'{name}_max_ms': round(1e3 * self.largest, 4) if self.n else float('nan')}
         self.n, self.total, self.largest = 0, 0.0, 0.0
         return out
+
+
+class WindowSamples:
+    """Every sample of a latency [ns] over one /diagnostics report window
+    (``add(x)``: one list append on the hot path, at most ``cap`` per window)
+    and ``report(name, over_ns)`` -> {name_p50_ms, name_p99_ms, name_max_ms,
+    name_n, name_over_period}: percentiles with numpy's default (linear)
+    interpolation, on Python ints — np.percentile's first call imports
+    numpy.ma, an ~8 ms stall of the servo loop at its first report — and the
+    count of samples over ``over_ns``; an empty window reports nothing."""
+
+    __slots__ = ('samples', 'cap')
+
+    def __init__(self, cap: int = 20000):
+        self.samples: list = []
+        self.cap = cap
+
+    def add(self, x: int) -> None:
+        if len(self.samples) < self.cap:
+            self.samples.append(x)
+
+    @staticmethod
+    def quantile(sorted_samples: Sequence, q: float) -> float:
+        """numpy.quantile(samples, q) (method 'linear') of an ascending sequence."""
+        h = (len(sorted_samples) - 1) * q
+        i = int(h)
+        lo = sorted_samples[i]
+        return lo if i + 1 >= len(sorted_samples) else lo + (h - i) * (sorted_samples[i + 1] - lo)
+
+    def report(self, name: str, over_ns: int) -> dict:
+        a, self.samples = sorted(self.samples), []
+        if not a:
+            return {}
+        return {f'{name}_p50_ms': round(self.quantile(a, 0.5) * 1e-6, 4),
+                f'{name}_p99_ms': round(self.quantile(a, 0.99) * 1e-6, 4),
+                f'{name}_max_ms': round(a[-1] * 1e-6, 4),
+                f'{name}_n': len(a),
+                f'{name}_over_period': len(a) - bisect.bisect_right(a, over_ns)}
 
 
 class RawInput:

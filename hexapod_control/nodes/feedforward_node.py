@@ -61,7 +61,8 @@ from .. import control
 from .. import dynamics as dyn
 from .. import kinematics as kin
 from .. import plant
-from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, RawInput, Watchdog, WindowStats, run
+from .common import (ERROR, OK, WARN, HexapodNode, ParamSpec, RawInput, Watchdog, WindowSamples,
+                     WindowStats, run)
 
 NODE_NAME = 'feedforward_node'
 
@@ -239,7 +240,7 @@ class FeedforwardNode(HexapodNode):
         self.sim_time = bool(sim)
         self.sp_age = WindowStats()           # setpoint stamp -> its callback (real time)
         self.cycle_time = WindowStats()       # setpoint callback: parse, cycle, publish
-        self.sp_to_v = None if sim else []    # ns, setpoint stamp -> voltages published
+        self.sp_to_v = None if sim else WindowSamples()    # ns, setpoint stamp -> voltages published
         self.stamp_sync = self.p.sync == 'stamp' or (self.p.sync == 'auto' and sim)
         self.sp_guard = cv.StampGuard()
         self.fb_guard = cv.StampGuard()
@@ -438,8 +439,8 @@ class FeedforwardNode(HexapodNode):
         if clamped:
             self.clamped += 1
         self.send(v)
-        if self.sp_to_v is not None and len(self.sp_to_v) < 20000:
-            self.sp_to_v.append(time.time_ns() - stamp)    # real time: stamp -> voltages sent
+        if self.sp_to_v is not None:
+            self.sp_to_v.add(time.time_ns() - stamp)       # real time: stamp -> voltages sent
         self.cycles += 1
         self.pub_f.publish(self.w_js.encode(stamp, l_set, ld_set, f))
         if publish_terms:
@@ -607,17 +608,9 @@ class FeedforwardNode(HexapodNode):
                 **self.cycle_time.report('setpoint_callback')}
         if not self.sim_time:
             vals.update(self.sp_age.report('setpoint_age'))
-            lat, self.sp_to_v = self.sp_to_v, []
-            if lat:
-                a = np.array(lat) * 1e-6
-                p50, p99 = np.percentile(a, (50, 99))
-                # over one control period: the plant may step once more on the old command
-                late = int(np.count_nonzero(a > 1e3 * self.p.control_period))
-                vals.update(setpoint_to_voltage_p50_ms=round(float(p50), 4),
-                            setpoint_to_voltage_p99_ms=round(float(p99), 4),
-                            setpoint_to_voltage_max_ms=round(float(a.max()), 4),
-                            setpoint_to_voltage_n=len(lat),
-                            setpoint_to_voltage_over_period=late)
+            # over one control period: the plant may step once more on the old command
+            vals.update(self.sp_to_v.report('setpoint_to_voltage',
+                                            int(round(self.p.control_period * 1e9))))
         if self.fb is not None and self.last_sp is not None:
             vals['strut_error_m'] = (self.last_sp[3] - self.fb[1]).tolist()
         level, msg = OK, 'running'
