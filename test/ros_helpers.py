@@ -9,7 +9,7 @@ after timeouts.  The ``launcher`` fixtures stop every process they started
 in a finalizer, also when the test fails.
 
 ``Probe`` is an rclpy node in a private Context (so it never touches the
-default context of anything else), spun by a SingleThreadedExecutor in the
+default context of anything else), spun by an EventsExecutor (finite timeouts) in the
 test's thread: ``wait_for(pred)`` spins until ``pred()`` is true, and the
 matching helpers wait for discovery instead of sleeping.
 """
@@ -171,7 +171,7 @@ class Probe:
     def __init__(self, name: str = 'probe', use_sim_time: bool = False):
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         from rclpy.parameter import Parameter
 
         from hexapod_control.contract import load_contract
@@ -182,12 +182,13 @@ class Probe:
         self.node = rclpy.create_node(f'{name}_{os.getpid()}_{next(_counter)}',
                                       context=self.context,
                                       parameter_overrides=[Parameter('use_sim_time', value=use_sim_time)])
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.contract = load_contract()
         self.msgs: dict[str, deque] = {}
         self._subs = {}
         self._pubs = {}
+        self.executor_errors: list[str] = []
 
     # -- endpoints
     def sub(self, key: str, maxlen: int = 200000, depth: int = 1000, **fields) -> deque:
@@ -216,17 +217,34 @@ class Probe:
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=min(0.02, max(0.0, end - time.monotonic())))
+            self.spin_once(min(0.02, max(0.0, end - time.monotonic())))
 
-    def wait_for(self, pred, timeout: float = 10.0, what: str = 'condition'):
+    def spin_once(self, timeout: float) -> None:
+        try:
+            self.executor.spin_once(timeout_sec=timeout)
+        except RuntimeError as e:
+            # the experimental EventsExecutor occasionally fails to hand one event
+            # to Python under load ("Unable to convert call argument"; common.run
+            # survives it the same way): that message is lost, the probe goes on
+            if not self.rclpy.ok(context=self.context):
+                raise
+            self.executor_errors.append(str(e))
+
+    def wait_for(self, pred, timeout: float = 10.0, what: str = 'condition', poll: float = 0.05):
+        """Spin until ``pred()`` is true (returns its value), checking it every
+        ``poll`` s of spinning: spin_once takes one message, and a predicate
+        over a recorded window (milliseconds) checked after every message kept
+        the probe at ~35 messages/s per topic while the lockstep loop wrote
+        ~500: the writers' history (1000) wrapped and most of a move was lost."""
         end = time.monotonic() + timeout
         while True:
             v = pred()
             if v:
                 return v
-            if time.monotonic() > end:
+            now = time.monotonic()
+            if now > end:
                 raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
-            self.executor.spin_once(timeout_sec=0.02)
+            self.spin(min(poll, end - now))
 
     def wait_matched(self, key: str, timeout: float = 15.0, n: int = 1, **fields):
         """Wait until our publisher of ``key`` has >= n subscribers besides our own."""

@@ -31,7 +31,7 @@ def pump(probe, seconds, fn, period=0.01):
         if time.monotonic() >= nxt:
             fn()
             nxt += period
-        probe.executor.spin_once(timeout_sec=0.002)
+        probe.spin_once(0.002)
 
 
 def diag_where(probe, node, pred, timeout=5.0, what='diagnostics'):

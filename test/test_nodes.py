@@ -200,22 +200,27 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
         est, true = window('pose_estimate'), window('true_pose')
         return est, true, [s for s in sorted(set(est) & set(true)) if s in mv]
     # the probe takes each topic from its own queue: let every one catch up
-    # with the end of the move before comparing them stamp by stamp
+    # with the end of the move (the first setpoint at rest after the last
+    # moving one) before comparing them stamp by stamp
+    def end_of_move():
+        sp = window('setpoint_cartesian')
+        moving = [s for s, m in sp.items() if any(m.points[0].velocities)]
+        after = [s for s in sp if moving and s > max(moving)]
+        return min(after) if after else None
     try:
-        probe.wait_for(lambda: len(moving_stamps()[3]) > 100, 20, 'the move in every stream')
-    except TimeoutError:
+        end = probe.wait_for(end_of_move, 20, 'the end of the move in setpoint_cartesian')
+        streams = [(k, {}) for k in ('joint_forces', 'setpoint_struts', 'pose_estimate',
+                                     'true_pose', 'twist_estimate')]
+        streams += [('feedforward_terms', {'term': t}) for t in probe.contract.terms()]
+        for key, f in streams:
+            probe.wait_for(lambda: any(s >= end for s in window(key, **f)), 20,
+                           f'{probe.contract.name(key, **f)} past the end of the move')
+    except TimeoutError as e:
         sp, ff, st, moving = moving_stamps()
         n_moving = sum(np.any(np.array(m.points[0].velocities) != 0) for m in sp.values())
-        pytest.fail(f'{len(moving)} moving stamps common to setpoint_cartesian ({len(sp)} in the '
-                    f'window, {n_moving} moving), joint_forces ({len(ff)}) and setpoint_struts '
-                    f'({len(st)}); ik_node: {loop.diag("ik_node")}')
-    try:
-        probe.wait_for(lambda: len(fk_pairs()[2]) > 100, 20, 'estimates and true poses of the move')
-    except TimeoutError:
-        est, true, pairs = fk_pairs()
-        pytest.fail(f'{len(pairs)} estimate/true pairs of {len(moving_stamps()[3])} moving stamps '
-                    f'({len(est)} estimates, {len(true)} true poses in the window); fk_node: '
-                    f'{loop.diag("fk_node")}')
+        pytest.fail(f'{e}: {len(moving)} moving stamps common to setpoint_cartesian ({len(sp)} in '
+                    f'the window, {n_moving} moving), joint_forces ({len(ff)}) and setpoint_struts '
+                    f'({len(st)}); ik_node: {loop.diag("ik_node")}; fk_node: {loop.diag("fk_node")}')
     sp, ff, st, moving = moving_stamps()
     assert len(moving) > 100, len(moving)
     q, qd, qdd = (np.array([getattr(sp[s].points[0], f) for s in moving])
@@ -230,6 +235,7 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
     # the six terms add up to the motor torque / K_a
     terms = {t: window('feedforward_terms', term=t) for t in probe.contract.terms()}
     both = [s for s in moving if all(s in terms[t] for t in terms)]
+    assert len(both) > 0.5 * len(moving), (len(both), len(moving))
     total = sum(np.array([terms[t][s].effort for s in both]) for t in terms)
     idx = [moving.index(s) for s in both]
     np.testing.assert_allclose(total * model.drive.K_a, res.motor_torques[idx], rtol=1e-9, atol=1e-9)
