@@ -2,7 +2,7 @@
 """Benchmarks of the numpy core: per-call µs and batch throughput.
 
     make bench                    # everything below
-    python bench/run.py kinematics dynamics plant   # chosen sections
+    python bench/run.py kinematics dynamics plant control   # chosen sections
 
 Numbers, not tests: they depend on the machine (2 cores here) and its load.
 Each figure is the best of several repeats (the least disturbed run).
@@ -137,7 +137,26 @@ def bench_plant(model):
                                                                        np.zeros((n, 6))), n)
 
 
-SECTIONS = {'kinematics': bench_kinematics, 'dynamics': bench_dynamics, 'plant': bench_plant}
+def bench_control(model):
+    """The servo law of feedforward_node's cycle (after the inverse dynamics)."""
+    from hexapod_control import control
+    gains = (1.7e7, 3.4e4, 3.4e8, 2000.0)
+    servo = control.JointServo(model, *gains, 1e-3)
+    rng = np.random.default_rng(4)
+    l = 3.0 + 0.05 * rng.standard_normal(6)
+    ff, ls, lds, ld = (rng.standard_normal(6) * 1e3, l + 1e-5, rng.standard_normal(6) * 0.1,
+                       rng.standard_normal(6) * 0.1)
+    per_call('JointServo.step (six struts, PD+I -> voltages)',
+             lambda: servo.step(ff, ls, lds, l, ld), 20)
+    n = 20_000
+    F, LS, LDS, L, LD = (np.broadcast_to(a, (n, 6)).copy() for a in (ff, ls, lds, l, ld))
+    integ = np.zeros((n, 6))
+    throughput('servo_voltages batch (independent loops)',
+               lambda: control.servo_voltages(model, gains, 1e-3, F, LS, LDS, L, LD, integ), n)
+
+
+SECTIONS = {'kinematics': bench_kinematics, 'dynamics': bench_dynamics, 'plant': bench_plant,
+            'control': bench_control}
 
 
 def main(argv=None):

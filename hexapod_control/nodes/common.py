@@ -555,7 +555,10 @@ class Diagnostics:
     (``rejected.<topic>.<CODE>``), their total and the last reason.  The
     level is raised to WARN for ``recent`` seconds after a refusal.  Published
     every ``period`` s (steady timer) and, at most every 0.1 s, right after a
-    refusal or a fault.
+    refusal or a fault.  A node with a servo cycle calls :meth:`after_cycle`
+    at the end of each one: while it does, a periodic report waits for the end
+    of the next cycle, so that its ~0.3-0.5 ms of Python falls in the idle
+    part of the servo period instead of delaying the next tick or setpoint.
     """
 
     def __init__(self, node: 'HexapodNode', status_fn, period: float, hardware_id: str,
@@ -568,15 +571,17 @@ class Diagnostics:
         self.last_rejection = ''
         self._last_reject_t = -math.inf
         self._last_pub_t = -math.inf
+        self._last_cycle = -math.inf
+        self.pending = False
         c = node.contract
         self.pub = node.create_publisher(c.msg_type('diagnostics'), c.name('diagnostics'),
                                          c.qos('diagnostics'))
-        self.timer = node.steady_timer(period, self.publish)
+        self.timer = node.steady_timer(period, self.on_timer)
 
     def set_period(self, period: float) -> None:
         self.timer.cancel()
         self.node.destroy_timer(self.timer)
-        self.timer = self.node.steady_timer(period, self.publish)
+        self.timer = self.node.steady_timer(period, self.on_timer)
 
     def reject(self, topic: str, code: str, reason: str) -> None:
         self.rejections[f'rejected.{topic}.{code}'] += 1
@@ -588,8 +593,23 @@ class Diagnostics:
         if time.monotonic() - self._last_pub_t > 0.1:
             self.publish()
 
+    def on_timer(self) -> None:
+        """The report period: published now, or right after the next servo
+        cycle while the node's cycles run (one within the last 0.1 s)."""
+        if time.monotonic() - self._last_cycle < 0.1:
+            self.pending = True
+        else:
+            self.publish()
+
+    def after_cycle(self) -> None:
+        """End of one servo cycle of the node: a waiting report goes out now."""
+        self._last_cycle = time.monotonic()
+        if self.pending:
+            self.publish()
+
     def publish(self) -> None:
         self._last_pub_t = time.monotonic()
+        self.pending = False
         level, message, values = self.status_fn()
         vals = dict(values)
         if self.rejections:

@@ -322,6 +322,7 @@ class FeedforwardNode(HexapodNode):
             self.take_setpoint(raw)
         finally:
             self.cycle_time.add(time.perf_counter() - t0)
+            self.diag.after_cycle()
 
     def take_setpoint(self, raw):
         stamp, (q, qd, qdd) = self.in_sp(raw)
@@ -376,6 +377,7 @@ class FeedforwardNode(HexapodNode):
         self.watchdog.feed()
         if self.stamp_sync:
             self.try_cycle()
+            self.diag.after_cycle()
 
     # -------------------------------------------------------------- cycles --
     def try_cycle(self):

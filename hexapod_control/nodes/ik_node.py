@@ -203,11 +203,13 @@ class IkNode(HexapodNode):
     # -------------------------------------------------------------- ticks --
     def on_clock(self, msg):
         self.tick(cv.clock_from_msg(msg))
+        self.diag.after_cycle()
 
     def on_timer(self):
         self.late.tick()
         self.prefetch()
         self.tick(self.get_clock().now().nanoseconds)
+        self.diag.after_cycle()
 
     def tick(self, t_ns: int):
         """One servo tick at time t_ns: the motion advances by the clock's increment."""

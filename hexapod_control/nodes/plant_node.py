@@ -199,6 +199,7 @@ class PlantNode(HexapodNode):
                 self.advance(v)
             self.t_ns += self.period_ns
             self.publish_state()
+            self.diag.after_cycle()
 
     def on_drive_enable(self, msg):
         """drive_enable (the controller's): false engages the holding brakes —
@@ -242,6 +243,7 @@ class PlantNode(HexapodNode):
         self.advance(self.v)
         self.t_ns = self.get_clock().now().nanoseconds
         self.publish_state()
+        self.diag.after_cycle()
 
     def advance(self, v):
         t0 = time.perf_counter()
