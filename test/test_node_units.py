@@ -405,3 +405,29 @@ def test_window_samples_percentiles_equal_numpy(n):
     for v in x:
         capped.add(v)
     assert capped.report('lat', 0).get('lat_n', 0) == min(n, 3)
+
+
+def test_periodic_report_waits_for_the_end_of_a_servo_cycle(ros_context):
+    """While a node's servo cycles run, its periodic /diagnostics report goes
+    out at the end of the next cycle (the idle part of the period), not at the
+    timer's instant; without cycles, at the timer's instant."""
+    from hexapod_control.nodes.feedforward_node import FeedforwardNode
+    node = FeedforwardNode(context=ros_context)
+    try:
+        d = node.diag
+        sent = []
+        d.publish_now, d.publish = d.publish, lambda: (sent.append(1), d.publish_now())
+        d.on_timer()
+        assert len(sent) == 1                    # no cycle yet: at once
+        d.after_cycle()
+        d.on_timer()
+        assert len(sent) == 1 and d.pending      # cycling: waits ...
+        d.after_cycle()
+        assert len(sent) == 2 and not d.pending  # ... for the end of the next cycle
+        d.after_cycle()
+        assert len(sent) == 2                    # one report per period, not per cycle
+        d._last_cycle -= 1.0                     # the cycles stopped a second ago
+        d.on_timer()
+        assert len(sent) == 3
+    finally:
+        node.destroy_node()
