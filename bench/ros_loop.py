@@ -20,6 +20,8 @@ priority) sends a target every second (±30 mm, back and forth) and records:
   from the nodes' /diagnostics counters over the window;
 * late cycles: plant timer intervals (and ik timer intervals) longer than 1.5
   control periods, in % of cycles, counted by the nodes themselves;
+* plant steps on the previous step's command: no new voltages arrived in
+  that period (plant_node ``steps_on_previous_command``), in % of steps;
 * setpoint -> voltage latency, two ways, both from the setpoint's stamp (ik
   stamps a setpoint when it computes it) on the same system clock:
   - ``sp->V sent``: until feedforward_node has published the voltages
@@ -234,6 +236,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         gc.freeze()                     # (~30 ms: before the settling, not into the window)
         mon.spin(1.0)                                           # settle after start-up
         c0 = counters(mon.diag)
+        rep0 = int(mon.diag['plant_node'][1].get('steps_on_previous_command', 0))
         cpu0 = {n: cpu_seconds(p.pid) for n, (p, _) in procs.items()}
         cpu0['monitor'] = time.process_time()
         t0 = time.monotonic()
@@ -246,6 +249,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         cpu['monitor'] = 100.0 * (time.process_time() - cpu0['monitor']) / wall
         mon.spin(0.3)                                           # one more report of each node
         c1 = counters(mon.diag)
+        rep1 = int(mon.diag['plant_node'][1].get('steps_on_previous_command', 0))
         alive = {n: p.poll() is None for n, (p, _) in procs.items()}
         sent = [(float(r['setpoint_to_voltage_p50_ms']), int(r['setpoint_to_voltage_n']),
                  int(r['setpoint_to_voltage_over_period']), float(r['setpoint_to_voltage_max_ms']))
@@ -278,6 +282,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         'lat_med': float(np.median(lat)) if lat.size else float('nan'),
         'lat_p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
         'cpu': cpu, 'alive': alive, 'gc': gcs, 'ff_timing': ff_timing,
+        'repeated': 100.0 * (rep1 - rep0) / max(1, c1['plant_node'][1] - c0['plant_node'][1]),
     }
 
 
@@ -339,6 +344,8 @@ def main(argv=None) -> int:
               f'{t["setpoint_age_mean_ms"]:.3f} ms mean / {t["setpoint_age_max_ms"]:.3f} max; '
               f'callback (parse, cycle, publish) {t["setpoint_callback_mean_ms"]:.3f} / '
               f'{t["setpoint_callback_max_ms"]:.3f} ms')
+        print(' ' * 8 + f'plant steps on the previous step\'s command (no new voltages in the '
+              f'period: one period more of delay in the loop): {r["repeated"]:.2f} %')
         print(' ' * 8 + 'garbage collections since start-up (longest pause): '
               + ', '.join(f'{n.split("_")[0]} {k} ({ms:.2f} ms)' for n, (k, ms) in r['gc'].items()))
     ok = [r for r in rows if r['rate'] >= 1000 and r['late_plant'] < 1.0 and r['sent_over'] < 1.0]

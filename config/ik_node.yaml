@@ -5,7 +5,7 @@
   ros__parameters:
     world_frame: world
     control_period: 0.001          # s, servo period (timer without sim time; sampling grid)
-    timer_phase: 0.5               # fraction of a period: servo ticks half a period after the plant's
+    timer_phase: 0.2               # fraction of a period: servo ticks 0.2 of a period after the plant's
     linear_speed: 0.2              # m/s, 12 m/min as in the paper (§9.1)
     linear_acceleration: 1.0       # m/s^2, our choice (≈ 0.1 g, 0.2 s ramps)
     angular_speed: 0.5             # rad/s

@@ -209,7 +209,7 @@ def test_realtime_priority_is_applied_to_every_thread_or_reported(launcher, prob
 
 
 def test_servo_timers_tick_at_their_phase_of_the_period(launcher, probe):
-    """timer_phase: ik_node's setpoints are stamped (at the tick) half a period
+    """timer_phase: ik_node's setpoints are stamped (at the tick) 0.2 of a period
     after each multiple of the period on the system clock, plant_node's feedback
     just after the multiple (its stamp is taken after the step); with another
     phase the stamps move with it.  Period 10 ms, so that the wake-up latency of
@@ -219,14 +219,14 @@ def test_servo_timers_tick_at_their_phase_of_the_period(launcher, probe):
     launcher.start('plant_node', params={'control_period': 0.01, 'integration_step': 0.01,
                                          'marker_period': 0.0})
     launcher.start('ik_node', params={'control_period': 0.01})
-    launcher.start('ik_node', params={'control_period': 0.01, 'timer_phase': 0.25},
-                   remaps={'__ns': '/quarter'})
+    launcher.start('ik_node', params={'control_period': 0.01, 'timer_phase': 0.6},
+                   remaps={'__ns': '/other'})
     sp = probe.sub('setpoint_cartesian')
     fb = probe.sub('strut_feedback')
     c = probe.contract
     sp_q = []
     probe.node.create_subscription(c.msg_type('setpoint_cartesian'),
-                                   '/quarter/' + c.name('setpoint_cartesian'),
+                                   '/other/' + c.name('setpoint_cartesian'),
                                    lambda m: sp_q.append((time.monotonic(), m)),
                                    c.qos('setpoint_cartesian'))
     for q in (sp, fb, sp_q):
@@ -235,8 +235,8 @@ def test_servo_timers_tick_at_their_phase_of_the_period(launcher, probe):
     def phase_ms(q):
         ph = np.array([cv.header_stamp_ns(m) % P for _, m in list(q)[-50:]]) * 1e-6
         return float(np.median(ph))
-    assert 5.0 <= phase_ms(sp) < 6.5, phase_ms(sp)
-    assert 2.5 <= phase_ms(sp_q) < 4.0, phase_ms(sp_q)
+    assert 2.0 <= phase_ms(sp) < 3.5, phase_ms(sp)
+    assert 6.0 <= phase_ms(sp_q) < 7.5, phase_ms(sp_q)
     assert 0.0 <= phase_ms(fb) < 1.5, phase_ms(fb)
 
 
@@ -299,7 +299,11 @@ def test_plant_coasts_and_reports_without_commands(launcher, probe):
     assert len({cv.header_stamp_ns(m) for _, m in fb}) == len(fb)
     hold = [1.0] * 6
     pump(probe, 0.5, lambda: pub.publish(cv.float_array_to_msg(hold)))
-    diag_where(probe, 'plant_node', lambda v: v.get('coasting') == 'false', what='commands taken')
+    v = cv.status_values(diag_where(probe, 'plant_node', lambda v: v.get('coasting') == 'false',
+                                    what='commands taken'))
+    # commands at ~100 Hz, steps at 1 kHz: ~9 steps in 10 on the previous step's command
+    steps, repeated = int(v['steps']), int(v['steps_on_previous_command'])
+    assert steps > 50 and 0.5 * steps < repeated < steps, v
     n = len(fb)
     probe.spin(1.0)                              # no more commands
     d = diag_where(probe, 'plant_node', lambda v: v.get('coasting') == 'true', what='coasting')

@@ -83,7 +83,7 @@ class PlantNode(HexapodNode):
         ParamSpec('control_period', 0.001, 'time advanced per control cycle (realtime: timer period; '
                   'lockstep: per voltage command)', 's', range=(1e-4, 0.1), read_only=True),
         ParamSpec('timer_phase', 0.0, 'realtime: where in each control period (fraction, on the '
-                  'system clock) the timer ticks (ik_node ticks at 0.5)', '', range=(0.0, 1.0),
+                  'system clock) the timer ticks (ik_node ticks at 0.2)', '', range=(0.0, 1.0),
                   read_only=True),
         ParamSpec('integration_step', 0.001, 'fixed integration step (RK4 or FrozenPlant); '
                   'control_period must be a whole multiple of it', 's', range=(1e-6, 0.1), read_only=True),
@@ -147,6 +147,8 @@ class PlantNode(HexapodNode):
         self.watchdog = Watchdog(p.command_timeout, armed=True)
         self.steps = 0
         self.commands = 0
+        self.fresh_command = False              # a command arrived since the last realtime step
+        self.repeated = 0                       # realtime steps on the previous step's command
         self.clamped = 0
         self.coasting = not self.lockstep
         self.step_time_max = 0.0
@@ -192,6 +194,7 @@ class PlantNode(HexapodNode):
             v = np.clip(v, -lim, lim)
         self.v = v
         self.commands += 1
+        self.fresh_command = True
         self.watchdog.feed()
         self.coasting = False
         if self.lockstep:
@@ -240,6 +243,9 @@ class PlantNode(HexapodNode):
                                        'coasting at zero voltage')
                 self.diag.soon()
             self.v = np.zeros(6)
+        elif not self.fresh_command:
+            self.repeated += 1                  # the new voltages missed this step
+        self.fresh_command = False
         self.advance(self.v)
         self.t_ns = self.get_clock().now().nanoseconds
         self.publish_state()
@@ -326,6 +332,10 @@ class PlantNode(HexapodNode):
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: time stopped'
         else:
             vals['late_cycles'] = self.late.count
+            # steps taken on the command of the step before (none arrived in the
+            # period): the setpoint -> voltage chain missed the step, one period
+            # more of delay in the loop
+            vals['steps_on_previous_command'] = self.repeated
             if self.braked:
                 level, msg = OK, 'holding (brakes) until the first motor_voltages'
             elif self.coasting:
