@@ -182,8 +182,7 @@ def test_feedforward_step_bound_follows_the_stamp_gap_and_holds_on_a_jump(launch
 
 
 def test_realtime_priority_is_applied_to_every_thread_or_reported(launcher, probe):
-    """cpu_affinity pins every thread of the node; realtime_priority: every thread of the
-    node but Fast DDS's asynchronous writer runs SCHED_FIFO at it (the
+    """cpu_affinity pins every thread of the node; realtime_priority: every thread of the node runs SCHED_FIFO at it (the
     executor's timer thread, created later, inherits it), or — where the OS
     refuses — the node runs normally and WARNs with the reason."""
     import os
@@ -199,18 +198,11 @@ def test_realtime_priority_is_applied_to_every_thread_or_reported(launcher, prob
     for tid in os.listdir(f'/proc/{node.pid}/task'):
         assert os.sched_getaffinity(int(tid)) == {cpu}, tid
     if v['scheduling'] == 'SCHED_FIFO 7':
-        from hexapod_control.nodes.common import NON_REALTIME_THREADS, thread_name
         tids = [int(t) for t in os.listdir(f'/proc/{node.pid}/task')]
         assert len(tids) > 5                                # DDS threads and the timer thread
-        names = {tid: thread_name(tid, node.pid) for tid in tids}
-        # Fast DDS's asynchronous writer keeps normal scheduling (it can spin)
-        assert any(n.startswith(NON_REALTIME_THREADS) for n in names.values()), names
-        for tid, name in names.items():
-            if name.startswith(NON_REALTIME_THREADS):
-                assert os.sched_getscheduler(tid) == os.SCHED_OTHER, (tid, name)
-            else:
-                assert os.sched_getscheduler(tid) == os.SCHED_FIFO, (tid, name)
-                assert os.sched_getparam(tid).sched_priority == 7, (tid, name)
+        for tid in tids:
+            assert os.sched_getscheduler(tid) == os.SCHED_FIFO, tid
+            assert os.sched_getparam(tid).sched_priority == 7, tid
     else:
         assert v['scheduling'] == 'normal' and cv.status_level(d) >= 1, v
         assert 'refused' in d.message, d.message

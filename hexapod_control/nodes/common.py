@@ -292,8 +292,7 @@ COMMON_PARAMS = (
               range=(0.01, 60.0)),
     ParamSpec('log_throttle', 2.0, 'shortest interval between two log lines of the same error '
               '(the count of suppressed ones is logged with the next)', 's', range=(0.0, 3600.0)),
-    ParamSpec('realtime_priority', 0, 'SCHED_FIFO priority of every thread of the node (but Fast '
-              'DDS\'s asynchronous writer, which can spin), set when '
+    ParamSpec('realtime_priority', 0, 'SCHED_FIFO priority of every thread of the node, set when '
               'it starts spinning (1-99; 0: normal scheduling).  Needs CAP_SYS_NICE or an rtprio '
               'limit (ulimit -r); when refused the node runs normally and WARNs on /diagnostics',
               range=(0, 99), read_only=True),
@@ -307,37 +306,16 @@ COMMON_PARAMS = (
 )
 
 
-def thread_name(tid: int, pid: str = 'self') -> str:
-    """The kernel's name of thread ``tid`` (/proc/<pid>/task/<tid>/comm; '' if unknown)."""
-    try:
-        with open(f'/proc/{pid}/task/{tid}/comm') as f:
-            return f.read().strip()
-    except OSError:
-        return ''
-
-
-# Fast DDS's asynchronous writer thread (one per participant): re-sends of
-# reliable writers and data for late joiners, none of it on a real-time
-# servo path (the nodes' real-time readers are best effort).  It can spin
-# forever (rmw_fastrtps#666); here it did, at 100 % of a core, when a starved
-# recorder fell behind in the real-time demo — at SCHED_FIFO that was two such
-# threads holding both cores for ten minutes.  It keeps normal scheduling.
-NON_REALTIME_THREADS = ('dds.asyn',)
-
-
-def _each_thread(apply, refused: str, skip=()) -> str | None:
-    """``apply(tid)`` for every thread of this process whose name does not
-    start with one of ``skip`` (Linux; threads created later inherit what
-    their creator has).  None on success, else ``refused`` with the OS's
-    reason."""
+def _each_thread(apply, refused: str) -> str | None:
+    """``apply(tid)`` for every thread of this process (Linux; threads created
+    later inherit what their creator has).  None on success, else ``refused``
+    with the OS's reason."""
     import os
     try:
         tids = [int(t) for t in os.listdir('/proc/self/task')]
     except OSError:
         tids = [0]
     for tid in tids:
-        if skip and thread_name(tid).startswith(skip):
-            continue
         try:
             apply(tid)
         except ProcessLookupError:
@@ -355,14 +333,12 @@ def set_cpu_affinity(cpus: set[int]) -> str | None:
 
 
 def set_realtime_priority(priority: int) -> str | None:
-    """SCHED_FIFO ``priority`` for every thread of this process but Fast DDS's
-    asynchronous writer (:data:`NON_REALTIME_THREADS`, normal scheduling).
-    None on success, else the reason.  0 restores normal scheduling (SCHED_OTHER)."""
+    """SCHED_FIFO ``priority`` for every thread of this process.  None on
+    success, else the reason.  0 restores normal scheduling (SCHED_OTHER)."""
     import os
     policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
     return _each_thread(lambda tid: os.sched_setscheduler(tid, policy, os.sched_param(priority)),
-                        f'SCHED_FIFO {priority} refused ({{}}); running with normal scheduling',
-                        skip=NON_REALTIME_THREADS if priority > 0 else ())
+                        f'SCHED_FIFO {priority} refused ({{}}); running with normal scheduling')
 
 
 # ------------------------------------------------------------- helpers ----
