@@ -210,16 +210,18 @@ class Monitor:
         self.rclpy.try_shutdown(context=self.ctx)
 
 
-COUNTERS = {'plant_node': ('steps', 'late_cycles'), 'ik_node': ('ticks', 'late_ticks'),
-            'feedforward_node': ('cycles', None)}
+# node -> its /diagnostics counters: cycles, late cycles, cycles on a stale command
+COUNTERS = {'plant_node': ('steps', 'late_cycles', 'steps_on_previous_command'),
+            'ik_node': ('ticks', 'late_ticks', None), 'feedforward_node': ('cycles', None, None)}
 
 
 def counters(diag: dict) -> dict:
-    """node -> (stamp [ns], cycles, late cycles) from the latest /diagnostics of each."""
+    """node -> (stamp [ns], cycles, late cycles, stale cycles) from the latest
+    /diagnostics of each (0 for a counter the node does not have)."""
     out = {}
-    for node, (n_key, late_key) in COUNTERS.items():
+    for node, (n_key, *keys) in COUNTERS.items():
         t, vals = diag[node]
-        out[node] = (t, int(vals[n_key]), int(vals[late_key]) if late_key else 0)
+        out[node] = (t, int(vals[n_key]), *(int(vals[k]) if k else 0 for k in keys))
     return out
 
 
@@ -236,7 +238,6 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         gc.freeze()                     # (~30 ms: before the settling, not into the window)
         mon.spin(1.0)                                           # settle after start-up
         c0 = counters(mon.diag)
-        rep0 = int(mon.diag['plant_node'][1].get('steps_on_previous_command', 0))
         cpu0 = {n: cpu_seconds(p.pid) for n, (p, _) in procs.items()}
         cpu0['monitor'] = time.process_time()
         t0 = time.monotonic()
@@ -249,7 +250,6 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         cpu['monitor'] = 100.0 * (time.process_time() - cpu0['monitor']) / wall
         mon.spin(0.3)                                           # one more report of each node
         c1 = counters(mon.diag)
-        rep1 = int(mon.diag['plant_node'][1].get('steps_on_previous_command', 0))
         alive = {n: p.poll() is None for n, (p, _) in procs.items()}
         sent = [(float(r['setpoint_to_voltage_p50_ms']), int(r['setpoint_to_voltage_n']),
                  int(r['setpoint_to_voltage_over_period']), float(r['setpoint_to_voltage_max_ms']))
@@ -265,11 +265,12 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.close()
         for p, log in procs.values():
             stop(p, log)
-    hz, late = {}, {}
+    hz, late, stale = {}, {}, {}
     for n in COUNTERS:
-        dt, dn, dl = ((b - a) for a, b in zip(c0[n], c1[n]))
+        dt, dn, dl, ds = ((b - a) for a, b in zip(c0[n], c1[n]))
         hz[n] = dn / (dt * 1e-9) if dt > 0 else float('nan')
         late[n] = 100.0 * dl / dn if dn > 0 else float('nan')
+        stale[n] = 100.0 * ds / dn if dn > 0 else float('nan')
     lat = np.asarray(mon.v_lat, dtype=float) * 1e-6
     return {
         'rate': rate, 'wall': wall,
@@ -282,7 +283,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         'lat_med': float(np.median(lat)) if lat.size else float('nan'),
         'lat_p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
         'cpu': cpu, 'alive': alive, 'gc': gcs, 'ff_timing': ff_timing,
-        'repeated': 100.0 * (rep1 - rep0) / max(1, c1['plant_node'][1] - c0['plant_node'][1]),
+        'repeated': stale['plant_node'],
     }
 
 

@@ -128,7 +128,8 @@ def loop(request):
             diagnostics_of(probe, n)) for n in NODES}
         logs = {n: p.output()[-1500:] for n, p in procs.items()}
         pytest.fail(f'the lockstep loop did not run: messages {counts}, last stamps {stamps}, '
-                    f'diagnostics {diags}, logs {logs}')
+                    f'diagnostics {diags}, probe executor errors {probe.executor_errors}, '
+                    f'logs {logs}')
     lp = Loop(probe, procs, model)
     yield lp
     for n, p in procs.items():
@@ -194,11 +195,6 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
         sp, ff, st = window('setpoint_cartesian'), window('joint_forces'), window('setpoint_struts')
         common = sorted(set(sp) & set(ff) & set(st))
         return sp, ff, st, [s for s in common if np.any(np.array(sp[s].points[0].velocities) != 0)]
-
-    def fk_pairs():
-        mv = set(moving_stamps()[3])             # the move so far, not as first seen
-        est, true = window('pose_estimate'), window('true_pose')
-        return est, true, [s for s in sorted(set(est) & set(true)) if s in mv]
     # the probe takes each topic from its own queue: let every one catch up
     # with the end of the move (the first setpoint at rest after the last
     # moving one) before comparing them stamp by stamp
@@ -220,7 +216,8 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
         n_moving = sum(np.any(np.array(m.points[0].velocities) != 0) for m in sp.values())
         pytest.fail(f'{e}: {len(moving)} moving stamps common to setpoint_cartesian ({len(sp)} in '
                     f'the window, {n_moving} moving), joint_forces ({len(ff)}) and setpoint_struts '
-                    f'({len(st)}); ik_node: {loop.diag("ik_node")}; fk_node: {loop.diag("fk_node")}')
+                    f'({len(st)}); probe executor errors {probe.executor_errors}; ik_node: '
+                    f'{loop.diag("ik_node")}; fk_node: {loop.diag("fk_node")}')
     sp, ff, st, moving = moving_stamps()
     assert len(moving) > 100, len(moving)
     q, qd, qdd = (np.array([getattr(sp[s].points[0], f) for s in moving])
@@ -241,7 +238,9 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
     np.testing.assert_allclose(total * model.drive.K_a, res.motor_torques[idx], rtol=1e-9, atol=1e-9)
 
     # FK estimate = plant pose within 1 µm / 1 µrad while moving; no unconverged pose
-    est, true, pairs = fk_pairs()
+    est, true = window('pose_estimate'), window('true_pose')
+    mv = set(moving)
+    pairs = [s for s in sorted(set(est) & set(true)) if s in mv]
     assert len(pairs) > 100
     worst_p = worst_r = 0.0
     for s in pairs:

@@ -309,9 +309,8 @@ class FeedforwardNode(HexapodNode):
         self.all_enabled = all(on for t, on in self.enabled.items()
                                if t != 'friction' or self.friction_on)
         self.watchdog.timeout = p.feedback_timeout
-        if hasattr(self, 'servo'):
-            self.servo.set_gains(p.kp, p.kd, p.ki, p.integral_limit)
-            self.servo.inductance_compensation = bool(p.inductance_compensation)
+        self.servo.set_gains(p.kp, p.kd, p.ki, p.integral_limit)
+        self.servo.inductance_compensation = bool(p.inductance_compensation)
 
     # -------------------------------------------------------------- inputs --
     def on_setpoint(self, raw):
