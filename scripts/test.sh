@@ -10,8 +10,9 @@ cd "$ROOT"
 # shellcheck disable=SC1091
 source scripts/env.sh
 
-# A fresh DDS domain per run (1..101; 0 is everyone's default).
-ROS_DOMAIN_ID=$(( (RANDOM ^ $$) % 101 + 1 ))
+# A fresh DDS domain per run (1..101; 0 is everyone's default), or the one
+# HEXAPOD_TEST_DOMAIN_ID names (parallel runs on one machine pick distinct ones).
+ROS_DOMAIN_ID=${HEXAPOD_TEST_DOMAIN_ID:-$(( (RANDOM ^ $$) % 101 + 1 ))}
 export ROS_DOMAIN_ID
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_PYTHON_CHECK_FIELDS=1
