@@ -54,6 +54,7 @@ setup(
             'feedforward_node = hexapod_control.nodes.feedforward_node:main',
             'plant_node = hexapod_control.nodes.plant_node:main',
             'target = hexapod_control.tools.target:main',
+            'run_program = hexapod_control.tools.run_program:main',
             'monitor = hexapod_control.tools.monitor:main',
             'record = hexapod_control.tools.record:main',
             'demo = hexapod_control.tools.demo:main',

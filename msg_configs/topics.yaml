@@ -63,10 +63,28 @@ topics:
     name: motion_status
     type: diagnostic_msgs/msg/DiagnosticStatus
     qos: events
-    units: 'level OK/WARN; values: state (idle|moving|queued|done|rejected), reason (code, empty unless rejected), target_stamp (s, the header.stamp of the target), target_seq (count of targets received), remaining (s, of the running and queued moves)'
-    description: 'One message per event of ik_node (target accepted, queued behind the running move, done, or rejected with a reason code), refreshed while moving; the last 10 are kept for late joiners.'
+    units: 'level OK/WARN; values: state (idle|moving|queued: targets; running|holding|held: programs; done|rejected|aborted), reason (code, empty unless rejected), kind (target|program), target_stamp (s, the header.stamp of the target; 0 for programs), target_seq (count of targets and programs received), program (12 hex digits of the SHA-256 of the program text), line and col (program position: the current line while running, the offending one when rejected), fraction (0-1 of the path done), remaining (s), feed (commanded tool-tip speed, m/s), override (feed override in force)'
+    description: 'One message per event of ik_node (target accepted, queued behind the running move, program running / holding / held / at a new line, done, aborted, or rejected with a reason code and, for a program, line:col), refreshed while moving; the last 10 are kept for late joiners.'
     publishers: [ik_node]
-    subscribers: [target, monitor, demo]
+    subscribers: [target, run_program, monitor, demo]
+
+  program:
+    name: program
+    type: std_msgs/msg/String
+    qos: command
+    units: 'RS274/NGC part program text (the G-code subset of docs/gcode.md): tool-tip coordinates in the active work frame, mm (G21) or inch (G20), A B C in degrees'
+    description: 'A part program for ik_node: parsed, planned and checked whole before any motion, then run, or rejected naming line:col and the reason on motion_status.  Refused while any motion is under way.'
+    publishers: [run_program, demo, user]
+    subscribers: [ik_node]
+
+  feed_override:
+    name: feed_override
+    type: std_msgs/msg/Float64
+    qos: latched
+    units: 'factor 0.0-2.0 of the programmed feed (1.0: as programmed); values outside are refused'
+    description: 'Feed override of the running program, applied online within the motion limits (jerk-limited change of speed); the last value is kept for late joiners.'
+    publishers: [user, run_program]
+    subscribers: [ik_node]
 
   setpoint_cartesian:
     name: setpoint/cartesian
@@ -221,3 +239,27 @@ services:
     description: 'Clears a latched following-error trip of feedforward_node (FOLLOWING_ERROR_HOLD or FOLLOWING_ERROR_STOP).  Refused while the setpoint strut lengths are farther than following_error_limit from the measured ones (resuming would jump): bring the setpoint back to the machine first (a pose_target at pose_estimate).'
     servers: [feedforward_node]
     clients: [user]
+
+  program_hold:
+    name: program/hold
+    type: std_srvs/srv/Trigger
+    units: 'response: success (false: no program loaded), message'
+    description: 'Feed hold: a jerk-limited stop of the running program on its path; program/resume continues from there.'
+    servers: [ik_node]
+    clients: [run_program, user]
+
+  program_resume:
+    name: program/resume
+    type: std_srvs/srv/Trigger
+    units: 'response: success (false: no program loaded), message'
+    description: 'Continues a held program (feed hold, M0/M1 pause) from where it stopped.'
+    servers: [ik_node]
+    clients: [run_program, user]
+
+  program_abort:
+    name: program/abort
+    type: std_srvs/srv/Trigger
+    units: 'response: success (false: no program loaded), message'
+    description: 'Stops the program on its path (jerk-limited) and drops it; ik_node then holds there, idle.'
+    servers: [ik_node]
+    clients: [run_program, user]

@@ -1,28 +1,23 @@
-"""ik_node: pose targets -> smooth moves -> Cartesian and strut setpoints.
+"""ik_node: pose targets and part programs -> Cartesian and strut setpoints.
 
-Subscribes ``pose_target`` (PoseStamped, W frame).  Each target becomes a
-``trajectory.LinearMove`` (trapezoidal profile, linear and angular speed and
-acceleration limits) from the current setpoint — or, while a move runs, from
-that move's end: the target is queued (one slot, the newest wins) and starts
-when the running move is done, so the setpoint never jumps in velocity.
-Before anything moves, the target is checked: step bound, then the end pose
-(``kinematics.check_pose``), then the whole planned path sampled in one
-batched ``kinematics.reachable`` call.  A refused target leaves the current
-motion untouched and is reported on ``motion_status`` (state ``rejected``
-with a reason code) and /diagnostics.
+An adapter over :class:`hexapod_control.executive.Executive`, which holds
+every rule: ``pose_target`` (PoseStamped, W frame) becomes a trapezoidal
+move (queued behind the running one, one slot); a ``program`` (String,
+G-code) is parsed, planned and checked whole, then run under
+``feed_override`` and the ``program/hold``, ``program/resume``,
+``program/abort`` services.  Every event goes out on ``motion_status``
+(state, reason code, program line:col, progress) and /diagnostics.
 
 Servo ticks: with ``use_sim_time`` every ``/clock`` message is a tick (the
 lockstep loop: the setpoint is stamped with the time it is for; a repeated
 clock time re-publishes the same setpoint so late joiners catch up);
 otherwise a timer at ``control_period``.  The motion time advances by the
 clock's increments (real time: the wall clock's, so after a late tick the
-setpoint is where the motion is *now* — the machine moved on meanwhile — and
-skips the samples in between; feedforward_node's step bound scales with the
-stamp gap) and is sampled on the grid of ``control_period``, in blocks of
-``sample_block`` ticks computed in one vectorised call.
+setpoint is where the motion is *now*; feedforward_node's step bound scales
+with the stamp gap).
 
 Publishes per tick ``setpoint/cartesian`` (q, q̇, q̈), ``setpoint/struts``
-(l, l̇, l̈ from (8), (15), (23)) and ``setpoint/pose``.
+(l, l̇, l̈ from (8), (15), (23)) and, decimated, ``setpoint/pose``.
 """
 from __future__ import annotations
 
@@ -33,29 +28,14 @@ import numpy as np
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
-from ..trajectory import LinearMove
+from ..executive import (MOVING, QUEUED, REJECTED, RUNNING, Executive, TargetLimits,
+                         program_config, program_id)
 from .common import OK, WARN, HexapodNode, LateTicks, ParameterError, ParamSpec, run
 
 NODE_NAME = 'ik_node'
 
-TARGET_STEP_TOO_LARGE = 'TARGET_STEP_TOO_LARGE'
-PLAN_FAILED = 'PLAN_FAILED'
-PATH_PREFIX = 'PATH_'
-
-IDLE, MOVING, QUEUED, DONE, REJECTED = 'idle', 'moving', 'queued', 'done', 'rejected'
-
-
-class _Motion:
-    """An accepted move: the trajectory, its target's stamp and sequence number."""
-
-    def __init__(self, move: LinearMove, stamp_ns: int, seq: int, goal):
-        self.move = move
-        self.stamp_ns = stamp_ns
-        self.seq = seq
-        self.goal = np.asarray(goal, dtype=float)
-        self.elapsed_ns = 0
-        self.block_k0 = None
-        self.block = None
+MAX_PROGRAM_BYTES = 4_000_000       # a String larger than this is refused unparsed
+PROGRAM_TOO_LARGE = 'PROGRAM_TOO_LARGE'
 
 
 class IkNode(HexapodNode):
@@ -92,6 +72,30 @@ class IkNode(HexapodNode):
                   're-seed) every N-th servo tick (10: 100 Hz at 1 kHz)', '', range=(1, 100000)),
         ParamSpec('status_period', 0.2, 'period of motion_status while moving (wall clock)', 's',
                   range=(0.01, 60.0)),
+        ParamSpec('setup_file', '', 'work offsets and tool table of the cell for part programs '
+                  '(YAML; empty: the installed config/setup.yaml)', read_only=True),
+        ParamSpec('feed_max', 0.25, 'programs: largest tool-tip speed, also of rapids (G0)', 'm/s',
+                  range=(1e-6, 2.0), positive=True, read_only=True),
+        ParamSpec('path_acceleration', 1.0, 'programs: largest tool-tip acceleration (the vector, '
+                  'normal acceleration on curves included)', 'm/s^2', range=(1e-6, 50.0),
+                  positive=True, read_only=True),
+        ParamSpec('path_jerk', 20.0, 'programs: largest tool-tip jerk', 'm/s^3',
+                  range=(1e-3, 1e4), positive=True, read_only=True),
+        ParamSpec('path_angular_speed', 0.5, 'programs: largest rotation rate of the tool',
+                  'rad/s', range=(1e-6, 10.0), positive=True, read_only=True),
+        ParamSpec('path_angular_acceleration', 2.0, 'programs: largest angular acceleration',
+                  'rad/s^2', range=(1e-6, 100.0), positive=True, read_only=True),
+        ParamSpec('path_angular_jerk', 40.0, 'programs: largest angular jerk', 'rad/s^3',
+                  range=(1e-3, 1e5), positive=True, read_only=True),
+        ParamSpec('blend_tolerance', 1e-4, 'programs: corner blend tolerance of G64 without P',
+                  'm', range=(0.0, 0.01), read_only=True),
+        ParamSpec('jerk_limited', True, 'programs: jerk-limited feed profiles; false: trapezoidal '
+                  '(no jerk limit), as in the paper\'s study', read_only=True),
+        ParamSpec('drive_margin', 0.9, 'programs: share of the motor current and voltage limits '
+                  'a planned program may use (the feed is lowered where it would need more)', '',
+                  range=(0.1, 1.0), read_only=True),
+        ParamSpec('drive_friction', False, 'programs: include the joint friction in the drive '
+                  'check (as the controller compensates it)', read_only=True),
         ParamSpec('start_pose', lambda model: model.home_pose.tolist(),
                   'initial setpoint [X, Y, Z, phi, theta, psi] (default: the machine home pose)',
                   'm, rad', read_only=True, length=6),
@@ -100,27 +104,23 @@ class IkNode(HexapodNode):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         c = self.contract
+        p = self.p
         self.pose_names = c.joints('setpoint_cartesian')
         self.strut_names = c.joints('setpoint_struts')
-        start = np.array(self.p.start_pose, float)
+        start = np.array(p.start_pose, float)
         violations = kin.check_pose(self.model, start)
         if violations:
             raise ParameterError('start_pose', f'{start.tolist()} is not reachable: '
                                  f'{violations[0].message}')
-        self.period_ns = int(round(self.p.control_period * 1e9))
-        self.set_hold(start)                   # setpoint when no move runs
-        self.active: _Motion | None = None
-        self.queued: _Motion | None = None
-        self.seq = 0
-        self.status = (IDLE, '', 0, 0, 'at the start pose')   # state, reason, stamp, seq, text
+        self.exec = Executive(self.model, start, p.control_period, self.target_limits(p),
+                              p.sample_block, *self.program_config(p))
         self.last_tick_ns = None
         self.last_msgs = None
         self.ticks = 0
-        self.late = LateTicks(self.p.control_period)      # real-time timer ticks
-        self.rejected_targets = 0
+        self.late = LateTicks(p.control_period)      # real-time timer ticks
         self.target_guard = cv.StampGuard(allow_zero=True)
 
-        frame = self.p.world_frame
+        frame = p.world_frame
         self.w_cart = cdr.TrajectoryWriter(self.pose_names, frame)      # serialized once per tick
         self.w_struts = cdr.TrajectoryWriter(self.strut_names)
         self.w_pose = cdr.PoseStampedWriter(frame)
@@ -129,77 +129,87 @@ class IkNode(HexapodNode):
         self.pub_pose = self.publisher('setpoint_pose')
         self.pub_status = self.publisher('motion_status')
         self.subscription('pose_target', self.on_target)
+        self.subscription('program', self.on_program)
+        self.subscription('feed_override', self.on_override)
+        self.service('program_hold', self.on_hold)
+        self.service('program_resume', self.on_resume)
+        self.service('program_abort', self.on_abort)
         self.sim_time = self.get_parameter('use_sim_time').value
         if self.sim_time:
             self.subscription('clock', self.on_clock)
         else:
-            self.servo_timer(self.p.control_period, self.on_timer, self.p.timer_phase)
-        self.steady_timer(self.p.status_period, self.on_status_timer)
-        self.publish_status()
+            self.servo_timer(p.control_period, self.on_timer, p.timer_phase)
+        self.steady_timer(p.status_period, self.on_status_timer)
+        self.publish_status(self.exec.status)
         self.get_logger().info(
             f'ready: start pose {np.round(start, 6).tolist()}, ticks from '
-            f'{"/clock (sim time)" if self.sim_time else f"a {self.p.control_period * 1e3:g} ms timer"}')
+            f'{"/clock (sim time)" if self.sim_time else f"a {p.control_period * 1e3:g} ms timer"}')
 
-    # ------------------------------------------------------------ targets --
+    @staticmethod
+    def target_limits(p) -> TargetLimits:
+        return TargetLimits(p.linear_speed, p.linear_acceleration, p.angular_speed,
+                            p.angular_acceleration, p.max_target_distance, p.max_target_rotation,
+                            p.path_samples)
+
+    def program_config(self, p):
+        """(setup, motion limits, drive check) of the executive from the parameters."""
+        from ..toolpath import SetupError
+        try:
+            return program_config(self.model, p)
+        except SetupError as e:
+            raise ParameterError('setup_file', str(e)) from None
+
+    def params_changed(self, params, names):
+        self.exec.limits = self.target_limits(params)
+
+    # ------------------------------------------------------------ requests --
     def on_target(self, msg):
-        start = self.queue_start()
-        goal = cv.pose_from_msg(msg, self.p.world_frame, reference=start,
+        goal = cv.pose_from_msg(msg, self.p.world_frame, reference=self.exec.queue_start(),
                                 tolerance=self.p.quaternion_tolerance)
         stamp = cv.header_stamp_ns(msg)
         self.target_guard.check(stamp)
         self.target_guard.accept(stamp)
-        self.seq += 1
-        motion, code, text = self.plan(start, goal, stamp)
-        if motion is None:
-            self.rejected_targets += 1
-            self.reject('pose_target', code, text)
-            self.status = (REJECTED, code, stamp, self.seq, text)
-            self.publish_status()
+        self.report(self.exec.submit_target(goal, stamp), 'pose_target')
+
+    def on_program(self, msg):
+        text = msg.data
+        if len(text) > MAX_PROGRAM_BYTES:
+            self.exec.seq += 1
+            self.report(self.exec._reject(PROGRAM_TOO_LARGE, f'{len(text)} characters (at most '
+                                          f'{MAX_PROGRAM_BYTES})', kind='program',
+                                          program=program_id(text)), 'program')
             return
-        if self.active is None:
-            self.active = motion
-            self.status = (MOVING, '', stamp, motion.seq,
-                           f'moving to {np.round(goal, 6).tolist()} in {motion.move.duration:.3f} s')
+        self.get_logger().info(f'program {program_id(text)} received ({text.count(chr(10)) + 1} lines)')
+        self.report(self.exec.submit_program(text), 'program')
+
+    def on_override(self, msg):
+        refused = self.exec.set_override(msg.data)
+        if refused is not None:
+            self.reject('feed_override', refused.reason, refused.text)
         else:
-            if self.queued is not None:
-                self.get_logger().info(f'target {self.queued.seq} replaced by {motion.seq} in the queue')
-            self.queued = motion
-            self.status = (QUEUED, '', stamp, motion.seq,
-                           f'queued after target {self.active.seq}')
-        self.publish_status()
+            self.get_logger().info(f'feed override {self.exec.override:g}')
 
-    def queue_start(self):
-        """Where a new move starts: the end of the running move, else the hold pose."""
-        return self.active.move.q_end if self.active is not None else self.hold
+    def _trigger(self, fn, response):
+        response.success, response.message = fn()
+        self.publish_events()
+        return response
 
-    def plan(self, start, goal, stamp):
-        """(motion, '', '') or (None, code, reason): step bound, end pose, whole path."""
-        p = self.p
-        try:
-            move = LinearMove(start, goal, p.linear_speed, p.linear_acceleration,
-                              p.angular_speed, p.angular_acceleration)
-        except ValueError as e:
-            return None, PLAN_FAILED, str(e)
-        if move.distance > p.max_target_distance or move.angle > p.max_target_rotation:
-            return None, TARGET_STEP_TOO_LARGE, (
-                f'target is {move.distance:.4f} m / {move.angle:.4f} rad from the start of its move '
-                f'(bounds {p.max_target_distance} m / {p.max_target_rotation} rad)')
-        violations = kin.check_pose(self.model, goal)
-        if violations:
-            return None, violations[0].code, 'target: ' + '; '.join(v.message for v in violations[:3])
-        t = np.linspace(0.0, move.duration, p.path_samples)
-        Q = move.sample(t)[0]
-        ok = kin.reachable(self.model, Q)                      # one batched call
-        if not np.all(ok):
-            k = int(np.argmin(ok))
-            v = kin.check_pose(self.model, Q[k])
-            code = v[0].code if v else 'UNREACHABLE'
-            return None, PATH_PREFIX + code, (
-                f'path leaves the workspace at t = {t[k]:.3f} s of {move.duration:.3f} s: '
-                + '; '.join(x.message for x in v[:3]))
-        motion = _Motion(move, stamp, self.seq, goal)
-        self.sample(motion, 0)          # the first block now, not in a servo tick
-        return motion, '', ''
+    def on_hold(self, request, response):
+        return self._trigger(self.exec.hold_program, response)
+
+    def on_resume(self, request, response):
+        return self._trigger(self.exec.resume_program, response)
+
+    def on_abort(self, request, response):
+        return self._trigger(self.exec.abort_program, response)
+
+    def report(self, status, topic):
+        """Publish the events of a request; a rejection is also counted and logged."""
+        if status.state == REJECTED:
+            where = f' at {status.line}:{status.col}' if status.line else ''
+            self.reject(topic, status.reason, status.text + ('' if status.text.startswith(
+                f'{status.line}:') else where))
+        self.publish_events()
 
     # -------------------------------------------------------------- ticks --
     def on_clock(self, msg):
@@ -208,7 +218,7 @@ class IkNode(HexapodNode):
 
     def on_timer(self):
         self.late.tick()
-        self.prefetch()
+        self.exec.prefetch()
         self.tick(self.get_clock().now().nanoseconds)
         self.diag.after_cycle()
 
@@ -227,7 +237,7 @@ class IkNode(HexapodNode):
             dt = 0
         self.last_tick_ns = t_ns
         self.ticks += 1
-        q, qd, qdd, l, ld, ldd = self.advance(dt)
+        q, qd, qdd, l, ld, ldd = self.exec.advance(dt)
         cart = self.w_cart.encode(t_ns, q, qd, qdd)
         self.pub_cart.publish(cart)             # the loop's input first, the rest after it
         pose = None
@@ -235,19 +245,8 @@ class IkNode(HexapodNode):
             pose = cv.pose_stamped_bytes(self.w_pose, q, t_ns)
         self.last_msgs = (cart, self.w_struts.encode(t_ns, l, ld, ldd), pose)
         self.publish(self.last_msgs, cart=False)
-
-    def prefetch(self):
-        """Before a tick takes its stamp: sample the next block of the move when
-        this tick leaves the current one, so that the vectorised call (~0.2-0.4
-        ms for 256 setpoints) never sits between a tick's stamp and its
-        publication (nor, after it, in the feedforward's cycle of that setpoint)."""
-        m = self.active
-        if m is None or m.block is None:
-            return
-        k = int(round(m.elapsed_ns / self.period_ns)) + 1
-        end = m.block_k0 + len(m.block[0])
-        if k >= end and k * self.p.control_period < m.move.duration:
-            self.sample(m, k)
+        if self.exec.events:
+            self.publish_events()
 
     def publish(self, msgs, cart=True):
         if cart:
@@ -256,85 +255,37 @@ class IkNode(HexapodNode):
         if msgs[2] is not None:
             self.pub_pose.publish(msgs[2])
 
-    def advance(self, dt_ns: int):
-        """Setpoint after the motion time advanced by dt_ns: (q, q̇, q̈, l, l̇, l̈)."""
-        m = self.active
-        if m is None:
-            return self.hold_setpoint
-        m.elapsed_ns += dt_ns
-        k = int(round(m.elapsed_ns / self.period_ns))
-        T = self.p.control_period
-        if k * T >= m.move.duration:                            # done
-            self.set_hold(m.move.q_end)
-            self.active = None
-            self.status = (DONE, '', m.stamp_ns, m.seq, f'reached {np.round(self.hold, 6).tolist()}')
-            self.publish_status()
-            if self.queued is not None:
-                self.active, self.queued = self.queued, None
-                a = self.active
-                self.status = (MOVING, '', a.stamp_ns, a.seq,
-                               f'moving to {np.round(a.goal, 6).tolist()} in {a.move.duration:.3f} s')
-                self.publish_status()
-                return self.advance(0)
-            return self.hold_setpoint
-        if m.block is None or not m.block_k0 <= k < m.block_k0 + len(m.block[0]):
-            self.sample(m, k)
-        j = k - m.block_k0
-        return tuple(a[j] for a in m.block)
-
-    def sample(self, m: _Motion, k0: int):
-        """Setpoints of ticks k0 … k0 + sample_block − 1 of a move, in one vectorised call:
-        (q, q̇, q̈) and the strut setpoints l (8), l̇ (15), l̈ (23)."""
-        T = self.p.control_period
-        ks = k0 + np.arange(self.p.sample_block)
-        ks = ks[ks * T < m.move.duration + T]
-        q, qd, qdd = m.move.sample(ks * T)
-        model = self.model
-        m.block_k0 = k0
-        m.block = (q, qd, qdd, kin.strut_lengths(model, q), kin.strut_rates(model, q, qd),
-                   kin.strut_accelerations(model, q, qd, qdd))
-
-    def set_hold(self, q):
-        self.hold = np.array(q, dtype=float)
-        z = np.zeros(6)
-        self.hold_setpoint = (self.hold, z, z, kin.strut_lengths(self.model, self.hold), z, z)
-
     # ------------------------------------------------------------- status --
     def on_status_timer(self):
-        if self.active is not None and self.status[3] == self.active.seq:
-            self.publish_status()           # refresh `remaining` of the running move
+        st = self.exec.status
+        if st.state in (MOVING, QUEUED, RUNNING) or (self.exec.program is not None):
+            self.publish_status(self.exec.refresh())      # refresh the progress values
 
-    def remaining(self) -> float:
-        """Time left of the running move and the queued one [s]."""
-        m = self.active
-        if m is None:
-            return 0.0
-        rest = max(0.0, m.move.duration - m.elapsed_ns * 1e-9)
-        if self.queued is not None:
-            rest += self.queued.move.duration
-        return rest
+    def publish_events(self):
+        for st in self.exec.take_events():
+            self.publish_status(st)
 
-    def publish_status(self):
-        """motion_status of the last event (accepted, queued, done, rejected)."""
-        state, reason, stamp, seq, text = self.status
-        level = WARN if state == REJECTED else OK
-        remaining = self.remaining() if state in (MOVING, QUEUED) else 0.0
+    def publish_status(self, st):
+        """motion_status of one event (accepted, queued, running, done, rejected ...)."""
+        level = WARN if st.level_warn else OK
         self.pub_status.publish(cv.diagnostic_status(
-            f'{self.get_fully_qualified_name()}/motion', level, text, self.model.name,
-            {'state': state, 'reason': reason, 'target_stamp': f'{stamp * 1e-9:.9f}',
-             'target_seq': seq, 'remaining': f'{remaining:.6f}'}))
+            f'{self.get_fully_qualified_name()}/motion', level, st.text, self.model.name,
+            st.values()))
 
     def diagnostic_status(self):
-        state = self.status[0]
+        ex = self.exec
+        state = ex.status.state
         level = OK
         msg = f'{state}'
         if self.last_tick_ns is None:
             level, msg = WARN, 'no servo tick yet' + (' (waiting for /clock)' if self.sim_time else '')
-        vals = {'state': state, 'ticks': self.ticks, 'targets': self.seq,
+        vals = {'state': state, 'ticks': self.ticks, 'targets': ex.seq,
                 **({} if self.sim_time else {'late_ticks': self.late.count}),
-                'targets_rejected': self.rejected_targets,
-                'remaining_s': self.remaining(),
-                'setpoint': np.round(self.active.goal if self.active else self.hold, 9).tolist(),
+                'targets_rejected': ex.rejected,
+                'remaining_s': ex.remaining(),
+                'feed_override': ex.override,
+                'program': ex.program.pid if ex.program is not None else '',
+                'setpoint': np.round(ex.goal(), 9).tolist(),
                 'last_tick_s': (self.last_tick_ns or 0) * 1e-9}
         return level, msg, vals
 

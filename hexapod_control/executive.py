@@ -1,0 +1,510 @@
+"""The motion executive: pose targets and part programs -> one setpoint per servo tick.
+
+numpy only (no rclpy): ik_node forwards messages to an :class:`Executive` and
+publishes what it returns, so every rule here is unit-tested without a
+process.
+
+Two kinds of motion, never at the same time:
+
+* a pose **target** (q in W) becomes a ``trajectory.LinearMove``
+  (trapezoidal, linear and angular speed and acceleration limits) from the
+  current setpoint — or, while a target move runs, from that move's end: it
+  is queued (one slot, the newest wins).  Checked before anything moves: the
+  step bound, the end pose (``kinematics.check_pose``), the whole path
+  sampled in one batched ``kinematics.reachable`` call.
+* a **part program** (G-code text) is parsed (:mod:`hexapod_control.gcode`)
+  and planned whole (:mod:`hexapod_control.motion`) before any motion, with
+  the tool tip starting where the current setpoint puts it; the whole
+  sampled trajectory is checked for reachability and the drives (the
+  planner lowers the feed where the drives need it, and rejects a program
+  infeasible even then).  Run with feed override, hold, resume, abort.
+
+A program is refused while any motion runs (``BUSY``), a target while a
+program is loaded and not finished (``PROGRAM_ACTIVE``).  A refusal leaves
+the current motion untouched.
+
+Times: the motion advances by the clock increments given to
+:meth:`Executive.advance` and is sampled on the grid of the control period.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import kinematics as kin
+from .trajectory import LinearMove
+
+__all__ = [
+    'TargetLimits', 'Status', 'Executive', 'program_id', 'program_config',
+    'IDLE', 'MOVING', 'QUEUED', 'DONE', 'REJECTED', 'RUNNING', 'HOLDING', 'HELD', 'ABORTED',
+    'TARGET_STEP_TOO_LARGE', 'PLAN_FAILED', 'PATH_PREFIX', 'BUSY', 'PROGRAM_ACTIVE',
+    'NO_PROGRAM', 'BAD_OVERRIDE',
+]
+
+IDLE, MOVING, QUEUED, DONE, REJECTED = 'idle', 'moving', 'queued', 'done', 'rejected'
+RUNNING, HOLDING, HELD, ABORTED = 'running', 'holding', 'held', 'aborted'
+
+TARGET_STEP_TOO_LARGE = 'TARGET_STEP_TOO_LARGE'
+PLAN_FAILED = 'PLAN_FAILED'
+PATH_PREFIX = 'PATH_'
+BUSY = 'BUSY'
+PROGRAM_ACTIVE = 'PROGRAM_ACTIVE'
+NO_PROGRAM = 'NO_PROGRAM'
+BAD_OVERRIDE = 'BAD_OVERRIDE'
+OVERRIDE_RANGE = (0.0, 2.0)
+
+
+def program_id(text: str) -> str:
+    """Identifier of a program text (12 hex digits of its SHA-256): what
+    ``motion_status`` reports, so a sender matches the status to its program."""
+    return hashlib.sha256(text.encode('utf-8')).hexdigest()[:12]
+
+
+def program_config(model, p):
+    """(setup, motion limits, drive check) for programs from ik_node's parameters.
+
+    p: any object with the attributes setup_file ('' = the installed
+    config/setup.yaml), feed_max [m/s], path_acceleration [m/s²], path_jerk
+    [m/s³], path_angular_speed [rad/s], path_angular_acceleration [rad/s²],
+    path_angular_jerk [rad/s³], blend_tolerance [m], jerk_limited (bool),
+    drive_margin (0–1] and drive_friction (bool).  Raises
+    ``toolpath.SetupError`` for a bad setup file.
+    """
+    from . import drivecheck, motion
+    from .toolpath import load_setup
+    setup = load_setup(p.setup_file or None)
+    limits = motion.MotionLimits(
+        feed_max=p.feed_max, acceleration=p.path_acceleration, jerk=p.path_jerk,
+        angular_speed=p.path_angular_speed, angular_acceleration=p.path_angular_acceleration,
+        angular_jerk=p.path_angular_jerk, blend_tolerance=p.blend_tolerance,
+        jerk_limited=p.jerk_limited)
+    margin, friction = float(p.drive_margin), bool(p.drive_friction)
+
+    def drive_check(q, qd, qdd):
+        return drivecheck.time_scaling(model, q, qd, qdd, friction=friction, margin=margin)
+    return setup, limits, drive_check
+
+
+@dataclass(frozen=True)
+class TargetLimits:
+    """Limits of a pose-target move (a trapezoidal ``LinearMove``).
+
+    linear_speed [m/s], linear_acceleration [m/s²], angular_speed [rad/s],
+    angular_acceleration [rad/s²] (> 0); max_target_distance [m] and
+    max_target_rotation [rad]: the step bound from the start of the move;
+    path_samples: poses of the path checked for reachability (≥ 2).
+    """
+    linear_speed: float = 0.2
+    linear_acceleration: float = 1.0
+    angular_speed: float = 0.5
+    angular_acceleration: float = 2.0
+    max_target_distance: float = 0.5
+    max_target_rotation: float = 1.0
+    path_samples: int = 200
+
+
+@dataclass(frozen=True)
+class Status:
+    """The executive's last event, as ``motion_status`` reports it.
+
+    state: idle | moving | queued (targets), running | holding | held
+    (programs), done | rejected | aborted.  reason: a code, empty unless
+    rejected (or a refused request).  stamp_ns / seq: the target's header
+    stamp and the count of requests (targets and programs) received.
+    kind: 'target' or 'program'; program: :func:`program_id` of the program
+    text; line / col: the program position (the current line while
+    running, the offending one when rejected; 0 for targets); fraction
+    [0, 1] of the path done; remaining [s]; feed: the commanded tool-tip
+    speed [m/s]; override: the feed override in force.
+    """
+    state: str = IDLE
+    reason: str = ''
+    stamp_ns: int = 0
+    seq: int = 0
+    text: str = 'at the start pose'
+    kind: str = 'target'
+    program: str = ''
+    line: int = 0
+    col: int = 0
+    fraction: float = 0.0
+    remaining: float = 0.0
+    feed: float = 0.0
+    override: float = 1.0
+
+    @property
+    def level_warn(self) -> bool:
+        return self.state in (REJECTED, ABORTED)
+
+    def values(self) -> dict:
+        """Key/value pairs for a DiagnosticStatus (units in the contract)."""
+        return {'state': self.state, 'reason': self.reason, 'kind': self.kind,
+                'target_stamp': f'{self.stamp_ns * 1e-9:.9f}', 'target_seq': self.seq,
+                'program': self.program, 'line': self.line, 'col': self.col,
+                'fraction': f'{self.fraction:.6f}', 'remaining': f'{self.remaining:.6f}',
+                'feed': f'{self.feed:.6f}', 'override': f'{self.override:.3f}'}
+
+
+class _TargetMotion:
+    """An accepted target move: the trajectory, its target's stamp and sequence
+    number, and the current block of sampled setpoints."""
+
+    def __init__(self, move: LinearMove, stamp_ns: int, seq: int, goal):
+        self.move = move
+        self.stamp_ns = stamp_ns
+        self.seq = seq
+        self.goal = np.asarray(goal, dtype=float)
+        self.elapsed_ns = 0
+        self.block_k0 = None
+        self.block = None
+
+
+@dataclass
+class _ProgramRun:
+    execution: object                 # motion.Execution
+    plan: object                      # motion.Plan
+    pid: str
+    seq: int
+    stamp_ns: int
+    lines: int = 0
+    last_state: str = RUNNING
+    last_line: int = 0
+
+
+class Executive:
+    """Targets and programs in, one setpoint per servo tick out.
+
+    model: the machine; start (6,) [X, Y, Z, φ, θ, ψ] in W, the setpoint
+    before any motion (must be reachable); period [s] the control period;
+    limits: :class:`TargetLimits`; sample_block: target setpoints sampled per
+    vectorised call; setup (toolpath.Setup), motion_limits
+    (motion.MotionLimits) and drive_check (callable(q, qd, qdd) -> k, see
+    ``motion.plan_program``) for programs (None: programs refused).
+
+    Every request returns the :class:`Status` it produced; ``events`` collects
+    the statuses produced inside :meth:`advance` (done, the next queued move,
+    the program's line changes) for the caller to publish.
+    """
+
+    def __init__(self, model, start, period: float, limits: TargetLimits = TargetLimits(),
+                 sample_block: int = 256, setup=None, motion_limits=None, drive_check=None):
+        start = np.array(start, dtype=float)
+        self.model = model
+        self.period = float(period)
+        self.period_ns = int(round(self.period * 1e9))
+        self.limits = limits
+        self.sample_block = int(sample_block)
+        self.setup = setup
+        self.motion_limits = motion_limits
+        self.drive_check = drive_check
+        self.active: _TargetMotion | None = None
+        self.queued: _TargetMotion | None = None
+        self.program: _ProgramRun | None = None
+        self.seq = 0
+        self.override = 1.0
+        self.status = Status()
+        self.events: list[Status] = []
+        self.rejected = 0
+        self._set_hold(start)
+
+    # ------------------------------------------------------------ state --
+    @property
+    def busy(self) -> bool:
+        """Whether a target move or a program is under way (held programs too)."""
+        return self.active is not None or self.program is not None
+
+    def goal(self) -> np.ndarray:
+        """(6,) where the machine is going (the running target's goal, else the hold)."""
+        return self.active.goal if self.active is not None else self.hold
+
+    def remaining(self) -> float:
+        """Time left of the running motion (target and queued target, or program) [s]."""
+        if self.program is not None:
+            return float(self.program.execution.remaining)
+        m = self.active
+        if m is None:
+            return 0.0
+        rest = max(0.0, m.move.duration - m.elapsed_ns * 1e-9)
+        if self.queued is not None:
+            rest += self.queued.move.duration
+        return rest
+
+    def _emit(self, status: Status) -> Status:
+        self.status = status
+        self.events.append(status)
+        return status
+
+    def take_events(self) -> list[Status]:
+        ev, self.events = self.events, []
+        return ev
+
+    def _reject(self, code: str, text: str, stamp_ns: int = 0, kind: str = 'target', **kw) -> Status:
+        self.rejected += 1
+        return self._emit(Status(REJECTED, code, stamp_ns, self.seq, text, kind=kind,
+                                 override=self.override, **kw))
+
+    # ---------------------------------------------------------- targets --
+    def submit_target(self, goal, stamp_ns: int) -> Status:
+        """A pose target (6,) [X, Y, Z, φ, θ, ψ] in W: accepted (moving), queued
+        behind the running target, or rejected with a code."""
+        self.seq += 1
+        if self.program is not None:
+            return self._reject(PROGRAM_ACTIVE, 'a program is loaded (running or held): abort it '
+                                'or let it finish before sending targets', stamp_ns)
+        start = self.queue_start()
+        motion, code, text = self._plan_target(start, goal, stamp_ns)
+        if motion is None:
+            return self._reject(code, text, stamp_ns)
+        if self.active is None:
+            self.active = motion
+            return self._emit(self._moving_status(motion))
+        self.queued = motion
+        return self._emit(Status(QUEUED, '', stamp_ns, motion.seq,
+                                 f'queued after target {self.active.seq}', override=self.override,
+                                 remaining=self.remaining()))
+
+    def _moving_status(self, m: _TargetMotion) -> Status:
+        return Status(MOVING, '', m.stamp_ns, m.seq,
+                      f'moving to {np.round(m.goal, 6).tolist()} in {m.move.duration:.3f} s',
+                      override=self.override, remaining=self.remaining())
+
+    def queue_start(self) -> np.ndarray:
+        """Where a new target move starts: the end of the running move, else the hold pose."""
+        return self.active.move.q_end if self.active is not None else self.hold
+
+    def _plan_target(self, start, goal, stamp_ns):
+        """(motion, '', '') or (None, code, reason): step bound, end pose, whole path."""
+        p = self.limits
+        try:
+            move = LinearMove(start, goal, p.linear_speed, p.linear_acceleration,
+                              p.angular_speed, p.angular_acceleration)
+        except ValueError as e:
+            return None, PLAN_FAILED, str(e)
+        if move.distance > p.max_target_distance or move.angle > p.max_target_rotation:
+            return None, TARGET_STEP_TOO_LARGE, (
+                f'target is {move.distance:.4f} m / {move.angle:.4f} rad from the start of its move '
+                f'(bounds {p.max_target_distance} m / {p.max_target_rotation} rad)')
+        violations = kin.check_pose(self.model, goal)
+        if violations:
+            return None, violations[0].code, 'target: ' + '; '.join(v.message for v in violations[:3])
+        t = np.linspace(0.0, move.duration, p.path_samples)
+        Q = move.sample(t)[0]
+        ok = kin.reachable(self.model, Q)                      # one batched call
+        if not np.all(ok):
+            k = int(np.argmin(ok))
+            v = kin.check_pose(self.model, Q[k])
+            code = v[0].code if v else 'UNREACHABLE'
+            return None, PATH_PREFIX + code, (
+                f'path leaves the workspace at t = {t[k]:.3f} s of {move.duration:.3f} s: '
+                + '; '.join(x.message for x in v[:3]))
+        motion = _TargetMotion(move, stamp_ns, self.seq, goal)
+        self._sample(motion, 0)          # the first block now, not in a servo tick
+        return motion, '', ''
+
+    def _sample(self, m: _TargetMotion, k0: int) -> None:
+        """Setpoints of ticks k0 … k0 + sample_block − 1 of a target move, in one
+        vectorised call: (q, q̇, q̈) and the strut setpoints l (8), l̇ (15), l̈ (23)."""
+        T = self.period
+        ks = k0 + np.arange(self.sample_block)
+        ks = ks[ks * T < m.move.duration + T]
+        q, qd, qdd = m.move.sample(ks * T)
+        model = self.model
+        m.block_k0 = k0
+        m.block = (q, qd, qdd, kin.strut_lengths(model, q), kin.strut_rates(model, q, qd),
+                   kin.strut_accelerations(model, q, qd, qdd))
+
+    def prefetch(self) -> None:
+        """Before a real-time tick takes its stamp: sample the next block of the
+        target move when the coming tick leaves the current one, so the
+        vectorised call never sits between a tick's stamp and its publication."""
+        m = self.active
+        if m is None or m.block is None:
+            return
+        k = int(round(m.elapsed_ns / self.period_ns)) + 1
+        end = m.block_k0 + len(m.block[0])
+        if k >= end and k * self.period < m.move.duration:
+            self._sample(m, k)
+
+    # --------------------------------------------------------- programs --
+    def start_tip(self):
+        """(p_tip (3,) in M [m], M_R_T (3, 3)) of the hold pose with no tool (G49)."""
+        s = self.setup
+        return s.platform_to_tip(self.hold[:3], kin.rotation_zxz(self.hold[3:]), s.tool_tip(0))
+
+    def submit_program(self, text: str, stamp_ns: int = 0) -> Status:
+        """A part program (G-code text): parsed, planned and checked whole; then
+        running, or rejected naming line, column and reason."""
+        self.seq += 1
+        pid = program_id(text)
+        kw = dict(kind='program', program=pid)
+        if self.setup is None or self.motion_limits is None:
+            return self._reject(PLAN_FAILED, 'programs are not configured on this node',
+                                stamp_ns, **kw)
+        if self.busy:
+            what = 'a program' if self.program is not None else 'a target move'
+            return self._reject(BUSY, f'{what} is under way: a program is accepted only at rest',
+                                stamp_ns, **kw)
+        from . import gcode, motion
+        p_tip, R_tip = self.start_tip()
+        try:
+            prog = gcode.parse(text, self.setup, p_tip, R_tip, 0)
+        except gcode.GCodeError as e:
+            return self._reject(e.code, str(e), stamp_ns, line=e.line, col=e.col, **kw)
+        try:
+            plan = motion.plan_program(self.model, prog.setup, prog.blocks, self.motion_limits,
+                                       self.period, drive_check=self.drive_check)
+        except motion.PlanError as e:
+            src = e.source
+            return self._reject(e.code, str(e), stamp_ns, line=getattr(src, 'line', 0),
+                                col=getattr(src, 'col', 0), **kw)
+        bad = self._check_plan(plan)
+        if bad is not None:
+            code, text_, line = bad
+            return self._reject(code, text_, stamp_ns, line=line, **kw)
+        ex = motion.Execution(plan, self.period)
+        ex.set_override(self.override)
+        self.program = _ProgramRun(ex, plan, pid, self.seq, stamp_ns, prog.lines)
+        return self._emit(self._program_status(RUNNING, f'running program {pid} '
+                                               f'({prog.lines} lines, {plan.duration:.3f} s)'))
+
+    def _check_plan(self, plan):
+        """Reachability of the whole planned trajectory, one batched call at the
+        servo period: None, or (code, reason, line) of the first bad sample."""
+        n = max(2, int(math.ceil(plan.duration / self.period)) + 1)
+        t = np.linspace(0.0, plan.duration, n)
+        q = plan.sample(t)[0]
+        ok = kin.reachable(self.model, q)
+        if np.all(ok):
+            return None
+        k = int(np.argmin(ok))
+        v = kin.check_pose(self.model, q[k])
+        code = PATH_PREFIX + (v[0].code if v else 'UNREACHABLE')
+        info = plan.sample_info(t[k:k + 1])
+        line = int(np.asarray(info['line'])[0])
+        return code, (f'{line}: the path leaves the workspace at t = {t[k]:.3f} s of '
+                      f'{plan.duration:.3f} s: ' + '; '.join(x.message for x in v[:3])), line
+
+    def _program_status(self, state: str, text: str, reason: str = '') -> Status:
+        r = self.program
+        ex = r.execution
+        return Status(state, reason, r.stamp_ns, r.seq, text, kind='program', program=r.pid,
+                      line=int(ex.line), fraction=float(ex.fraction), remaining=float(ex.remaining),
+                      feed=float(ex.feed), override=self.override)
+
+    def _need_program(self, what: str):
+        if self.program is None:
+            return False, f'no program to {what}'
+        return True, ''
+
+    def hold_program(self) -> tuple[bool, str]:
+        """Operator hold: a jerk-limited stop on the path (program/hold)."""
+        ok, why = self._need_program('hold')
+        if not ok:
+            return False, why
+        self.program.execution.hold()
+        self._emit(self._program_status(HOLDING, 'holding: stopping on the path'))
+        return True, 'holding: stopping on the path'
+
+    def resume_program(self) -> tuple[bool, str]:
+        """Continue a held (or pausing) program from where it stopped (program/resume)."""
+        ok, why = self._need_program('resume')
+        if not ok:
+            return False, why
+        self.program.execution.resume()
+        self._emit(self._program_status(RUNNING, 'resumed'))
+        return True, 'resumed'
+
+    def abort_program(self) -> tuple[bool, str]:
+        """Stop on the path (jerk-limited), then idle: the program is dropped (program/abort)."""
+        ok, why = self._need_program('abort')
+        if not ok:
+            return False, why
+        self.program.execution.abort()
+        self._emit(self._program_status(HOLDING, 'aborting: stopping on the path'))
+        return True, 'aborting: stopping on the path'
+
+    def set_override(self, f: float) -> Status | None:
+        """Feed override in [0, 2] (NaN, inf or out of range: refused, unchanged).
+        Returns the refusal's status, or None when accepted."""
+        f = float(f)
+        if not (math.isfinite(f) and OVERRIDE_RANGE[0] <= f <= OVERRIDE_RANGE[1]):
+            self.rejected += 1
+            return Status(REJECTED, BAD_OVERRIDE, 0, self.seq,
+                          f'feed override {f} outside [{OVERRIDE_RANGE[0]}, {OVERRIDE_RANGE[1]}]',
+                          kind='program', override=self.override)
+        self.override = f
+        if self.program is not None:
+            self.program.execution.set_override(f)
+        return None
+
+    # ------------------------------------------------------------ ticks --
+    def advance(self, dt_ns: int):
+        """Setpoint after the motion time advanced by dt_ns ≥ 0:
+        (q, q̇, q̈) (6,) each in W [m, rad, /s, /s²] and the strut setpoints
+        (l, l̇, l̈) (6,) each [m, m/s, m/s²]."""
+        if self.program is not None:
+            return self._advance_program(dt_ns)
+        m = self.active
+        if m is None:
+            return self.hold_setpoint
+        m.elapsed_ns += dt_ns
+        k = int(round(m.elapsed_ns / self.period_ns))
+        if k * self.period >= m.move.duration:                            # done
+            self._set_hold(m.move.q_end)
+            self.active = None
+            self._emit(Status(DONE, '', m.stamp_ns, m.seq, f'reached {np.round(self.hold, 6).tolist()}',
+                              override=self.override))
+            if self.queued is not None:
+                self.active, self.queued = self.queued, None
+                self._emit(self._moving_status(self.active))
+                return self.advance(0)
+            return self.hold_setpoint
+        if m.block is None or not m.block_k0 <= k < m.block_k0 + len(m.block[0]):
+            self._sample(m, k)
+        j = k - m.block_k0
+        return tuple(a[j] for a in m.block)
+
+    def _advance_program(self, dt_ns: int):
+        r = self.program
+        ex = r.execution
+        q, qd, qdd = ex.step(dt_ns * 1e-9)
+        q = np.asarray(q, float)
+        qd = np.asarray(qd, float)
+        qdd = np.asarray(qdd, float)
+        state = ex.state
+        model = self.model
+        sp = (q, qd, qdd, kin.strut_lengths(model, q), kin.strut_rates(model, q, qd),
+              kin.strut_accelerations(model, q, qd, qdd))
+        if state in (DONE, ABORTED):
+            self._set_hold(q)
+            st = self._program_status(state, 'program done' if state == DONE else 'program aborted')
+            self.program = None
+            self._emit(st)
+            return self.hold_setpoint
+        if state != r.last_state:
+            text = {HELD: f'held at line {ex.line}' + (' (program pause)'
+                                                      if getattr(ex, 'paused_at_line', None) else ''),
+                    HOLDING: 'holding: stopping on the path', RUNNING: 'running'}.get(state, state)
+            r.last_state = state
+            self._emit(self._program_status(state, text))
+        elif ex.line != r.last_line:
+            r.last_line = ex.line
+            self._emit(self._program_status(state, f'line {ex.line}'))
+        return sp
+
+    def refresh(self) -> Status:
+        """The current status with fresh progress values (for a periodic report)."""
+        if self.program is not None:
+            st = self._program_status(self.program.last_state, self.status.text)
+            self.status = st
+            return st
+        if self.active is not None and self.status.seq == self.active.seq:
+            self.status = replace(self.status, remaining=self.remaining())
+        return self.status
+
+    def _set_hold(self, q) -> None:
+        self.hold = np.array(q, dtype=float)
+        z = np.zeros(6)
+        self.hold_setpoint = (self.hold, z, z, kin.strut_lengths(self.model, self.hold), z, z)

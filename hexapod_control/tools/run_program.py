@@ -1,0 +1,293 @@
+"""``run_program``: run a part program (G-code) on the machine, or check it offline.
+
+    ros2 run hexapod_control run_program part.ngc --wait          # send, print progress, wait
+    ros2 run hexapod_control run_program part.ngc --dry-run       # no graph: parse, plan, check
+
+Live: the program text goes to ik_node on ``program``; the tool follows the
+program's ``motion_status`` (matched by the program id, the first 12 hex
+digits of the text's SHA-256) and prints the state, line, % done and the
+commanded feed as they change.  Without ``--wait`` it returns once ik_node
+accepted (running) or rejected the program; with ``--wait`` once it is done.
+``--override F`` publishes a feed override (0–2) first.
+
+``--dry-run`` needs no running graph: the program is parsed, planned and
+checked as ik_node would (the same core objects, ik_node's parameters from
+``--params-file``, default the installed config/ik_node.yaml), starting at
+``--start-pose`` (default: the machine's home pose).  It prints the
+duration, peak tool-tip speed, acceleration and jerk, peak strut speed and
+acceleration and the drive margins (peak current and voltage per strut
+against the motor limits), and writes ``--out``/program.csv (every servo
+tick) and ``--out``/program.png (feed along the path, strut limits' usage).
+
+Exit: 0 done (dry run: feasible), 1 rejected or aborted (the reason with
+line:col), 2 usage, 3 timeout (no ik_node, or not done in ``--timeout``),
+130 interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import _ros
+
+__all__ = ['main', 'dry_run', 'ik_parameters']
+
+
+def make_parser():
+    p = argparse.ArgumentParser(
+        prog='run_program', description='Send a part program (G-code) to ik_node and follow it, '
+        'or check it offline (--dry-run).',
+        epilog='Exit: 0 done, 1 rejected/aborted, 2 usage, 3 timeout, 130 interrupted.')
+    p.add_argument('file', help='the program (.ngc); - reads standard input')
+    p.add_argument('--wait', action='store_true', help='block until the program is done')
+    p.add_argument('--dry-run', action='store_true',
+                   help='no graph: parse, plan and check offline, print the figures, write CSV + PNG')
+    p.add_argument('--override', type=float, default=None, metavar='F',
+                   help='publish this feed override (0.0-2.0) before the program')
+    p.add_argument('--timeout', type=float, default=None,
+                   help='seconds to wait for ik_node and for the program (default 10 s '
+                        'without --wait, 3600 s with --wait)')
+    p.add_argument('--params-file', default=None,
+                   help='dry run: ik_node parameters (default: the installed config/ik_node.yaml)')
+    p.add_argument('--machine-file', default=None, help='dry run: machine file (default: installed)')
+    p.add_argument('--start-pose', nargs=6, type=float, default=None,
+                   metavar=('X', 'Y', 'Z', 'PHI', 'THETA', 'PSI'),
+                   help='dry run: start pose in W [m, rad] (default: home)')
+    p.add_argument('--out', default='results/program', help='dry run: output directory')
+    p.add_argument('--quiet', '-q', action='store_true', help='print only the outcome')
+    return p
+
+
+def _read(path):
+    if path == '-':
+        return sys.stdin.read()
+    with open(path, encoding='utf-8') as f:
+        return f.read()
+
+
+# ------------------------------------------------------------------ dry run --
+
+def ik_parameters(params_file=None, model=None) -> SimpleNamespace:
+    """ik_node's parameter values: the ParamSpec defaults overlaid with a params
+    file (``/**`` or ``ik_node`` section), as attributes."""
+    import yaml
+    from ..model import share_file
+    from ..nodes.ik_node import IkNode
+    values = {}
+    for spec in IkNode.PARAMS:
+        values[spec.name] = spec.resolved(model).default if model is not None else spec.default
+    path = params_file or share_file('config', 'ik_node.yaml')
+    with open(path, encoding='utf-8') as f:
+        d = yaml.safe_load(f) or {}
+    for key in ('/**', 'ik_node', '/ik_node'):
+        values.update(((d.get(key) or {}).get('ros__parameters') or {}))
+    return SimpleNamespace(**values)
+
+
+def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None, say=print):
+    """Plan and check ``text`` offline as ik_node would; returns (exit code, figures dict)."""
+    from .. import drivecheck
+    from .. import kinematics as kin
+    from ..executive import REJECTED, Executive, TargetLimits, program_config
+    from ..model import load_model
+    model = load_model(machine_file)
+    p = ik_parameters(params_file, model)
+    if machine_file is None and getattr(p, 'machine_file', ''):
+        model = load_model(p.machine_file)
+    start = np.asarray(start_pose if start_pose is not None else model.home_pose, float)
+    setup, limits, check = program_config(model, p)
+    ex = Executive(model, start, p.control_period, TargetLimits(), 1, setup, limits, check)
+    t0 = time.perf_counter()
+    st = ex.submit_program(text)
+    t_plan = time.perf_counter() - t0
+    if st.state == REJECTED:
+        say(f'run_program: REJECTED: {st.reason}: {st.text}')
+        return _ros.EXIT_REJECTED, {'reason': st.reason, 'line': st.line, 'col': st.col}
+    plan = ex.program.plan
+    T = p.control_period
+    t = np.arange(0.0, plan.duration + T / 2, T)
+    q, qd, qdd = plan.sample(t)
+    info = plan.sample_info(t)
+    p_tip, _ = plan.tip(t)
+    v_tip = np.gradient(p_tip, T, axis=0)
+    a_tip = np.gradient(v_tip, T, axis=0)
+    j_tip = np.gradient(a_tip, T, axis=0)
+    ld = kin.strut_rates(model, q, qd)
+    ldd = kin.strut_accelerations(model, q, qd, qdd)
+    rep = drivecheck.drive_report(model, q, qd, qdd, friction=bool(p.drive_friction), dt=T)
+    lim = model.limits
+    fig = {
+        'lines': int(text.count('\n') + 1), 'plan_time_s': t_plan, 'duration_s': float(plan.duration),
+        'length_m': float(plan.length),
+        'peak_feed_m_s': float(np.max(np.linalg.norm(v_tip, axis=-1))),
+        'peak_acceleration_m_s2': float(np.max(np.linalg.norm(a_tip, axis=-1)[2:-2], initial=0.0)),
+        'peak_jerk_m_s3': float(np.max(np.linalg.norm(j_tip, axis=-1)[3:-3], initial=0.0)),
+        'peak_strut_speed_m_s': float(np.max(np.abs(ld))),
+        'peak_strut_acceleration_m_s2': float(np.max(np.abs(ldd))),
+        'strut_speed_limit_m_s': float(getattr(lim, 'strut_speed', math.nan) or math.nan),
+        'strut_acceleration_limit_m_s2': float(getattr(lim, 'strut_acceleration', math.nan) or math.nan),
+        'current_margin': np.asarray(rep.current_margin).tolist(),
+        'voltage_margin': np.asarray(rep.voltage_margin).tolist(),
+    }
+    say(f'run_program: feasible: {fig["lines"]} lines planned in {t_plan:.3f} s')
+    say(f'  duration {fig["duration_s"]:.3f} s, path {fig["length_m"] * 1e3:.3f} mm')
+    say(f'  peak tool-tip feed {fig["peak_feed_m_s"] * 60e3:.1f} mm/min, acceleration '
+        f'{fig["peak_acceleration_m_s2"]:.3f} m/s^2 (limit {limits.acceleration:g}), jerk '
+        f'{fig["peak_jerk_m_s3"]:.2f} m/s^3 (limit {limits.jerk:g}' +
+        (')' if limits.jerk_limited else ', not applied: trapezoidal)'))
+    say(f'  peak strut speed {fig["peak_strut_speed_m_s"]:.4f} m/s (limit '
+        f'{fig["strut_speed_limit_m_s"]:g}), acceleration {fig["peak_strut_acceleration_m_s2"]:.4f} '
+        f'm/s^2 (limit {fig["strut_acceleration_limit_m_s2"]:g})')
+    say('  drive margins (share of the motor limit used at peak, drive_margin '
+        f'{p.drive_margin:g}):')
+    say('    strut   ' + ' '.join(f'{i + 1:>7d}' for i in range(6)))
+    say('    current ' + ' '.join(f'{x:7.3f}' for x in fig['current_margin']))
+    say('    voltage ' + ' '.join(f'{x:7.3f}' for x in fig['voltage_margin']))
+    if out:
+        os.makedirs(out, exist_ok=True)
+        feed = np.asarray(info['feed'], float)
+        cols = [t, np.asarray(info['line'], float), np.asarray(info['s'], float), feed,
+                *p_tip.T, *q.T, *kin.strut_lengths(model, q).T, *ld.T,
+                *np.asarray(rep.current).T, *np.asarray(rep.voltage).T]
+        head = (['t_s', 'line', 's_m', 'feed_m_s', 'tip_x_m', 'tip_y_m', 'tip_z_m',
+                 'X_m', 'Y_m', 'Z_m', 'phi_rad', 'theta_rad', 'psi_rad']
+                + [f'l{i}_m' for i in range(1, 7)] + [f'ld{i}_m_s' for i in range(1, 7)]
+                + [f'i{i}_A' for i in range(1, 7)] + [f'v{i}_V' for i in range(1, 7)])
+        csv = os.path.join(out, 'program.csv')
+        np.savetxt(csv, np.column_stack(cols), delimiter=',', header=','.join(head), comments='',
+                   fmt='%.9g')
+        png = os.path.join(out, 'program.png')
+        _plot(png, info, feed, ld, rep, fig, model, limits)
+        say(f'  wrote {csv} and {png}')
+        fig['csv'], fig['png'] = csv, png
+    return _ros.EXIT_OK, fig
+
+
+def _plot(path, info, feed, ld, rep, fig, model, limits):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    s = np.asarray(info['s'], float) * 1e3
+    f, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    ax[0].plot(s, feed * 60e3, lw=1)
+    ax[0].set_ylabel('commanded feed [mm/min]')
+    ax[0].set_title('feed along the path')
+    vmax = fig['strut_speed_limit_m_s']
+    ax[1].plot(s, np.abs(ld) / vmax if math.isfinite(vmax) else np.abs(ld), lw=0.8)
+    ax[1].set_ylabel('|strut speed| / limit' if math.isfinite(vmax) else '|strut speed| [m/s]')
+    cur = np.abs(np.asarray(rep.current)) / model.motor.current_limit
+    vol = np.abs(np.asarray(rep.voltage)) / model.motor.voltage_limit
+    ax[2].plot(s, np.max(cur, axis=-1), lw=0.8, label='current / limit (worst strut)')
+    ax[2].plot(s, np.max(vol, axis=-1), lw=0.8, label='voltage / limit (worst strut)')
+    ax[2].legend(loc='upper right', fontsize=8)
+    ax[2].set_ylabel('drive usage')
+    ax[2].set_xlabel('path length [mm]')
+    for a in ax:
+        a.grid(alpha=0.3)
+    f.tight_layout()
+    f.savefig(path, dpi=110)
+    plt.close(f)
+
+
+# --------------------------------------------------------------------- live --
+
+def main(argv=None) -> int:
+    parser = make_parser()
+    args, full = _ros.parse_args(parser, argv)
+    say = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
+    try:
+        text = _read(args.file)
+    except OSError as e:
+        print(f'run_program: error: cannot read {args.file}: {e.strerror}', file=sys.stderr)
+        return _ros.EXIT_USAGE
+    if args.override is not None and not (math.isfinite(args.override) and 0.0 <= args.override <= 2.0):
+        print('run_program: error: --override must be within 0.0-2.0', file=sys.stderr)
+        return _ros.EXIT_USAGE
+    if args.dry_run:
+        code, fig = dry_run(text, args.params_file, args.machine_file, args.start_pose, args.out, say)
+        if code != _ros.EXIT_OK and args.quiet:
+            print(f'run_program: REJECTED: {fig.get("line")}:{fig.get("col")}: {fig.get("reason")}',
+                  file=sys.stderr)
+        return code
+    return _live(text, args, full, say)
+
+
+def _live(text, args, full, say) -> int:
+    from ..contract import load_contract
+    from ..executive import program_id
+    from .target import MotionStatus
+    from std_msgs.msg import Float64, String
+    c = load_contract()
+    pid = program_id(text)
+    timeout = args.timeout if args.timeout is not None else (3600.0 if args.wait else 10.0)
+    with _ros.ToolContext('run_program', full) as t:
+        node = t.node
+        pub = node.create_publisher(c.msg_type('program'), c.name('program'), c.qos('program'))
+        statuses = []
+        node.create_subscription(c.msg_type('motion_status'), c.name('motion_status'),
+                                 lambda m: statuses.append(MotionStatus(m)), c.qos('motion_status'))
+        t0 = time.monotonic()
+        if not t.spin_until(lambda: pub.get_subscription_count() > 0, timeout=min(timeout, 30.0)):
+            if t.interrupted:
+                return _ros.EXIT_INTERRUPTED
+            print(f'run_program: no subscriber on {pub.topic_name} (is ik_node running in this '
+                  'namespace / ROS_DOMAIN_ID?)', file=sys.stderr)
+            return _ros.EXIT_TIMEOUT
+        if args.override is not None:
+            opub = node.create_publisher(c.msg_type('feed_override'), c.name('feed_override'),
+                                         c.qos('feed_override'))
+            t.spin_until(lambda: opub.get_subscription_count() > 0, timeout=5.0)
+            opub.publish(Float64(data=float(args.override)))
+        t.spin_for(0.2)                  # the latched statuses of earlier motions first
+        seen = len(statuses)
+        say(f'run_program: sending {args.file} ({text.count(chr(10)) + 1} lines, program {pid})')
+        pub.publish(String(data=text))
+        outcome = {}
+        last = ['']
+
+        def finished():
+            for st in statuses[seen:]:
+                if st.values.get('program') != pid:
+                    continue
+                v = st.values
+                line = f'{st.state} line {v.get("line", "?")}, {100 * float(v.get("fraction", 0)):.1f} %, ' \
+                       f'feed {float(v.get("feed", 0)) * 60e3:.0f} mm/min'
+                if st.state in ('rejected', 'aborted', 'done') or (
+                        st.state == 'running' and not args.wait):
+                    outcome['status'] = st
+                    return True
+                if line != last[0]:
+                    last[0] = line
+                    say(f'run_program: {line}')
+            del statuses[seen:]
+            return False
+
+        ok = t.spin_until(finished, timeout=max(0.0, timeout - (time.monotonic() - t0)))
+        if t.interrupted:
+            print('run_program: interrupted (the program goes on: call program/hold or '
+                  'program/abort to stop it)', file=sys.stderr)
+            return _ros.EXIT_INTERRUPTED
+        if not ok:
+            print(f'run_program: no outcome for program {pid} within {timeout:g} s', file=sys.stderr)
+            return _ros.EXIT_TIMEOUT
+        st = outcome['status']
+        if st.state == 'rejected':
+            v = st.values
+            print(f'run_program: REJECTED at {v.get("line", 0)}:{v.get("col", 0)}: '
+                  f'{st.reason}: {st.message}', file=sys.stderr)
+            return _ros.EXIT_REJECTED
+        if st.state == 'aborted':
+            print(f'run_program: ABORTED at line {st.values.get("line", "?")}', file=sys.stderr)
+            return _ros.EXIT_REJECTED
+        say(f'run_program: {st.state}: {st.message}')
+        return _ros.EXIT_OK
+
+
+if __name__ == '__main__':
+    sys.exit(main())

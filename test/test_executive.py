@@ -1,0 +1,125 @@
+"""The motion executive (hexapod_control.executive) call by call, no process:
+targets (accept, queue, refuse, reach), the refusal rules between targets and
+programs, the feed override's range."""
+import math
+
+import numpy as np
+import pytest
+
+from hexapod_control import executive as exe
+from hexapod_control import kinematics as kin
+from hexapod_control.model import load_model
+from hexapod_control.trajectory import LinearMove
+
+T = 0.001
+NS = int(T * 1e9)
+
+
+@pytest.fixture(scope='module')
+def model():
+    return load_model()
+
+
+def run_until_idle(ex, max_ticks=100000):
+    """Advance one period at a time until no motion runs; the setpoints."""
+    out = [ex.advance(0)]
+    for _ in range(max_ticks):
+        if not ex.busy:
+            return out
+        out.append(ex.advance(NS))
+    raise AssertionError('the motion did not end')
+
+
+def test_a_target_is_reached_on_the_linear_move_and_reported(model):
+    home = model.home_pose
+    ex = exe.Executive(model, home, T, exe.TargetLimits(), sample_block=64)
+    goal = home + np.array([0.05, -0.02, 0.03, 0.0, 0.05, 0.0])
+    st = ex.submit_target(goal, 123)
+    assert (st.state, st.seq, st.stamp_ns) == (exe.MOVING, 1, 123)
+    move = LinearMove(home, goal, 0.2, 1.0, 0.5, 2.0)
+    sp = run_until_idle(ex)
+    q = np.array([s[0] for s in sp])
+    # every tick is the move sampled at k * T (the grid of the control period)
+    k = np.arange(len(q))
+    ref = move.sample(np.minimum(k * T, move.duration))[0]
+    np.testing.assert_allclose(q[:-1], ref[:-1], atol=1e-12)
+    np.testing.assert_allclose(q[-1], goal, atol=1e-12)
+    # strut setpoints are the inverse kinematics of the same q
+    np.testing.assert_allclose(sp[len(sp) // 2][3], kin.strut_lengths(model, q[len(sp) // 2]), atol=1e-12)
+    states = [e.state for e in ex.take_events()]
+    assert states == [exe.MOVING, exe.DONE]
+    np.testing.assert_allclose(ex.hold, goal, atol=1e-12)
+
+
+def test_a_second_target_queues_and_the_newest_wins(model):
+    home = model.home_pose
+    ex = exe.Executive(model, home, T)
+    a = home + np.array([0.05, 0, 0, 0, 0, 0])
+    b = home + np.array([0.0, 0.05, 0, 0, 0, 0])
+    c = home + np.array([0.0, 0.0, 0.05, 0, 0, 0])
+    ex.submit_target(a, 1)
+    for _ in range(10):
+        ex.advance(NS)
+    assert ex.submit_target(b, 2).state == exe.QUEUED
+    assert ex.submit_target(c, 3).state == exe.QUEUED       # replaces b
+    run_until_idle(ex)
+    np.testing.assert_allclose(ex.hold, c, atol=1e-12)
+    done = [e for e in ex.take_events() if e.state == exe.DONE]
+    assert [e.seq for e in done] == [1, 3]
+
+
+@pytest.mark.parametrize('offset, code', [
+    ([0.8, 0, 0, 0, 0, 0], exe.TARGET_STEP_TOO_LARGE),     # beyond max_target_distance
+    ([0, 0, 0, 0, 0, 1.2], exe.TARGET_STEP_TOO_LARGE),     # beyond max_target_rotation
+])
+def test_a_refused_target_leaves_the_motion_untouched(model, offset, code):
+    home = model.home_pose
+    ex = exe.Executive(model, home, T)
+    st = ex.submit_target(home + np.array(offset), 7)
+    assert (st.state, st.reason) == (exe.REJECTED, code)
+    assert not ex.busy and ex.rejected == 1
+    np.testing.assert_array_equal(ex.advance(NS)[0], home)
+
+
+def test_an_unreachable_end_pose_is_refused_with_the_check_pose_code(model):
+    home = model.home_pose
+    ex = exe.Executive(model, home, T, exe.TargetLimits(max_target_distance=5.0))
+    st = ex.submit_target(home + np.array([0, 2.0, 0, 0, 0, 0]), 1)
+    assert st.state == exe.REJECTED
+    assert st.reason == kin.check_pose(model, home + np.array([0, 2.0, 0, 0, 0, 0]))[0].code
+
+
+def test_programs_are_refused_while_a_target_moves_and_when_unconfigured(model):
+    home = model.home_pose
+    ex = exe.Executive(model, home, T)
+    st = ex.submit_program('G1 X1 F100\n')
+    assert (st.state, st.reason, st.kind) == (exe.REJECTED, exe.PLAN_FAILED, 'program')
+    assert st.program == exe.program_id('G1 X1 F100\n')
+    ex.setup, ex.motion_limits = object(), object()
+    ex.submit_target(home + np.array([0.01, 0, 0, 0, 0, 0]), 1)
+    st = ex.submit_program('G1 X1 F100\n')
+    assert (st.state, st.reason) == (exe.REJECTED, exe.BUSY)
+    assert ex.program is None
+
+
+@pytest.mark.parametrize('value, ok', [(0.0, True), (0.5, True), (2.0, True), (2.0001, False),
+                                       (-0.1, False), (math.nan, False), (math.inf, False)])
+def test_feed_override_range(model, value, ok):
+    ex = exe.Executive(model, model.home_pose, T)
+    refused = ex.set_override(value)
+    assert (refused is None) == ok
+    assert ex.override == (value if ok else 1.0)
+    if not ok:
+        assert refused.reason == exe.BAD_OVERRIDE
+
+
+def test_program_controls_without_a_program_say_so(model):
+    ex = exe.Executive(model, model.home_pose, T)
+    for fn in (ex.hold_program, ex.resume_program, ex.abort_program):
+        ok, why = fn()
+        assert not ok and 'no program' in why
+
+
+def test_program_id_is_the_sha256_prefix():
+    import hashlib
+    assert exe.program_id('G0 X0\n') == hashlib.sha256(b'G0 X0\n').hexdigest()[:12]
