@@ -3,13 +3,15 @@
 # Command-line options override these values (see --help).
 
 circle:
-  # The paper's §9.1 study: radius 0.40 m at 12 m/min, trapezoidal speed profile,
-  # constant horizontal platform.  Tilt, ramp and centre are not given by the
-  # paper: the values are trajectory.py's (centre at the home position, where
-  # the whole circle is reachable; 30° tilt about X; 1 m/s² ramps of 0.2 s).
+  # The paper's §9.1 study: radius 0.40 m at 12 m/min, constant horizontal
+  # platform; the demo writes it as a part program (demo.circle_program; the
+  # full circle is config/programs/paper_circle.ngc).  Tilt, acceleration and
+  # centre are not given by the paper: the values are trajectory.py's (centre
+  # at the home position, where the whole circle is reachable; 30° tilt about
+  # X; 1 m/s², ik_node's path_acceleration for the demo).
   radius: 0.40                  # m (paper)
   feed: 0.2                     # m/s = 12 m/min (paper)
-  accel: 1.0                    # m/s², trapezoidal ramps (our choice)
+  accel: 1.0                    # m/s², largest path acceleration (our choice)
   tilt_deg: 30.0                # deg about X from the horizontal X-Z plane (our choice)
   center: [0.0, 0.3, 0.0]       # m in W (the home position)
   orientation_deg: [0.0, -90.0, 0.0]   # z-x-z φ θ ψ: horizontal platform (home)
@@ -20,9 +22,11 @@ circle:
 # the contour error is evaluated on the circle itself (its profile's duration).
 dwell: 0.1
 
-# The two runs: computed-torque feedforward on, and feedback only (every
-# enable_<term> parameter of feedforward_node set false).
-runs: [feedforward, feedback_only]
+# The runs, each the whole program: computed-torque feedforward with the
+# jerk-limited feed profile; feedback only (every enable_<term> parameter of
+# feedforward_node set false); the feedforward with the trapezoidal profile of
+# the paper's study (ik_node jerk_limited false), comparable with its Fig. 8.
+runs: [feedforward, feedback_only, trapezoidal]
 
 # Node parameters the demo passes on top of config/<node>.yaml.
 nodes:

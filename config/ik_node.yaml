@@ -21,3 +21,15 @@
     log_throttle: 2.0              # s
     realtime_priority: 0           # SCHED_FIFO priority (1-99), 0: normal scheduling
     cpu_affinity: ''               # CPU list ("1", "0-1"), '': any CPU
+    # part programs (the next program planned uses the values in force)
+    setup_file: ''                 # work offsets and tool table; '': the installed config/setup.yaml
+    feed_max: 0.25                 # m/s, tool tip, also of rapids (G0)
+    path_acceleration: 1.0         # m/s^2, |tool-tip acceleration|, normal part included
+    path_jerk: 20.0                # m/s^3
+    path_angular_speed: 0.5        # rad/s
+    path_angular_acceleration: 2.0 # rad/s^2
+    path_angular_jerk: 40.0        # rad/s^3
+    blend_tolerance: 0.0001        # m, G64 without P
+    jerk_limited: true             # false: trapezoidal feed profiles (the paper's study)
+    drive_margin: 0.9              # share of the motor current / voltage limits a program may use
+    drive_friction: false          # drive check with joint friction (as feedforward_node compensates)

@@ -20,8 +20,9 @@ work_offsets:
     position: [0.0, 0.0, 0.0]
     rotation_deg: [30.0, 0.0, 0.0]
   G55:
-    # a part on the table, 0.1 m below the home point, unrotated
-    position: [0.0, 0.0, -0.1]
+    # a part on the table: its top face 0.5 m below the home point, unrotated
+    # (the 100 mm end mill, tool 2, is then 50 mm above it at home)
+    position: [0.0, 0.0, -0.5]
     rotation_deg: [0.0, 0.0, 0.0]
 
 # Tool table (G43 H<n>): tool tip in P [m].  P's z axis points up, away from

@@ -74,28 +74,28 @@ class IkNode(HexapodNode):
                   range=(0.01, 60.0)),
         ParamSpec('setup_file', '', 'work offsets and tool table of the cell for part programs '
                   '(YAML; empty: the installed config/setup.yaml)', read_only=True),
-        ParamSpec('feed_max', 0.25, 'programs: largest tool-tip speed, also of rapids (G0)', 'm/s',
-                  range=(1e-6, 2.0), positive=True, read_only=True),
+        ParamSpec('feed_max', 0.25, 'programs (applies to the next one planned): largest '
+                  'tool-tip speed, also of rapids (G0)', 'm/s', range=(1e-6, 2.0), positive=True),
         ParamSpec('path_acceleration', 1.0, 'programs: largest tool-tip acceleration (the vector, '
                   'normal acceleration on curves included)', 'm/s^2', range=(1e-6, 50.0),
-                  positive=True, read_only=True),
+                  positive=True),
         ParamSpec('path_jerk', 20.0, 'programs: largest tool-tip jerk', 'm/s^3',
-                  range=(1e-3, 1e4), positive=True, read_only=True),
+                  range=(1e-3, 1e4), positive=True),
         ParamSpec('path_angular_speed', 0.5, 'programs: largest rotation rate of the tool',
-                  'rad/s', range=(1e-6, 10.0), positive=True, read_only=True),
+                  'rad/s', range=(1e-6, 10.0), positive=True),
         ParamSpec('path_angular_acceleration', 2.0, 'programs: largest angular acceleration',
-                  'rad/s^2', range=(1e-6, 100.0), positive=True, read_only=True),
+                  'rad/s^2', range=(1e-6, 100.0), positive=True),
         ParamSpec('path_angular_jerk', 40.0, 'programs: largest angular jerk', 'rad/s^3',
-                  range=(1e-3, 1e5), positive=True, read_only=True),
+                  range=(1e-3, 1e5), positive=True),
         ParamSpec('blend_tolerance', 1e-4, 'programs: corner blend tolerance of G64 without P',
-                  'm', range=(0.0, 0.01), read_only=True),
+                  'm', range=(0.0, 0.01)),
         ParamSpec('jerk_limited', True, 'programs: jerk-limited feed profiles; false: trapezoidal '
-                  '(no jerk limit), as in the paper\'s study', read_only=True),
+                  '(no jerk limit), as in the paper\'s study'),
         ParamSpec('drive_margin', 0.9, 'programs: share of the motor current and voltage limits '
                   'a planned program may use (the feed is lowered where it would need more)', '',
-                  range=(0.1, 1.0), read_only=True),
+                  range=(0.1, 1.0)),
         ParamSpec('drive_friction', False, 'programs: include the joint friction in the drive '
-                  'check (as the controller compensates it)', read_only=True),
+                  'check (as the controller compensates it)'),
         ParamSpec('start_pose', lambda model: model.home_pose.tolist(),
                   'initial setpoint [X, Y, Z, phi, theta, psi] (default: the machine home pose)',
                   'm, rad', read_only=True, length=6),
@@ -161,6 +161,7 @@ class IkNode(HexapodNode):
 
     def params_changed(self, params, names):
         self.exec.limits = self.target_limits(params)
+        _setup, self.exec.motion_limits, self.exec.drive_check = self.program_config(params)
 
     # ------------------------------------------------------------ requests --
     def on_target(self, msg):

@@ -9,8 +9,9 @@ import numpy as np
 
 __all__ = ['all_figures']
 
-_LABEL = {'feedforward': 'computed-torque feedforward', 'feedback_only': 'feedback only'}
-_COLOR = {'feedforward': 'tab:blue', 'feedback_only': 'tab:red'}
+_LABEL = {'feedforward': 'computed-torque feedforward', 'feedback_only': 'feedback only',
+          'trapezoidal': 'feedforward, trapezoidal profile'}
+_COLOR = {'feedforward': 'tab:blue', 'feedback_only': 'tab:red', 'trapezoidal': 'tab:green'}
 
 
 def _plt():
@@ -57,7 +58,35 @@ def path_figure(summary, out: Path) -> str:
     a2.grid(True, which='both', alpha=0.3)
     a2.legend(fontsize=8)
     return _save(fig, out, 'path.png', f'Tilted circle r = {r} m, {c["feed_m_per_min"]:g} m/min, '
-                 f'trapezoidal profile ({summary["mode"]})')
+                 f'as a part program ({summary["mode"]})')
+
+
+def feed_figure(summary, out: Path) -> str:
+    """Commanded feed along the path and the strut limits' usage, per feed
+    profile, from the program's plan."""
+    plt = _plt()
+    plans = summary['_plans']
+    model = summary.get('_model')
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
+    for jl, plan in sorted(plans.items(), reverse=True):
+        name = 'jerk-limited' if jl else 'trapezoidal'
+        t = np.arange(0.0, plan.duration, 0.002)
+        info = plan.sample_info(t)
+        s_mm = np.asarray(info['s'], float) * 1e3
+        a1.plot(s_mm, np.asarray(info['feed'], float) * 60e3, lw=1.0, label=name)
+        if model is not None:
+            from .. import kinematics as kin
+            q, qd, _ = plan.sample(t)
+            ld = np.abs(kin.strut_rates(model, q, qd)).max(axis=-1)
+            lim = getattr(model.limits, 'strut_speed', None) or 1.0
+            a2.plot(s_mm, ld / lim, lw=0.8, label=f'{name}: fastest strut / strut_speed')
+    a1.set_ylabel('commanded feed [mm/min]')
+    a2.set_ylabel('strut speed usage')
+    a2.set_xlabel('path length [mm]')
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=8)
+    return _save(fig, out, 'feed_along_path.png', 'Commanded feed along the path (the plan)')
 
 
 def _save(fig, out: Path, name: str, title: str) -> str:
@@ -153,6 +182,10 @@ def all_figures(summary, out: Path):
     out = Path(out)
     files = []
     if summary.get('_series'):
-        files += [path_figure(summary, out), fig8(summary, out), voltages_currents(summary, out)]
+        if summary.get('circle') is not None:
+            files.append(path_figure(summary, out))
+        files += [fig8(summary, out), voltages_currents(summary, out)]
+    if summary.get('_plans'):
+        files.append(feed_figure(summary, out))
     files.append(fig10(summary, out))
     return files

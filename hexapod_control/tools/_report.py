@@ -94,7 +94,12 @@ def _window(t, t0, t1):
 
 
 def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, period, friction,
-            tick_wall, plant_diag, ff_diag, wall, settings, fraction) -> dict:
+            tick_wall, plant_diag, ff_diag, wall, settings, fraction, circles=None, plans=None,
+            true_machine=None, program=None) -> dict:
+    """The demo's figures from its MCAP.  circle: the commanded circle (the
+    geometry and the planned profile over its window; None for another
+    program); circles: {jerk_limited: circle} per feed profile; plans:
+    {jerk_limited: motion.Plan} of the program; phases: the runs' windows."""
     from .. import dynamics as dyn
     from .. import plant
     from ..kinematics import rotation_zxz
@@ -193,12 +198,18 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                        'feedback only',
         'mode': 'lockstep' if sim else 'realtime', 'control_period_s': period,
         'friction_simulated': bool(friction),
-        'circle': {'radius_m': circle.radius, 'tilt_deg': math.degrees(circle.tilt),
-                   'feed_m_per_min': circle.feed * 60, 'accel_m_s2': circle.accel,
-                   'center_m': circle.center.tolist(), 'normal': circle.normal.tolist(),
-                   'orientation_rad': circle.orientation.tolist(), 'turns': circle.turns,
-                   'fraction': fraction, 'duration_s': circle.duration,
-                   'length_m': circle.length},
+        'circle': None if circle is None else {
+            'radius_m': circle.radius, 'tilt_deg': math.degrees(circle.tilt),
+            'feed_m_per_min': circle.feed * 60, 'accel_m_s2': circle.accel,
+            'center_m': circle.center.tolist(), 'normal': circle.normal.tolist(),
+            'orientation_rad': circle.orientation.tolist(), 'turns': circle.turns,
+            'fraction': fraction, 'duration_s': circle.duration,
+            'duration_by_profile_s': {('jerk_limited' if k else 'trapezoidal'): c.duration
+                                      for k, c in (circles or {}).items()},
+            'length_m': circle.length},
+        'program': program, 'true_machine': true_machine,
+        'program_duration_s': {('jerk_limited' if k else 'trapezoidal'): p.duration
+                               for k, p in (plans or {}).items()},
         'phases': phases, 'runs': {}, 'wall_s': wall, 'settings_file': settings.get('_source'),
         'currents_reconstructed': True, 'current_check_A': current_check,
         'plant_final': {k: plant_diag.get(k) for k in ('steps', 'commands', 'time_s',
@@ -220,16 +231,25 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
     tick_wall = np.asarray(tick_wall, dtype=float).reshape(-1, 2)
     for run in runs:
         ph = {p['phase']: p for p in phases if p['run'] == run}
-        if 'circle' not in ph:
+        if not ph:
             continue
-        t0, t1 = ph['circle']['t0_ns'], ph['circle']['t1_ns']
         r0 = min(p['t0_ns'] for p in ph.values())
         r1 = max(p['t1_ns'] for p in ph.values())
+        if circle is not None:
+            if 'circle' not in ph:
+                continue
+            t0, t1 = ph['circle']['t0_ns'], ph['circle']['t1_ns']
+        else:
+            t0, t1 = r0, r1                   # another program: the whole of it
         w = _window(tt, t0, t1)
         p_true = pt[w]
-        contour = an.circle_distance(p_true, circle.center, circle.normal, circle.radius)
-        d = p_true - circle.center
-        ang = np.unwrap(np.arctan2(d @ circle.e2, d @ circle.e1)) - circle.start_angle
+        if circle is not None:
+            contour = an.circle_distance(p_true, circle.center, circle.normal, circle.radius)
+            d = p_true - circle.center
+            ang = np.unwrap(np.arctan2(d @ circle.e2, d @ circle.e1)) - circle.start_angle
+        else:
+            contour = np.zeros(0)
+            ang = np.zeros(len(p_true))
         # time-matched setpoint (the demo's circle is what went out on setpoint/cartesian)
         if sim:
             # lockstep: the setpoint of the same tick (same stamp)
@@ -328,9 +348,10 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
         a = rs['feedforward']['contour_error_um']['rms']
         b = rs['feedback_only']['contour_error_um']['rms']
         summary['contour_rms_ratio_feedback_over_feedforward'] = b / a if a else None
-    # Fig. 10: inverse dynamics along the commanded circle, with and without friction
-    tc = np.arange(0.0, circle.duration, 0.005)
-    q, qd, qdd = circle.sample(tc)
+    # Fig. 10: inverse dynamics along the commanded circle (or program), with and without friction
+    ref = circle if circle is not None else next(iter((plans or {}).values()))
+    tc = np.arange(0.0, ref.duration, 0.005)
+    q, qd, qdd = ref.sample(tc)
     f_fr = dyn.inverse_dynamics(model, q, qd, qdd, friction=True).strut_forces
     f_no = dyn.inverse_dynamics(model, q, qd, qdd, friction=False).strut_forces
     summary['fig10'] = {'peak_force_with_friction_N': np.abs(f_fr).max(0).tolist(),
@@ -338,6 +359,9 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                         'peak_friction_contribution_N': np.abs(f_fr - f_no).max(0).tolist(),
                         'friction_coefficient': model.friction.coefficient}
     summary['_series'] = series
+    if plans:
+        summary['_plans'] = plans
+        summary['_model'] = model
     summary['_fig10'] = (tc, f_fr, f_no)
     # the recording
     try:
@@ -372,19 +396,28 @@ def _fmt(x, spec='.2f'):
 
 def table(summary: dict) -> str:
     rs = summary['runs']
-    runs = [r for r in ('feedforward', 'feedback_only') if r in rs]
-    label = {'feedforward': 'feedforward', 'feedback_only': 'feedback only'}
+    runs = [r for r in ('feedforward', 'feedback_only', 'trapezoidal') if r in rs]
+    label = {'feedforward': 'feedforward', 'feedback_only': 'feedback only',
+             'trapezoidal': 'ff trapezoidal'}
     c = summary['circle']
-    lines = [f'Summary: circle r = {c["radius_m"]} m, tilt {c["tilt_deg"]:.0f}°, '
-             f'{c["feed_m_per_min"]:g} m/min, {c["turns"]:g} turn(s) ({c["duration_s"]:.2f} s), '
-             f'{summary["mode"]}, friction {"simulated" if summary["friction_simulated"] else "off"}']
+    plant = f', plant {summary["true_machine"]}' if summary.get('true_machine') else ''
+    if c is not None:
+        lines = [f'Summary: circle r = {c["radius_m"]} m, tilt {c["tilt_deg"]:.0f}°, '
+                 f'{c["feed_m_per_min"]:g} m/min, {c["turns"]:g} turn(s) ({c["duration_s"]:.2f} s), '
+                 f'{summary["mode"]}, friction {"simulated" if summary["friction_simulated"] else "off"}'
+                 f'{plant}']
+    else:
+        lines = [f'Summary: program {summary.get("program")} '
+                 f'({next(iter(summary["program_duration_s"].values())):.2f} s), {summary["mode"]}, '
+                 f'friction {"simulated" if summary["friction_simulated"] else "off"}{plant}']
     w = 26
     lines.append(f'{"":<34}' + ''.join(f'{label[r]:>{w}}' for r in runs))
 
     def row(name, fn):
         lines.append(f'{name:<34}' + ''.join(f'{fn(rs[r]):>{w}}' for r in runs))
-    row('contour error RMS / max [µm]', lambda r: f'{_fmt(r["contour_error_um"]["rms"])} / '
-                                                  f'{_fmt(r["contour_error_um"]["max"])}')
+    if c is not None:
+        row('contour error RMS / max [µm]', lambda r: f'{_fmt(r["contour_error_um"]["rms"])} / '
+                                                      f'{_fmt(r["contour_error_um"]["max"])}')
     row('tracking error RMS / max [µm]', lambda r: f'{_fmt(r["tracking_error_um"]["rms"])} / '
                                                    f'{_fmt(r["tracking_error_um"]["max"])}')
     row('orientation error max [arcsec]', lambda r: _fmt(r['orientation_error_arcsec']['max']))
@@ -397,7 +430,7 @@ def table(summary: dict) -> str:
         lines.append(f'{"contour RMS ratio fb-only / ff":<34}'
                      f'{_fmt(summary["contour_rms_ratio_feedback_over_feedforward"], ".1f"):>{w}}')
     lines.append('')
-    lines.append(f'{"per strut (peak |x| on the circle)":<34}' + ''.join(f'{f"s{i}":>9}' for i in range(1, 7)))
+    lines.append(f'{"per strut (peak |x) " + ("on the circle" if c is not None else "in the program"):<34}' + ''.join(f'{f"s{i}":>9}' for i in range(1, 7)))
 
     def srow(name, vals, spec='.1f'):
         lines.append(f'{name:<34}' + (''.join(f'{v:>9{spec}}' for v in vals) if vals else '  —'))

@@ -4,6 +4,7 @@ computed-torque control, through the real ROS graph.
     make demo                                   # = scripts/setup.sh + python -m hexapod_control.tools.demo
     python -m hexapod_control.tools.demo --circle-fraction 0.25 --out /tmp/quick
     python -m hexapod_control.tools.demo --realtime   # wall-clock plant instead of lockstep
+    python -m hexapod_control.tools.demo --program config/programs/part_pocket.ngc
 
 What runs.  plant_node, ik_node, fk_node and feedforward_node are started
 as separate processes from the installed executables (what ``ros2 run
@@ -13,32 +14,34 @@ plant runs in lockstep (one control period per voltage command, publishing
 /clock; the other nodes use sim time and feedforward_node pairs setpoint and
 feedback by stamp), so the simulated time runs as fast as the loop does.
 
-The job, twice: home → approach → the circle (radius 0.40 m, 30° tilt,
-12 m/min, trapezoidal speed profile, horizontal platform) → home; first with
-the computed-torque feedforward, then feedback only (every ``enable_<term>``
-parameter of feedforward_node set false through its parameter service).
+The job is a part program: the paper's circle (radius 0.40 m, 30° tilt, 12
+m/min, horizontal platform), written as G-code from config/demo.yaml
+(:func:`circle_program`; the full circle is config/programs/paper_circle.ngc)
+— approach, dwell, the circle, dwell, home — sent to ik_node on its
+``program`` topic, which plans and runs it like any program.  The runs (each
+the whole program): the computed-torque feedforward with the jerk-limited
+feed profile; feedback only (every ``enable_<term>`` parameter of
+feedforward_node set false); and the feedforward with the trapezoidal
+profile of the paper's study (ik_node ``jerk_limited`` false), so Fig. 8
+stays comparable with the paper.
 
-How the circle gets into the loop.  ik_node plans point-to-point moves from
-pose targets and has no path mode.  Streaming the circle as dense targets
-would replan every point, so the demo takes the role of the path
-interpolator for the circle: ik_node is started with its three setpoint
-outputs remapped under ``ik/``, and the demo's node publishes the contract's
-``setpoint/*`` topics — relaying ik_node's stream (home, approach) or, for
-the circle, sampling ``trajectory.circle_path`` on every /clock tick and
-computing the strut setpoints with the same kinematics calls as ik_node.
-Phase changes happen at a barrier: the demo withholds the setpoint of the
-current tick (the lockstep loop waits), switches, and releases, so every run
-is the same tick for tick.  After a partial circle (``--circle-fraction``)
-ik_node's own setpoint is brought to the arc's end by targets while the demo
-holds the machine there (ik_node does not read the feedback), then the
-relay resumes.
+Determinism.  In lockstep ik_node reads /clock through the demo (remapped
+to ``demo/clock``): the demo withholds one tick to hold the loop still while
+it sends a program or switches parameters, then releases it, so every run
+is the same tick for tick.  The phases' windows (the circle's line of the
+program) come from the same plan, made offline with ik_node's parameters.
+
+``--program FILE`` runs another program instead (once, with the
+feedforward), and plots the commanded feed along its path.
+``--true-machine FILE`` gives the plant another machine file than the
+controller (the model is never exact).
 
 Output (``--out``, default results/demo): summary.json, the summary table on
-stdout, path.png (path and contour error along the circle for both runs),
+stdout, path.png (path and contour error along the circle for every run),
 fig8_feedforward_terms.png, fig10_friction.png, voltages_currents.png,
 demo.mcap (every topic; rosbag2, Foxglove and rosbags read it) and logs/.
-Exit status: 0 success, 1 failure (a node died, a phase timed out, a target
-was refused, the controller held the machine: a setpoint jump or a
+Exit status: 0 success, 1 failure (a node died, a phase timed out, a
+program was refused, the controller held the machine: a setpoint jump or a
 following-error trip), 2 usage, 130 interrupted — every started process is
 stopped in all cases.
 """
@@ -61,9 +64,12 @@ from ..model import share_file
 
 __all__ = ['main', 'load_settings', 'DemoNode', 'DemoError']
 
-SETPOINT_KEYS = ('setpoint_pose', 'setpoint_struts', 'setpoint_cartesian')   # cartesian last
-IK_PREFIX = 'ik'
-RUN_LABEL = {'feedforward': 'feedforward', 'feedback_only': 'feedback only'}
+RUN_LABEL = {'feedforward': 'feedforward', 'feedback_only': 'feedback only',
+             'trapezoidal': 'ff trapezoidal'}
+#: the per-run settings: feedforward terms on, and ik_node's jerk-limited profile
+RUN_SETTINGS = {'feedforward': (True, True), 'feedback_only': (False, True),
+                'trapezoidal': (True, False)}
+CLOCK_RELAY = 'demo/clock'
 
 
 class DemoError(RuntimeError):
@@ -90,6 +96,7 @@ def load_settings(path=None) -> dict:
 
 
 def _circle_from(settings: dict, fraction: float):
+    """The circle's geometry and nominal (trapezoidal) profile as a CirclePath."""
     from ..trajectory import circle_path
     c = settings['circle']
     return circle_path(center=tuple(float(x) for x in c['center']), radius=float(c['radius']),
@@ -100,11 +107,112 @@ def _circle_from(settings: dict, fraction: float):
                        turns=float(c.get('turns', 1.0)) * fraction)
 
 
+def _num(x: float) -> str:
+    """A G-code number: at most 6 decimals, no trailing zeros, no '-0'."""
+    t = f'{x:.6f}'.rstrip('0').rstrip('.')
+    return '0' if t in ('-0', '') else t
+
+
+CIRCLE_N = 30             # the N number of the circle's block in circle_program
+
+
+def circle_line(text: str) -> int:
+    """The text line (1-based, as motion_status reports it) of the circle's block."""
+    for k, ln in enumerate(text.splitlines(), 1):
+        if ln.startswith(f'N{CIRCLE_N} '):
+            return k
+    raise DemoError(f'no N{CIRCLE_N} block in the circle program')
+
+
+def circle_program(settings: dict, fraction: float = 1.0, setup=None) -> str:
+    """The demo's job as G-code: the circle of ``settings['circle']``
+    (a :func:`_circle_from` CirclePath: centre, radius, tilt, feed, start
+    angle, orientation, turns ≤ 1) times ``fraction``.
+
+    The circle's plane is work frame G54, set by the program itself (G10 L2
+    P1: origin at the centre, rotated by the tilt about X of M = X of W), so
+    the arc is a G2 in its XY plane; the tool is none (G49: the tool tip is
+    pₒ), and A B C hold the platform at the circle's orientation.  Blocks:
+    approach from where the machine is (home) to the start, dwell, the arc
+    (block N30, see :func:`circle_line`), dwell, back to the work origin's home point, dwell, M2."""
+    from .. import kinematics as kin
+    from ..toolpath import W_R_M, abc_from_rotation, load_setup, rotation_abc
+    circle = _circle_from(settings, fraction)
+    if circle.turns > 1.0 + 1e-12:
+        raise DemoError('circle: turns × fraction above 1 is not written as one G2')
+    setup = setup if setup is not None else load_setup()
+    c_M = W_R_M.T @ (circle.center - setup.machine_origin)
+    tilt = math.degrees(circle.tilt)
+    R_G = rotation_abc([circle.tilt, 0.0, 0.0])       # M_R_G54: the tilt about X
+    R_T = W_R_M.T @ kin.rotation_zxz(circle.orientation)      # M_R_T of the platform
+    abc = np.degrees(abc_from_rotation(R_G.T @ R_T))
+    r = circle.radius * 1e3
+    a0 = circle.start_angle
+    a1 = a0 + 2 * math.pi * circle.turns
+    # in G54: e1 = +X, e2 = −Y (the sense of travel from e1 to e2 is clockwise)
+    x0, y0 = r * math.cos(a0), -r * math.sin(a0)
+    x1, y1 = r * math.cos(a1), -r * math.sin(a1)
+    home_M = W_R_M.T @ (np.asarray(settings.get('home_point_m', setup.machine_origin), float)
+                        - setup.machine_origin)
+    home_G = R_G.T @ (home_M - c_M) * 1e3
+    fmm = circle.feed * 60e3
+    abc_s = ' '.join(f'{k}{_num(v)}' for k, v in zip('ABC', abc))
+    return '\n'.join([
+        '(paper_circle.ngc - the tilted circle of Harib & Srinivasan 2003, section 9.1)',
+        f'(radius {_num(r)} mm at {_num(fmm / 1e3)} m/min in the plane tilted {_num(tilt)} deg '
+        'about X; no tool: the)',
+        '(tool tip is the platform point p_o; written by hexapod_control.tools.demo.circle_program)',
+        'G21 G90 G94 G17 G91.1 G49 G61',
+        f'G10 L2 P1 X{_num(c_M[0] * 1e3)} Y{_num(c_M[1] * 1e3)} Z{_num(c_M[2] * 1e3)} '
+        f'A{_num(tilt)} B0 C0   (G54: the circle\'s plane)',
+        'G54',
+        f'N10 G1 X{_num(x0)} Y{_num(y0)} Z0 {abc_s} F{_num(fmm)}   (approach)',
+        'N20 G4 P0.1',
+        f'N{CIRCLE_N} G2 X{_num(x1)} Y{_num(y1)} I{_num(-x0)} J{_num(-y0)}   (the circle)',
+        'N40 G4 P0.1',
+        f'N50 G1 X{_num(home_G[0])} Y{_num(home_G[1])} Z{_num(home_G[2])}   (home)',
+        'N60 G4 P0.1',
+        'N70 M2',
+        ''])
+
+
+class ProgramCircle:
+    """The circle as the program commands it: the geometry of a CirclePath
+    (centre, normal, radius, e1, e2, start angle, tilt, feed, orientation,
+    turns, length) and the profile of the planned program over the circle's
+    window: ``sample(t)`` (t [s] from the circle's start) and ``duration``."""
+
+    def __init__(self, circle, plan, t0: float, t1: float, accel: float):
+        self._c = circle
+        self._plan = plan
+        self.t_start = float(t0)
+        self.duration = float(t1 - t0)
+        self.accel = float(accel)
+
+    def __getattr__(self, name):
+        return getattr(self._c, name)
+
+    def sample(self, t):
+        return self._plan.sample(self.t_start + np.asarray(t, dtype=float))
+
+
+def line_windows(plan, period: float) -> dict:
+    """{program line: (first, last) program time [s] at which it is the current
+    line}, on the servo grid (plan.sample_info)."""
+    t = np.arange(0.0, plan.duration + period / 2, period)
+    lines = np.asarray(plan.sample_info(t)['line'], dtype=int)
+    out = {}
+    for ln in np.unique(lines):
+        k = np.flatnonzero(lines == ln)
+        out[int(ln)] = (float(t[k[0]]), float(t[k[-1]]))
+    return out
+
+
 # --------------------------------------------------------------------- node
 
 class DemoNode:
-    """The demo's rclpy node: setpoint relay / circle interpolator, barrier,
-    phase bookkeeping, live figures for the progress line."""
+    """The demo's rclpy node: the clock gate (lockstep), program and target
+    requests, statuses, diagnostics and the true pose for the progress line."""
 
     def __init__(self, contract, model, sim: bool, period: float):
         from rclpy.node import Node
@@ -115,29 +223,15 @@ class DemoNode:
         self.model = model
         self.sim = sim
         self.period = period
-        self.period_ns = int(round(period * 1e9))
-        self.pubs = {k: node.create_publisher(c.msg_type(k), c.name(k), c.qos(k))
-                     for k in SETPOINT_KEYS}
-        for k in SETPOINT_KEYS:
-            node.create_subscription(c.msg_type(k), f'{IK_PREFIX}/{c.name(k)}',
-                                     lambda raw, k=k: self.on_ik(k, raw), c.qos(k), raw=True)
         self.pub_target = node.create_publisher(c.msg_type('pose_target'), c.name('pose_target'),
                                                 c.qos('pose_target'))
-        self.mode = 'relay'
+        self.pub_program = node.create_publisher(c.msg_type('program'), c.name('program'),
+                                                 c.qos('program'))
         self.gate = True                  # closed until the graph (and recorder) are ready
-        self.held = {}
-        self.paused_tick = None
+        self.paused_tick = None           # the clock message withheld (lockstep)
         self.t_ns = None                  # newest tick (sim time, or wall time in real time)
         self.ticks = 0
         self.tick_wall = []               # (tick time [ns], monotonic [s]) of every new tick
-        self.path = None
-        self.path_t0 = None
-        self.path_last = None             # (t, msgs)
-        self.path_block = None
-        self.path_k_end = None            # tick of the path's end (its end pose at rest)
-        self.path_k_done = None           # last path tick published
-        self.last_out = {}                # key -> newest stamp published (relay or path)
-        self.hold_msgs = None
         self.statuses = []
         self.diag = {}
         self.true_raw = None
@@ -148,43 +242,30 @@ class DemoNode:
         node.create_subscription(c.msg_type('true_pose'), c.name('true_pose'), self.on_true,
                                  c.qos('true_pose'), raw=True)
         if sim:
+            self.pub_clock = node.create_publisher(c.msg_type('clock'), CLOCK_RELAY, c.qos('clock'))
             node.create_subscription(c.msg_type('clock'), c.name('clock'), self.on_clock,
                                      c.qos('clock'), raw=True)
         else:
             node.create_timer(period, self.on_timer)
 
     # ------------------------------------------------------------ inputs
-    def on_ik(self, key, raw):
-        raw = bytes(raw)
-        if self.mode == 'relay' and not self.gate:
-            self._publish(key, raw, cdr.header_stamp_ns(raw))
-            return
-        self.held[key] = raw
-        if key == 'setpoint_cartesian' and self.mode == 'relay' and self.gate:
-            self.paused_tick = cdr.header_stamp_ns(raw)
-
     def on_clock(self, raw):
-        t = cdr.header_stamp_ns(bytes(raw))
+        raw = bytes(raw)
+        t = cdr.header_stamp_ns(raw)
         if t != self.t_ns:
             self.t_ns = t
             self.ticks += 1
             self.tick_wall.append((t, time.monotonic()))
-        if self.mode != 'path':
-            return
         if self.gate:
-            self.paused_tick = t
+            self.paused_tick = raw
             return
-        self.publish_path(t)
+        self.pub_clock.publish(raw)
 
-    def on_timer(self):                    # real time: the demo's own servo tick
+    def on_timer(self):                    # real time: the progress line's clock
         t = self.node.get_clock().now().nanoseconds
         self.t_ns = t
         self.ticks += 1
         self.tick_wall.append((t, time.monotonic()))
-        if self.mode == 'path':
-            # the path at the wall-clock time (the machine moves on while this
-            # process is late; feedforward_node's step bound follows the stamp gap)
-            self.publish_path(t)
 
     def on_status(self, msg):
         from .target import MotionStatus
@@ -218,79 +299,14 @@ class DemoNode:
 
     # ------------------------------------------------------------ output
     def release(self):
-        """Open the gate and send the setpoint of the paused tick."""
+        """Open the gate and pass on the withheld clock tick (lockstep)."""
         self.gate = False
-        t = self.paused_tick
-        self.paused_tick = None
-        if self.mode == 'relay':
-            held, self.held = self.held, {}
-            for k in SETPOINT_KEYS:
-                if k in held:
-                    self._publish(k, held[k], cdr.header_stamp_ns(held[k]))
-        elif t is not None:
-            self.publish_path(t)
+        raw, self.paused_tick = self.paused_tick, None
+        if raw is not None and self.sim:
+            self.pub_clock.publish(raw)
 
-    def start_path(self, path, t0_ns):
-        self.path = path
-        self.path_t0 = t0_ns
-        self.path_last = None
-        self.path_block = None
-        self.path_k_end = int(math.ceil(path.duration / self.period))
-        self.path_k_done = None
-        self.mode = 'path'
-
-    def path_elapsed(self) -> float:
-        if self.path is None or self.t_ns is None:
-            return 0.0
-        return (self.t_ns - self.path_t0) * 1e-9
-
-    def path_finished(self) -> bool:
-        """The last setpoint of the path (its end pose at rest) was published."""
-        if self.path is None or self.path_k_done is None:
-            return False
-        return self.path_k_done >= self.path_k_end
-
-    def publish_path(self, t_ns: int):
-        """Setpoints of the path at time t_ns (on the period grid)."""
-        from .. import conversions as cv
-        from .. import kinematics as kin
-        if self.path_last is not None and self.path_last[0] == t_ns:
-            msgs = self.path_last[1]
-        else:
-            k = max(0, int(round((t_ns - self.path_t0) / self.period_ns)))
-            T = self.period
-            k_end = self.path_k_end
-            k = min(k, k_end)                     # after the end: the end pose at rest
-            self.path_k_done = k
-            b = self.path_block
-            if b is None or not b[0] <= k < b[0] + len(b[1]):
-                ks = np.minimum(k + np.arange(128), k_end)
-                q, qd, qdd = self.path.sample(ks * T)         # as ik_node: one vectorised call
-                m = self.model
-                b = (k, q, qd, qdd, kin.strut_lengths(m, q), kin.strut_rates(m, q, qd),
-                     kin.strut_accelerations(m, q, qd, qdd))
-                self.path_block = b
-            j = k - b[0]
-            q, qd, qdd, l, ld, ldd = (a[j] for a in b[1:])
-            frame = self.c.frame('setpoint_cartesian')
-            msgs = {'setpoint_pose': cv.pose_stamped_to_msg(q, t_ns, frame),
-                    'setpoint_struts': cv.trajectory_to_msg(self.c.joints('setpoint_struts'),
-                                                            l, ld, ldd, t_ns),
-                    'setpoint_cartesian': cv.trajectory_to_msg(self.c.joints('setpoint_cartesian'),
-                                                               q, qd, qdd, t_ns, frame)}
-            self.path_last = (t_ns, msgs)
-        for k in SETPOINT_KEYS:
-            self._publish(k, msgs[k], t_ns)
-
-    def _publish(self, key, msg, stamp_ns: int):
-        """Publish unless older than what this topic already carried: in real
-        time ik_node's and the demo's ticks interleave, and at a switch between
-        relay and interpolator the first of the other source may be stamped
-        before the last one sent (feedforward_node would refuse it)."""
-        if stamp_ns < self.last_out.get(key, -1):
-            return
-        self.last_out[key] = stamp_ns
-        self.pubs[key].publish(msg)
+    def paused_tick_ns(self):
+        return None if self.paused_tick is None else cdr.header_stamp_ns(self.paused_tick)
 
     def send_target(self, q):
         from .. import conversions as cv
@@ -299,6 +315,12 @@ class DemoNode:
         self.pub_target.publish(msg)
         return stamp
 
+    def send_program(self, text: str) -> str:
+        from std_msgs.msg import String
+        from ..executive import program_id
+        self.pub_program.publish(String(data=text))
+        return program_id(text)
+
 
 # ---------------------------------------------------------------- sequencer
 
@@ -306,16 +328,19 @@ class Sequencer:
     """Runs the phases in the main thread, spinning the demo node meanwhile."""
 
     def __init__(self, tool: _ros.ToolContext, dn: DemoNode, procs, circle, timeouts: dict,
-                 progress: bool = True):
+                 progress: bool = True, circle_line: int | None = None):
         self.t = tool
         self.dn = dn
         self.procs = procs
         self.circle = circle
+        self.circle_line = circle_line
         self.timeouts = timeouts
         self.progress = progress
         self.phases = []
         self.run = ''
         self.phase = 'start-up'
+        self.line = 0
+        self.fraction = 0.0
         self.tty = sys.stdout.isatty()
         self._last_print = 0.0
         self._last_check = 0.0
@@ -343,12 +368,15 @@ class Sequencer:
     def print_progress(self, final=False):
         dn = self.dn
         t = (dn.t_ns or 0) * 1e-9
-        line = f'[demo] {RUN_LABEL.get(self.run, self.run):<14} {self.phase:<9} t = {t:8.3f} s'
+        phase = 'circle' if (self.phase == 'program' and self.line == self.circle_line) else self.phase
+        line = f'[demo] {RUN_LABEL.get(self.run, self.run):<14} {phase:<9} t = {t:8.3f} s'
+        if self.phase == 'program':
+            line += f'  line {self.line:<4d} {100 * self.fraction:3.0f} %'
         p = dn.true_position()
-        if p is not None and self.phase == 'circle':
+        if p is not None and phase == 'circle' and self.circle is not None:
             from ._analysis import circle_distance
             e = float(circle_distance(p, self.circle.center, self.circle.normal, self.circle.radius))
-            line += f'  contour error {e * 1e6:9.2f} µm  ({100 * min(1, dn.path_elapsed() / self.circle.duration):3.0f} %)'
+            line += f'  contour error {e * 1e6:9.2f} µm'
         n = len(dn.tick_wall)
         if n > 50:
             k = min(n - 1, 500)
@@ -370,16 +398,14 @@ class Sequencer:
 
     # ------------------------------------------------------------ phases
     def barrier(self, action=None):
-        """Pause the loop at a tick, run ``action()``, release it."""
+        """Hold the loop at a tick (lockstep), run ``action()``, release it."""
         dn = self.dn
         dn.gate = True
         if dn.sim:
             self.wait(lambda: dn.paused_tick is not None, 'the loop to pause', 30.0)
-        else:
-            dn.paused_tick = None
-        if action is not None:
-            action()
+        result = action() if action is not None else None
         dn.release()
+        return result
 
     def _status_for(self, stamp, states, since):
         for st in self.dn.statuses[since:]:
@@ -387,33 +413,70 @@ class Sequencer:
                 return st
         return None
 
-    def move(self, q, phase, record=True):
-        """A pose target for ik_node; returns when its motion is done."""
+    def _program_status(self, pid, states, since):
+        for st in self.dn.statuses[since:]:
+            if st.values.get('program') == pid and st.state in states:
+                return st
+        return None
+
+    def run_program(self, text: str, plan, period: float):
+        """One program through ik_node, from a held loop; returns the program's
+        start time t0 [ns] (program time 0) and records its lines' windows."""
         dn = self.dn
-        self.phase = phase
+        self.phase = 'program'
         box = {}
 
         def send():
             since = len(dn.statuses)
-            stamp = dn.send_target(q)
-            self.wait(lambda: self._status_for(stamp, ('moving', 'queued', 'done', 'rejected'),
-                                               since) is not None,
-                      f'ik_node to accept the {phase} target', 30.0)
-            st = self._status_for(stamp, ('moving', 'queued', 'done', 'rejected'), since)
+            pid = dn.send_program(text)
+            self.wait(lambda: self._program_status(pid, ('running', 'rejected'), since) is not None,
+                      'ik_node to accept the program', 120.0)
+            st = self._program_status(pid, ('running', 'rejected'), since)
             if st.state == 'rejected':
-                raise DemoError(f'ik_node rejected the {phase} target {np.round(q, 4).tolist()}: '
-                                f'{st.reason}: {st.message}')
-            box.update(stamp=stamp, since=since, t0=dn.paused_tick if dn.sim else dn.t_ns,
+                raise DemoError(f'ik_node rejected the program at {st.values.get("line")}:'
+                                f'{st.values.get("col")}: {st.reason}: {st.message}')
+            # the withheld tick is the program's first: it advances it by one period
+            tick = dn.paused_tick_ns() if dn.sim else dn.t_ns
+            box.update(pid=pid, since=since, t0=int(tick) - int(round(period * 1e9)),
                        w0=time.monotonic())
-        if dn.sim:
-            self.barrier(send)
-        else:
-            send()
-        stamp = box['stamp']
-        self.wait(lambda: self._status_for(stamp, ('done',), box['since']) is not None,
+        self.barrier(send)
+        pid, since = box['pid'], box['since']
+
+        def done():
+            for st in dn.statuses[since:]:
+                if st.values.get('program') != pid:
+                    continue
+                try:
+                    self.line = int(st.values.get('line', 0))
+                    self.fraction = float(st.values.get('fraction', 0.0))
+                except ValueError:
+                    pass
+                if st.state == 'aborted':
+                    raise DemoError(f'the program was aborted at line {self.line}')
+                if st.state == 'done':
+                    return True
+            return False
+        self.wait(done, 'the program to finish', self.timeouts['phase'])
+        t0 = box['t0']
+        for ln, (a, b) in line_windows(plan, period).items():
+            name = 'circle' if ln == self.circle_line else f'line {ln}'
+            self.phases.append({'run': self.run, 'phase': name, 'line': ln,
+                                't0_ns': t0 + int(round(a * 1e9)), 't1_ns': t0 + int(round(b * 1e9)),
+                                'wall_s': time.monotonic() - box['w0']})
+        return t0
+
+    def move(self, q, phase):
+        """A pose target for ik_node; returns when its motion is done."""
+        dn = self.dn
+        self.phase = phase
+        since = len(dn.statuses)
+        stamp = dn.send_target(q)
+        self.wait(lambda: self._status_for(stamp, ('done', 'rejected'), since) is not None,
                   f'the {phase} move to finish', self.timeouts['phase'])
-        if record:
-            self._record(phase, box['t0'], box['w0'])
+        st = self._status_for(stamp, ('done', 'rejected'), since)
+        if st.state == 'rejected':
+            raise DemoError(f'ik_node rejected the {phase} target {np.round(q, 4).tolist()}: '
+                            f'{st.reason}: {st.message}')
 
     def recover_following_error(self):
         """Real time, a plant that coasts at zero voltage from its start until
@@ -421,7 +484,7 @@ class Sequencer:
         it stands on its brakes): the platform sags while the graph comes up
         (seconds), and beyond following_error_limit feedforward_node trips at
         its first cycle and holds the machine where it is.  Then the operator's procedure
-        (README, Safety): the setpoint to the machine (a target at its pose —
+        (docs/safety.md): the setpoint to the machine (a target at its pose —
         the true pose here, the estimate on a machine), then reset_fault.
         Returns the number of trips recovered (0 or 1)."""
         dn = self.dn
@@ -433,7 +496,7 @@ class Sequencer:
         q = dn.true_pose()
         self.note(f'start-up: {dn.diag["feedforward_node"][1].split(";")[0]} (the plant sagged '
                   f'while the graph came up); setpoint to the machine, then reset')
-        self.move(q, 'recover', record=False)
+        self.move(q, 'recover')
         srv = dn.c.srv_type('reset_fault')
         cli = dn.node.create_client(srv, dn.c.service_name('reset_fault'))
         try:
@@ -448,10 +511,6 @@ class Sequencer:
         self.note(f'start-up: {r.message}')
         return 1
 
-    def _record(self, phase, t0, w0):
-        self.phases.append({'run': self.run, 'phase': phase, 't0_ns': int(t0),
-                            't1_ns': int(self.dn.t_ns), 'wall_s': time.monotonic() - w0})
-
     def dwell(self, seconds):
         if seconds <= 0:
             return
@@ -459,81 +518,30 @@ class Sequencer:
         t_end = dn.t_ns + int(seconds * 1e9)
         self.wait(lambda: dn.t_ns >= t_end, 'the dwell', self.timeouts['phase'])
 
-    def run_circle(self, ik_hold_q):
-        """The circle through the demo's interpolator.
-
-        ik_node keeps holding where the circle starts; after a partial circle
-        its (virtual, unconnected) setpoint is brought to the arc's end by
-        targets sent while the circle runs, in steps it accepts (its step
-        bound), so the relay can resume there."""
-        dn = self.dn
-        self.phase = 'circle'
-        box = {}
-
-        def switch():
-            t0 = dn.paused_tick if dn.sim else dn.t_ns
-            dn.start_path(self.circle, t0)
-            box.update(t0=t0, w0=time.monotonic())
-        if dn.sim:
-            self.barrier(switch)
-        else:
-            dn.gate = True
-            switch()
-            dn.gate = False
-        end_q = self.circle.sample(self.circle.duration)[0]
-        gap = float(np.linalg.norm(end_q[:3] - ik_hold_q[:3]))
-        n = max(1, int(math.ceil(gap / 0.45))) if gap > 1e-9 else 0
-        steps = [ik_hold_q + (end_q - ik_hold_q) * (j / n) for j in range(1, n + 1)]
-        sync = {'sent': None}
-
-        def resync_done():
-            """Send the next step once the previous one is done; True when all are."""
-            if sync['sent'] is not None:
-                stamp, since = sync['sent']
-                st = self._status_for(stamp, ('done', 'rejected'), since)
-                if st is None:
-                    return False
-                if st.state == 'rejected':
-                    raise DemoError(f'ik_node refused the re-synchronisation target: {st.reason}: '
-                                    f'{st.message}')
-                sync['sent'] = None
-            if steps:
-                since = len(dn.statuses)
-                sync['sent'] = (dn.send_target(steps.pop(0)), since)
-                return False
-            return True
-        self.wait(lambda: resync_done() and dn.path_finished(), 'the circle to finish',
-                  self.timeouts['phase'])
-        self._record('circle', box['t0'], box['w0'])
-
-        def back_to_relay():
-            dn.mode = 'relay'
-            dn.path = None
-        if dn.sim:
-            self.barrier(back_to_relay)
-        else:
-            back_to_relay()
-        return end_q
-
-    def set_feedforward(self, enabled: bool):
-        """All enable_<term> parameters of feedforward_node (its parameter service)."""
+    def set_parameters(self, node_name: str, values: dict):
+        """Set parameters of ``node_name`` through its parameter service."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
-        from ..dynamics import TERM_KEYS
         node = self.dn.node
-        cli = node.create_client(SetParameters, 'feedforward_node/set_parameters')
+        cli = node.create_client(SetParameters, f'{node_name}/set_parameters')
         try:
-            self.wait(cli.service_is_ready, 'the feedforward_node parameter service', 30.0)
+            self.wait(cli.service_is_ready, f'the {node_name} parameter service', 30.0)
             req = SetParameters.Request()
-            req.parameters = [Parameter(f'enable_{t}', Parameter.Type.BOOL, enabled).to_parameter_msg()
-                              for t in TERM_KEYS]
+            req.parameters = [Parameter(k, Parameter.Type.BOOL, v).to_parameter_msg()
+                              for k, v in values.items()]
             fut = cli.call_async(req)
-            self.wait(fut.done, 'feedforward_node to set its parameters', 30.0)
+            self.wait(fut.done, f'{node_name} to set its parameters', 30.0)
             bad = [r.reason for r in fut.result().results if not r.successful]
             if bad:
-                raise DemoError(f'feedforward_node refused enable_*:={enabled}: {bad}')
+                raise DemoError(f'{node_name} refused {values}: {bad}')
         finally:
             node.destroy_client(cli)
+
+    def set_run(self, feedforward: bool, jerk_limited: bool):
+        """All enable_<term> of feedforward_node and ik_node's jerk_limited."""
+        from ..dynamics import TERM_KEYS
+        self.set_parameters('feedforward_node', {f'enable_{t}': feedforward for t in TERM_KEYS})
+        self.set_parameters('ik_node', {'jerk_limited': jerk_limited})
 
 
 # ---------------------------------------------------------------- the demo
@@ -601,7 +609,13 @@ def make_parser():
     p.add_argument('--friction', action='store_true', default=None,
                    help='simulate and compensate the joint friction (slow: ~10x per step)')
     p.add_argument('--runs', default=None,
-                   help='comma-separated subset of feedforward,feedback_only (default: both)')
+                   help='comma-separated subset of feedforward,feedback_only,trapezoidal '
+                        '(default: config/demo.yaml\'s runs)')
+    p.add_argument('--program', default=None, metavar='FILE',
+                   help='run this part program (once, with the feedforward) instead of the circle')
+    p.add_argument('--true-machine', default=None, metavar='FILE',
+                   help='machine file of the simulated plant (default: the controller\'s): '
+                        'the model is never exact')
     p.add_argument('--namespace', default=None, help='ROS namespace of the demo graph')
     p.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
     p.add_argument('--no-setup', action='store_true', help='never run scripts/setup.sh')
@@ -647,6 +661,23 @@ def main(argv=None) -> int:
         return 1
 
 
+def _plan_offline(text, model, period, ik_overrides: dict, jerk_limited: bool):
+    """The plan ik_node makes of ``text`` from home (its parameters: the params
+    file, the demo's overrides): the phases' windows come from it."""
+    from ..executive import REJECTED, Executive, TargetLimits, program_config
+    from .run_program import ik_parameters
+    p = ik_parameters(None, model)
+    for k, v in ik_overrides.items():
+        setattr(p, k, v)
+    p.jerk_limited = jerk_limited
+    setup, limits, check = program_config(model, p)
+    ex = Executive(model, model.home_pose, period, TargetLimits(), 1, setup, limits, check)
+    st = ex.submit_program(text)
+    if st.state == REJECTED:
+        raise DemoError(f'the program is infeasible at {st.line}:{st.col}: {st.reason}: {st.text}')
+    return ex.program.plan
+
+
 def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     from ..contract import load_contract
     from ..model import load_model
@@ -654,24 +685,46 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     _ensure_installed(args.no_setup)
     contract = load_contract()
     model = load_model()
-    circle = _circle_from(settings, fraction)
     sim = not args.realtime
     period = 1.0 / args.rate
+    node_cfg = settings.get('nodes') or {}
+    circle_geo = _circle_from(settings, fraction)
+    ik_cfg = {'control_period': period, 'path_acceleration': circle_geo.accel,
+              **(node_cfg.get('ik_node') or {})}
+    if args.program:
+        text = Path(args.program).read_text(encoding='utf-8')
+        circle_line_no = None
+        runs = ['feedforward']
+    else:
+        text = circle_program(settings, fraction)
+        circle_line_no = circle_line(text)
+    plans = {jl: _plan_offline(text, model, period, ik_cfg, jl)
+             for jl in sorted({RUN_SETTINGS[r][1] for r in runs})}
+    circles = {}
+    if circle_line_no is not None:
+        for jl, plan in plans.items():
+            a, b = line_windows(plan, period)[circle_line_no]
+            circles[jl] = ProgramCircle(circle_geo, plan, a, b, circle_geo.accel)
+    circle = circles.get(True) or circles.get(False)
     timeouts = {'startup': 60.0, 'phase': 900.0, **(settings.get('timeouts') or {})}
     # a results folder of our own files only
     out.mkdir(parents=True, exist_ok=True)
-    for name in ('summary.json', 'demo.mcap', 'record_stats.json', 'path.png',
-                 'fig8_feedforward_terms.png', 'fig10_friction.png', 'voltages_currents.png'):
+    for name in ('summary.json', 'demo.mcap', 'record_stats.json', 'path.png', 'program.ngc',
+                 'fig8_feedforward_terms.png', 'fig10_friction.png', 'voltages_currents.png',
+                 'feed_along_path.png'):
         (out / name).unlink(missing_ok=True)
     shutil.rmtree(out / 'logs', ignore_errors=True)
+    (out / 'program.ngc').write_text(text, encoding='utf-8')
     mcap_path = out / 'demo.mcap'
     stats_path = out / 'record_stats.json'
     ns = args.namespace
-    node_cfg = settings.get('nodes') or {}
-    print(f'[demo] {"lockstep (deterministic)" if sim else "real time"}; circle r = '
-          f'{circle.radius} m, tilt {math.degrees(circle.tilt):.0f}°, {circle.feed * 60:g} m/min, '
-          f'{circle.turns:g} turn(s), {circle.duration:.2f} s; runs: '
-          f'{", ".join(RUN_LABEL[r] for r in runs)}; friction {"on" if friction else "off"}; '
+    what = (f'program {args.program}' if args.program else
+            f'circle r = {circle_geo.radius} m, tilt {math.degrees(circle_geo.tilt):.0f}°, '
+            f'{circle_geo.feed * 60:g} m/min, {circle_geo.turns:g} turn(s), {circle.duration:.2f} s')
+    print(f'[demo] {"lockstep (deterministic)" if sim else "real time"}; {what} as a part program '
+          f'({text.count(chr(10))} lines, {plans[min(plans, key=lambda k: not k)].duration:.2f} s); runs: '
+          f'{", ".join(RUN_LABEL[r] for r in runs)}; friction {"on" if friction else "off"}'
+          f'{"; plant: " + args.true_machine if args.true_machine else ""}; '
           f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")} '
           f'({os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"].lower()}); results in {out}', flush=True)
 
@@ -680,15 +733,17 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     wall0 = time.monotonic()
     seq = None
     try:
-        ik_remaps = {contract.name(k): f'{IK_PREFIX}/{contract.name(k)}' for k in SETPOINT_KEYS}
         servo = {'control_period': period}     # plant, ik and feedforward
         if not sim and args.priority > 0:       # the servo loop's processes at SCHED_FIFO
             servo['realtime_priority'] = args.priority
+        true_machine = {'machine_file': str(Path(args.true_machine).resolve())} \
+            if args.true_machine else {}
         procs.start('plant_node', _node_args('plant_node', False, {
             'mode': 'lockstep' if sim else 'realtime', 'friction': friction, **servo,
-            **(node_cfg.get('plant_node') or {})}, ns))
-        procs.start('ik_node', _node_args('ik_node', sim, {**servo, **(node_cfg.get('ik_node') or {})},
-                                          ns, ik_remaps))
+            **true_machine, **(node_cfg.get('plant_node') or {})}, ns))
+        # lockstep: ik_node ticks on the demo's relay of /clock (the gate)
+        ik_remaps = {contract.name('clock'): CLOCK_RELAY} if sim else {}
+        procs.start('ik_node', _node_args('ik_node', sim, {**servo, **ik_cfg}, ns, ik_remaps))
         fk_prio = {'realtime_priority': args.priority - 1} if not sim and args.priority > 1 else {}
         procs.start('fk_node', _node_args('fk_node', sim, {**fk_prio, **(node_cfg.get('fk_node')
                                                                          or {})}, ns))
@@ -702,7 +757,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
         rec_args = ['-o', str(mcap_path), '--stats', str(stats_path), '--all', '-q',
                     '--ready-file', str(ready_path), '--require',
                     # every topic with a publisher in this mode (no /clock in real time)
-                    *[k for k in contract.topics if k != 'pose_target' and (sim or k != 'clock')]]
+                    *[k for k in contract.topics
+                      if k not in ('pose_target', 'feed_override') and (sim or k != 'clock')]]
         procs.start('record', ['-p', f'use_sim_time:={_fmt_param(sim)}'] +
                     (['-r', f'__ns:={ns}'] if ns else []), args=rec_args)
         demo_argv = [full[0], '--ros-args'] + (['-r', f'__ns:={ns}'] if ns else [])
@@ -713,12 +769,13 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
             return holder['dn'].node
         with _ros.ToolContext('demo', demo_argv, node_factory=make_node) as t:
             dn = holder['dn']
-            if not sim and args.priority > 0:   # the demo interpolates the circle: in the loop
+            if not sim and args.priority > 0:
                 from ..nodes.common import set_realtime_priority
                 refused = set_realtime_priority(args.priority)
                 if refused:
                     print(f'[demo] {refused}', file=sys.stderr, flush=True)
-            seq = Sequencer(t, dn, procs, circle, timeouts, progress=not args.quiet)
+            seq = Sequencer(t, dn, procs, circle, timeouts, progress=not args.quiet,
+                            circle_line=circle_line_no)
             _wait_graph(seq, dn, contract, timeouts['startup'])
             seq.wait(ready_path.exists, 'the recorder to match every publisher', timeouts['startup'])
             # the recorder sees its readers matched; each writer in the other
@@ -729,22 +786,18 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
                   f'fk_node, feedforward_node, record', flush=True)
             dn.release()                                    # the loop starts
             recovered = 0 if sim else seq.recover_following_error()
-            home = np.asarray(model.home_pose, dtype=float)
-            start_q = circle.sample(0.0)[0]
             dwell = float(settings.get('dwell', 0.1))
+            current = (True, True)
             for run in runs:
                 seq.run = run
-                if run == 'feedback_only':
+                want = RUN_SETTINGS[run]
+                if want != current:
                     seq.phase = 'switch'
-                    seq.barrier(lambda: seq.set_feedforward(False))
-                    seq.note('feedforward terms disabled (feedforward_node enable_*:=false)')
-                elif run == 'feedforward' and runs.index(run) > 0:
-                    seq.barrier(lambda: seq.set_feedforward(True))
-                seq.move(start_q, 'approach')
-                seq.dwell(dwell)
-                seq.run_circle(start_q)
-                seq.dwell(dwell)
-                seq.move(home, 'home')
+                    seq.barrier(lambda: seq.set_run(*want))
+                    seq.note(f'{RUN_LABEL[run]}: feedforward {"on" if want[0] else "off"}, '
+                             f'{"jerk-limited" if want[1] else "trapezoidal"} feed profile')
+                    current = want
+                seq.run_program(text, plans[want[1]], period)
                 seq.dwell(dwell)
                 if not args.quiet:
                     seq.print_progress(final=True)
@@ -781,7 +834,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
         mcap_path=mcap_path, stats_path=stats_path, contract=contract, model=model,
         circle=circle, phases=phases, runs=runs, sim=sim, period=period, friction=friction,
         tick_wall=tick_wall, plant_diag=plant_diag, ff_diag=ff_diag, wall=wall,
-        settings=settings, fraction=fraction)
+        settings=settings, fraction=fraction, circles=circles, plans=plans,
+        true_machine=args.true_machine, program=args.program)
     files = _report.write_outputs(summary, out, plots=not args.no_plots)
     print(_report.table(summary))
     print(f'[demo] wrote {", ".join(files)} in {out}')
@@ -833,7 +887,7 @@ def _wait_graph(seq: Sequencer, dn: DemoNode, contract, timeout: float):
         return name if name.startswith('/') else f'{ns}/{name}'
     pubs = {'plant_node': contract.name('strut_feedback'), 'fk_node': contract.name('pose_estimate'),
             'feedforward_node': contract.name('motor_voltages'),
-            'ik_node': f'{IK_PREFIX}/{contract.name("setpoint_cartesian")}'}
+            'ik_node': contract.name('setpoint_cartesian')}
     if dn.sim:
         pubs['plant_node (clock)'] = contract.name('clock')
     from .record import contract_topics
@@ -843,9 +897,9 @@ def _wait_graph(seq: Sequencer, dn: DemoNode, contract, timeout: float):
         for name in pubs.values():
             if node.count_publishers(name) < 1:
                 return False
-        if dn.pubs['setpoint_cartesian'].get_subscription_count() < 2:      # ff + record
+        if dn.pub_program.get_subscription_count() < 1:                      # ik_node
             return False
-        if dn.pubs['setpoint_pose'].get_subscription_count() < 2:           # fk + record
+        if dn.sim and dn.pub_clock.get_subscription_count() < 1:             # ik_node's clock
             return False
         for topic in recorded:
             if not any(i.node_name == 'record' for i in node.get_subscriptions_info_by_topic(topic)):
