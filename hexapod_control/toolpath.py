@@ -77,6 +77,8 @@ def abc_from_rotation(R):
 
 
 def _ro(a) -> np.ndarray:
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and not a.flags.writeable and a.base is None:
+        return a                # already a read-only array of its own: share it
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
@@ -99,11 +101,12 @@ class Source:
 class Blend:
     """Corner mode at the END of a move (G61 / G64 P Q).
 
-    tolerance: None = exact stop (G61, or G64 without P: the planner's own
-    default applies when ``tolerance`` is 0.0 is not used — 0.0 means exact
-    stop too); else the largest deviation [m] of the blended tool-tip path
-    from the programmed corner.  naive_tolerance: G64 Q [m] (collinearity
-    tolerance for merging tiny segments), None if not given.
+    tolerance: None or ≤ 0.0 = exact stop (G61, G61.1, G64 P0); ``math.inf``
+    = G64 without P: blend as much as the planner's own limits allow
+    (LinuxCNC: "best possible speed"); else the largest deviation [m] of the
+    blended tool-tip path from the programmed corner (G64 P).
+    naive_tolerance: G64 Q [m] (collinearity tolerance for merging tiny
+    segments); with G64 P but no Q it is P (as LinuxCNC); None without P.
     """
     tolerance: float | None = None
     naive_tolerance: float | None = None
@@ -122,7 +125,10 @@ class Line:
 
     start, end: (3,) tool tip in M [m].  R_start, R_end: (3, 3) M_R_T.
     feed: tool-tip speed [m/s] (G94), None for a rapid (G0: the machine's
-    limits only) or inverse time.  duration: G93 block time [s], else None.
+    limits only) or inverse time; for a G1 that only turns the tool
+    (start == end) the angular speed [rad/s] of the orientation instead
+    (LinuxCNC reads F as degrees per minute there).  duration: G93 block
+    time [s], else None.
     tool: (3,) tool tip in P [m] in force for this move.  blend: corner mode
     at its end.  source: program position.
     """
