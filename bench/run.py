@@ -2,7 +2,7 @@
 """Benchmarks of the numpy core: per-call µs and batch throughput.
 
     make bench                    # everything below
-    python bench/run.py kinematics dynamics plant control   # chosen sections
+    python bench/run.py kinematics dynamics plant control gcode   # chosen sections
 
 Numbers, not tests: they depend on the machine (2 cores here) and its load.
 Each figure is the best of several repeats (the least disturbed run).
@@ -155,8 +155,25 @@ def bench_control(model):
                lambda: control.servo_voltages(model, gains, 1e-3, F, LS, LDS, L, LD, integ), n)
 
 
+def bench_gcode(model):
+    """The G-code interpreter on 10,000-line programs (short lines, small arcs)."""
+    from hexapod_control import gcode, toolpath
+    setup = toolpath.load_setup()
+    n = 10_000
+    lines = '\n'.join(f'X{i * 0.01:.3f} Y{(i % 7) * 0.1:.3f}' for i in range(1, n + 1))
+    lines = f'G21 G90 G64 P0.01 G1 F1200\n{lines}\nM2\n'
+    arcs = '\n'.join(f'G3 X{2 * i + 2:d} Y0 I1 J0' if i % 2 == 0 else f'G2 X{2 * i + 2:d} Y0 R1'
+                      for i in range(n))
+    arcs = f'G21 G90 G1 F1200 X0 Y0 Z0\n{arcs}\nM2\n'
+    start = (np.zeros(3), np.eye(3))
+    throughput('gcode.parse, 10,000 G1 lines (lines/s)',
+               lambda: gcode.parse(lines, setup, *start), n, 2e4, repeat=5)
+    throughput('gcode.parse, 10,000 G2/G3 lines, I J and R (lines/s)',
+               lambda: gcode.parse(arcs, setup, *start), n, repeat=5)
+
+
 SECTIONS = {'kinematics': bench_kinematics, 'dynamics': bench_dynamics, 'plant': bench_plant,
-            'control': bench_control}
+            'control': bench_control, 'gcode': bench_gcode}
 
 
 def main(argv=None):
