@@ -533,7 +533,7 @@ class _Interpreter:
             else:
                 feed = self.feed
         if motion in ('G2', 'G3'):
-            self.blocks.append(self._arc(motion, mw, tip_end, work, R_end, feed, duration, val, used, lineno, src))
+            self.blocks.extend(self._arc(motion, mw, tip_end, work, R_end, feed, duration, val, used, lineno, src))
         elif tip_end == self.tip and R_end is self.R:
             pass                                # no motion at all: nothing to plan
         else:
@@ -544,6 +544,7 @@ class _Interpreter:
             self.abc = abc
 
     def _arc(self, motion, mw, tip_end, work, R_end, feed, duration, val, used, lineno, src):
+        """The blocks of a G2/G3: [Arc], or [Arc, Line] when the end radius differs (see below)."""
         i1, i2, i3 = _PLANES[self.plane]
         unit = self.unit
         s = self.work
@@ -562,6 +563,7 @@ class _Interpreter:
             used.add('P')
         chord = math.hypot(eu - su, ev - sv)
         has_ijk = L1 in val or L2 in val
+        arc_end = None                          # the arc's own end when it is not the programmed one
         if 'R' in val:
             rw = val['R']
             used.add('R')
@@ -614,11 +616,13 @@ class _Interpreter:
                 t = (cu - (su + eu) / 2.0) * du + (cv - (sv + ev) / 2.0) * dv
                 shift = abs(t)
                 if shift > 100.0 * abs_tol or (shift / max(r1, r2) > _SPIRAL_REL_TOL and shift > abs_tol):
-                    raise _err(lineno, mw, 'ARC_RADIUS_MISMATCH',
-                               f'radius to the end of the arc differs from the radius to its start (r1 = '
-                               f'{r1 / unit:.6g}, r2 = {r2 / unit:.6g}) and so short a chord ({chord / unit:.6g}) '
-                               f'would move the centre by {shift / unit:.4g}: program the centre more precisely')
-                cu, cv = cu - t * du, cv - t * dv
+                    # too short a chord to move the centre (the end is off radially): keep the
+                    # centre, end the arc at radius r1 and reach the end by a line of |r2 - r1|
+                    a_e = math.atan2(ev - cv, eu - cu)
+                    arc_end = list(work)
+                    arc_end[i1], arc_end[i2] = cu + r1 * math.cos(a_e), cv + r1 * math.sin(a_e)
+                else:
+                    cu, cv = cu - t * du, cv - t * dv
         if chord <= _SAME_POINT:
             sweep = _TWO_PI
         else:
@@ -631,8 +635,19 @@ class _Interpreter:
             sweep = -sweep
         c = list(s)
         c[i1], c[i2] = cu, cv
-        return Arc(self.tip, tip_end, _from_frame(self.RGr, self.pG, c), self.RG[:, i3], sweep, work[i3] - s[i3],
-                   self.R, R_end, feed, duration=duration, tool=self.tool, blend=self.blend, source=src)
+        center, normal, helix = _from_frame(self.RGr, self.pG, c), self.RG[:, i3], work[i3] - s[i3]
+        if arc_end is None:
+            return [Arc(self.tip, tip_end, center, normal, sweep, helix, self.R, R_end, feed, duration=duration,
+                        tool=self.tool, blend=self.blend, source=src)]
+        mid = _from_frame(self.RGr, self.pG, arc_end)
+        d_arc = d_line = None
+        if duration is not None:                # G93: the time shared in proportion to the lengths
+            l_arc, l_line = math.hypot(r1 * sweep, helix), math.dist(mid, tip_end)
+            d_arc, d_line = duration * l_arc / (l_arc + l_line), duration * l_line / (l_arc + l_line)
+        return [Arc(self.tip, mid, center, normal, sweep, helix, self.R, R_end, feed, duration=d_arc,
+                    tool=self.tool, blend=self.blend, source=src),
+                Line(mid, tip_end, R_end, R_end, feed, duration=d_line, tool=self.tool, blend=self.blend,
+                     source=src)]
 
 
 def _check_start(setup, start_tip, start_R, start_tool):

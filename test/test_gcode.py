@@ -210,6 +210,8 @@ def _quarter(text):
     ('G3 X0 Y10 I-10', math.pi / 2, (10 * S2, 10 * S2, 0)),                 # J omitted: 0 (G91.1)
     ('G90.1 G3 X0 Y10 I0 J0', math.pi / 2, (10 * S2, 10 * S2, 0)),          # absolute centre
     ('G91 G3 X-10 Y10 I-10 J0', math.pi / 2, (10 * S2, 10 * S2, 0)),        # incremental end
+    ('G91 G2 X-10 Y10 R10', -math.pi / 2, (10 - 10 * S2, 10 - 10 * S2, 0)),  # incremental, R format
+    ('G91 G90.1 G3 X-10 Y10 I0 J0', math.pi / 2, (10 * S2, 10 * S2, 0)),    # G90.1 ignores G91
     # R format: R > 0 the short arc, R < 0 the long one
     ('G2 X0 Y10 R10', -math.pi / 2, (10 - 10 * S2, 10 - 10 * S2, 0)),       # centre (10, 10)
     ('G2 X0 Y10 R-10', -3 * math.pi / 2, (-10 * S2, -10 * S2, 0)),          # centre (0, 0)
@@ -278,6 +280,32 @@ def test_arc_within_linuxcnc_tolerance_is_accepted_and_exact():
     assert np.linalg.norm(d_end) == pytest.approx(a.radius, abs=1e-12)       # on the (corrected) circle
     np.testing.assert_allclose(arc_point(a, 1.0), a.end, atol=1e-12)
     assert np.linalg.norm(a.center) < 0.01 * MM                              # centre moved < 0.01 mm
+
+
+@pytest.mark.parametrize('text, sweep, end_mm', [
+    ('G3 X10.02 Y0 I-10', 2 * math.pi, (10.02, 0, 0)),          # radially off, same angle: a full circle
+    ('G2 X10.02 Y0 I-10', -2 * math.pi, (10.02, 0, 0)),
+    ('G3 X10.02 Y0.001 I-10', 0.001 / 10.02, (10.02, 0.001, 0)),  # a hair ahead: a hair of an arc
+])
+def test_arc_ending_off_radially_gets_a_short_line_to_its_end(text, sweep, end_mm):
+    # a chord too short to move the centre onto its bisector: the arc keeps the programmed
+    # centre and its start radius, a line of r2 - r1 = 0.02 mm reaches the programmed end
+    a, line = moves('G1 F100 X10\n' + text)[1:]
+    assert isinstance(a, Arc) and isinstance(line, Line)
+    np.testing.assert_allclose(a.center, 0.0, atol=1e-15)
+    assert a.sweep == pytest.approx(sweep, rel=1e-6)
+    assert np.linalg.norm(a.end - a.center) == pytest.approx(0.01, abs=1e-15)
+    np.testing.assert_allclose(arc_point(a, 1.0), a.end, atol=1e-12)
+    np.testing.assert_array_equal(line.start, a.end)
+    np.testing.assert_allclose(line.end, np.array(end_mm) * MM, atol=1e-15)
+    assert line.length == pytest.approx(0.02 * MM, rel=1e-3)
+    assert line.feed == a.feed == pytest.approx(100 * MM / 60)
+
+
+def test_arc_ending_off_radially_in_inverse_time_shares_the_time():
+    a, line = moves('G1 F100 X10\nG93 G3 X10.02 Y0 I-10 F1')[1:]
+    assert a.duration + line.duration == pytest.approx(60.0)
+    assert line.duration / a.duration == pytest.approx(0.02 / (2 * math.pi * 10))
 
 
 def test_a_big_arc_may_miss_by_its_relative_tolerance():
@@ -402,6 +430,18 @@ def test_g10_l2_then_g55():
     assert run('G0 X1').setup is SETUP                                         # no G10: the same setup
 
 
+@pytest.mark.parametrize('k, g', [(1, 'G54'), (2, 'G55'), (3, 'G56'), (4, 'G57'), (5, 'G58'), (6, 'G59')])
+def test_each_work_offset_is_selected(k, g):
+    # give frame k a distinct origin, select it, move to its origin
+    (m,) = moves(f'G10 L2 P{k} X{k} Y{-k} Z{2 * k} A0 B0 C0\n{g} G0 X0 Y0 Z0')
+    np.testing.assert_allclose(m.end, np.array((k, -k, 2 * k)) * MM, atol=1e-15)
+
+
+def test_motion_on_the_end_line_runs_before_the_end():
+    p = run('G1 F100 X1 M2')
+    assert [type(b) for b in p.blocks] == [Line, End]
+
+
 def test_g10_l2_keeps_omitted_values_ignores_g91_and_reads_units():
     p = run('G91 G20 G10 L2 P2 X1')
     pos, R = p.setup.work_offset(2)
@@ -522,7 +562,6 @@ def test_source_points_at_the_line():
     ('G43 H9', 1, 5, 'UNKNOWN_TOOL', 'H9'),
     ('G1 F100 X10\nG3 X0 Y10.1 I-10', 2, 1, 'ARC_RADIUS_MISMATCH', 'G3'),
     ('G1 F100 X10\nG3 X0 Y13 I-10', 2, 1, 'ARC_RADIUS_MISMATCH', 'G3'),
-    ('G1 F100 X10\nG3 X10.02 Y0 I-10', 2, 1, 'ARC_RADIUS_MISMATCH', 'G3'),   # centre would jump
     ('G1 F100 X10\nG2 X0 Y10 R5', 2, 11, 'ARC_INVALID', 'R5'),               # too small
     ('G1 F100 X10\nG2 X10 Y0 R5', 2, 11, 'ARC_INVALID', 'R5'),               # end = start
     ('G1 F100 X10\nG2 X0 Y10 R10 I-10', 2, 11, 'ARC_INVALID', 'R10'),
