@@ -615,3 +615,39 @@ def test_default_setup_file_parses_the_papers_circle_frame():
 
 def test_module_constants():
     assert gcode.MM == 1e-3 and gcode.INCH == 0.0254
+
+
+# ------------------------------------------------------- random programs --
+
+_TOKENS = ['G0', 'G1', 'G2', 'G3', 'G4', 'G10', 'L2', 'P0', 'P1', 'P2', 'P-1', 'G17', 'G18', 'G19', 'G20', 'G21',
+           'G90', 'G91', 'G90.1', 'G91.1', 'G93', 'G94', 'G43', 'H1', 'H2', 'H3', 'G49', 'G54', 'G55', 'G56',
+           'G61', 'G64', 'Q0.1', 'F100', 'F0', 'F1', 'X0', 'X10', 'Y10', 'Z-5', 'A30', 'B-20', 'C90', 'I-10',
+           'J5', 'K3', 'R10', 'R-10', 'M0', 'M1', 'M2', 'N5', '(c)', ';x', '(', '%', '#1', 'X', '1.5', 'S1',
+           'G80', 'G40', 'x.5']
+
+
+def test_random_programs_give_a_program_or_a_gcode_error():
+    """Seeded random token soup: never another exception; a parsed program is a connected
+    path of true circles (tool changes excepted), every feed move timed one way."""
+    rng = np.random.default_rng(0)
+    parsed = 0
+    for _ in range(800):
+        text = '\n'.join(' '.join(rng.choice(_TOKENS, rng.integers(0, 6))) for _ in range(rng.integers(1, 6)))
+        try:
+            p = run(text)
+        except GCodeError as e:
+            assert e.line >= 1 and e.col >= 1 and str(e).startswith(f'{e.line}:{e.col}: ')
+            continue
+        parsed += 1
+        ms = [b for b in p.blocks if isinstance(b, (Line, Arc))]
+        assert isinstance(p.blocks[-1], End)
+        for b in ms:
+            assert np.all(np.isfinite(b.end)) and np.all(np.isfinite(b.R_end))
+            assert (b.feed is None) != (b.duration is None) or getattr(b, 'rapid', False), text
+            if isinstance(b, Arc):
+                np.testing.assert_allclose(arc_point(b, 1.0), b.end, atol=1e-12, err_msg=text)
+        for a, b in zip(ms, ms[1:]):
+            np.testing.assert_array_equal(a.R_end, b.R_start, err_msg=text)
+            if np.array_equal(a.tool, b.tool):
+                np.testing.assert_allclose(a.end, b.start, atol=1e-15, err_msg=text)
+    assert parsed > 40                  # 67 of the 800 with this seed
