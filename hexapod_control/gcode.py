@@ -67,6 +67,9 @@ class GCodeError(ValueError):
         self.code = code
         self.reason = reason
 
+    def __reduce__(self):
+        return type(self), (self.line, self.col, self.code, self.reason, self.word)
+
 
 @dataclass(frozen=True)
 class Program:
@@ -109,8 +112,12 @@ def _lex(line: str, lineno: int):
     """Words of one line: [(letter, value, col, text)], value None for an unsupported
     letter; ``None`` for a '%' line.  Raises GCodeError (MALFORMED) for bad syntax."""
     if _SIMPLE_LINE.fullmatch(line):       # only supported words, no comment: the fast path
-        return [(m.group(1).upper(), float(m.group(2)), m.start() + 1, m.group(1).upper() + m.group(2))
-                for m in _SIMPLE_WORD.finditer(line)]
+        out = []
+        for m in _SIMPLE_WORD.finditer(line):
+            letter, number = m.groups()
+            letter = letter.upper()
+            out.append((letter, float(number), m.start() + 1, letter + number))
+        return out
     words = []
     i, n = 0, len(line)
     while i < n:
@@ -316,9 +323,68 @@ class _Interpreter:
         return self._execute(gs, ms, val, lineno, text, words[0][2])
 
     def _execute(self, gs, ms, val, lineno, text, col0):
+        """Run one line's words in LinuxCNC's order; True after M2/M30."""
         used = {'N'}
         src = Source(lineno, col0, text)
-        # 1-2. feed mode, units (the numbers of this line are read in its units), feed
+        if gs:
+            self._feed_mode_and_units(gs)
+        if 'F' in val:
+            w = val['F']
+            used.add('F')
+            if w[1] <= 0.0:
+                raise _err(lineno, w, 'BAD_VALUE', f'feed {w[3]!r} must be > 0')
+            if not self.inverse_time:           # G93: F is this line's inverse time
+                self.feed = w[1] * self.unit / 60.0
+                self.feed_number = w[1]
+        # the line's motion: an explicit motion G word, or the modal one with axis words
+        axis_words = [val[a] for a in 'XYZABC' if a in val]
+        motion = self.motion
+        nonmodal = None
+        moves = False
+        if gs:
+            if 'motion' in gs:
+                motion = None if gs['motion'][0] == 'G80' else gs['motion'][0]
+            nonmodal = gs.get('nonmodal', (None,))[0]
+        if nonmodal == 'G10':
+            if 'motion' in gs and gs['motion'][0] != 'G80' and axis_words:
+                raise _err(lineno, gs['motion'][1], 'AXIS_CONFLICT',
+                           f'G10 and {gs["motion"][0]} on one line both take the axis words')
+        elif axis_words:
+            if motion is None:
+                raise _err(lineno, axis_words[0], 'NO_MOTION_MODE',
+                           f'axis word {axis_words[0][3]!r} without a motion mode (G0, G1, G2, G3)')
+            moves = True
+        elif motion in ('G2', 'G3') and 'motion' in gs and any(k in val for k in 'IJKR'):
+            moves = True                        # a full circle: offsets and no axis words
+        if 'P' in val:                          # at most one command takes P
+            p_users = [u for u, on in (('G4', nonmodal == 'G4'), ('G10', nonmodal == 'G10'),
+                                       ('G64', gs.get('path', (None,))[0] == 'G64'),
+                                       (motion, moves and motion in ('G2', 'G3'))) if on]
+            if len(p_users) > 1:
+                raise _err(lineno, val['P'], 'MODAL_CONFLICT',
+                           f'P word is ambiguous: both {p_users[0]} and {p_users[1]} take P on this line')
+        if gs:
+            self._modes(gs, nonmodal, val, used, lineno, src)
+            if 'motion' in gs:
+                self.motion = motion
+        if moves:
+            self._move(motion, gs, val, used, lineno, src)
+        # stop
+        end = False
+        if ms is not None:
+            if ms[0] in ('M0', 'M1'):
+                self.blocks.append(Pause(ms[0] == 'M1', src))
+            else:
+                self.blocks.append(End(src))
+                end = True
+        if len(used) <= len(val):
+            for letter, w in val.items():
+                if letter not in used:
+                    raise _err(lineno, w, 'UNUSED_WORD', f'word {w[3]!r} is not used by any command on this line')
+        return end
+
+    def _feed_mode_and_units(self, gs):
+        """G93/G94 and G20/G21, which come before F (a change clears the feed)."""
         if 'feed_mode' in gs:
             inverse = gs['feed_mode'][0] == 'G93'
             if inverse != self.inverse_time:
@@ -331,42 +397,12 @@ class _Interpreter:
                 self.feed = self.feed_number = None
                 self.feed_note = f' again after {gs["units"][0]} changed the units'
             self.unit = unit
+
+    def _modes(self, gs, nonmodal, val, used, lineno, src):
+        """The G words after F and before the motion: G4, plane, G43/G49, G54-G59,
+        G61/G64, G90/G91, G90.1/G91.1, G10 L2."""
         unit = self.unit
-        if 'F' in val:
-            w = val['F']
-            used.add('F')
-            if w[1] <= 0.0:
-                raise _err(lineno, w, 'BAD_VALUE', f'feed {w[3]!r} must be > 0')
-            if not self.inverse_time:           # G93: F is this line's inverse time
-                self.feed = w[1] * unit / 60.0
-                self.feed_number = w[1]
-        # the line's motion: an explicit motion G word, or the modal one with axis words
-        axis_words = [val[a] for a in 'XYZABC' if a in val]
-        motion = self.motion
-        if 'motion' in gs:
-            motion = None if gs['motion'][0] == 'G80' else gs['motion'][0]
-        nonmodal = gs.get('nonmodal', (None,))[0]
-        moves = False
-        if nonmodal == 'G10':
-            if 'motion' in gs and gs['motion'][0] != 'G80' and axis_words:
-                raise _err(lineno, gs['motion'][1], 'AXIS_CONFLICT',
-                           f'G10 and {gs["motion"][0]} on one line both take the axis words')
-        elif axis_words:
-            if motion is None:
-                raise _err(lineno, axis_words[0], 'NO_MOTION_MODE',
-                           f'axis word {axis_words[0][3]!r} without a motion mode (G0, G1, G2, G3)')
-            moves = True
-        elif motion in ('G2', 'G3') and 'motion' in gs and any(k in val for k in 'IJKR'):
-            moves = True                        # a full circle: offsets and no axis words
-        arc = moves and motion in ('G2', 'G3')
-        # who takes P
-        p_users = [u for u, on in (('G4', nonmodal == 'G4'), ('G10', nonmodal == 'G10'),
-                                   ('G64', gs.get('path', (None,))[0] == 'G64'),
-                                   (motion, arc)) if on]
-        if 'P' in val and len(p_users) > 1:
-            raise _err(lineno, val['P'], 'MODAL_CONFLICT',
-                       f'P word is ambiguous: both {p_users[0]} and {p_users[1]} take P on this line')
-        # 3. dwell
+        # dwell
         if nonmodal == 'G4':
             if 'P' not in val:
                 raise _err(lineno, gs['nonmodal'][1], 'MISSING_WORD', 'G4 needs P (seconds)')
@@ -375,10 +411,10 @@ class _Interpreter:
                 raise _err(lineno, w, 'BAD_VALUE', f'dwell {w[3]!r} must be >= 0 s')
             used.add('P')
             self.blocks.append(Dwell(w[1], src))
-        # 4. plane
+        # plane
         if 'plane' in gs:
             self.plane = gs['plane'][0]
-        # 5. tool length offset
+        # tool length offset
         if 'tool' in gs:
             name, gw = gs['tool']
             if name == 'G49':
@@ -397,11 +433,11 @@ class _Interpreter:
                     raise _err(lineno, w, 'UNKNOWN_TOOL', f'tool {h} is not in the tool table (known: {known})')
                 used.add('H')
                 self._set_tool(h, self.setup.tool_tip(h))
-        # 6. work offset
+        # work offset
         if 'coord' in gs:
             self.coord = int(gs['coord'][0][1:]) - 53
             self._frame_changed()
-        # 7. path control
+        # path control
         if 'path' in gs:
             name, gw = gs['path']
             if name == 'G64':
@@ -424,31 +460,14 @@ class _Interpreter:
                     self.blend = Blend(tolerance=p[1] * unit, naive_tolerance=naive * unit)
             else:
                 self.blend = EXACT_STOP
-        # 8. distance modes
+        # distance modes
         if 'distance' in gs:
             self.incremental = gs['distance'][0] == 'G91'
         if 'arc_distance' in gs:
             self.arc_incremental = gs['arc_distance'][0] == 'G91.1'
-        # 9. G10 L2
+        # G10 L2
         if nonmodal == 'G10':
             self._g10(gs['nonmodal'][1], val, used, lineno)
-        # 10. motion
-        if 'motion' in gs:
-            self.motion = motion
-        if moves:
-            self._move(motion, gs, val, used, lineno, src)
-        # 11. stop
-        end = False
-        if ms is not None:
-            if ms[0] in ('M0', 'M1'):
-                self.blocks.append(Pause(ms[0] == 'M1', src))
-            else:
-                self.blocks.append(End(src))
-                end = True
-        for letter, w in val.items():
-            if letter not in used:
-                raise _err(lineno, w, 'UNUSED_WORD', f'word {w[3]!r} is not used by any command on this line')
-        return end
 
     def _set_tool(self, n, tip_P):
         tip_P = np.array(tip_P, float)

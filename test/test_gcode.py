@@ -576,6 +576,12 @@ def test_rejections(text, line, col, code, word):
     assert isinstance(e, ValueError)
 
 
+def test_gcode_error_pickles():
+    import pickle
+    e = pickle.loads(pickle.dumps(rejected('G0 X1\nG1 X1 T3')))
+    assert (e.line, e.col, e.code, e.word, str(e)) == (2, 7, 'UNSUPPORTED_WORD', 'T3', f'2:7: {e.reason}')
+
+
 def test_rejection_reason_says_what_is_wrong():
     e = rejected('G1 F100 X10\nG3 X0 Y10.1 I-10')
     assert 'r1 = 10' in e.reason and 'r2 = 10.1' in e.reason
