@@ -2,7 +2,7 @@
 """Benchmarks of the numpy core: per-call µs and batch throughput.
 
     make bench                    # everything below
-    python bench/run.py kinematics dynamics plant control   # chosen sections
+    python bench/run.py kinematics dynamics plant control drivecheck   # chosen sections
 
 Numbers, not tests: they depend on the machine (2 cores here) and its load.
 Each figure is the best of several repeats (the least disturbed run).
@@ -155,8 +155,32 @@ def bench_control(model):
                lambda: control.servo_voltages(model, gains, 1e-3, F, LS, LDS, L, LD, integ), n)
 
 
+def bench_drivecheck(model):
+    """The drive check of a 60 s program sampled at 1 kHz (issue 13 §4)."""
+    from hexapod_control import drivecheck as dc
+    from hexapod_control import trajectory as tr
+    dt, T = 1e-3, 60.0
+    c = tr.circle_path(turns=T * tr.CIRCLE_FEED / (2 * np.pi * tr.CIRCLE_RADIUS))
+    t = np.arange(0.0, T, dt)
+    q, qd, qdd = c.sample(t)
+    n = len(t)
+    throughput('time_scaling, 60 s circle at 1 kHz (dt: L di/dt)',
+               lambda: dc.time_scaling(model, q, qd, qdd, dt=dt), n, n / 1.0)
+    # three times the feed: most samples need stretching (the root search runs)
+    f = 3.0
+    throughput('time_scaling, the same at 3x feed (88 % of samples stretched)',
+               lambda: dc.time_scaling(model, q, f * qd, f * f * qdd, dt=dt / f), n, n / 1.0)
+    terms = dc.drive_terms(model, q, f * qd, f * f * qdd, dt=dt / f)
+    throughput('  of which the scaling law solve (DriveTerms.scaling)', lambda: terms.scaling(0.9), n)
+    throughput('drive_report, 60 s circle at 1 kHz (dt)',
+               lambda: dc.drive_report(model, q, qd, qdd, dt=dt), n)
+    m = 6000
+    throughput('time_scaling with friction (6 s of it)',
+               lambda: dc.time_scaling(model, q[:m], qd[:m], qdd[:m], dt=dt, friction=True), m)
+
+
 SECTIONS = {'kinematics': bench_kinematics, 'dynamics': bench_dynamics, 'plant': bench_plant,
-            'control': bench_control}
+            'control': bench_control, 'drivecheck': bench_drivecheck}
 
 
 def main(argv=None):
