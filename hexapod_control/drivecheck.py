@@ -12,6 +12,10 @@ machine's ``motor.current_limit`` and ``motor.voltage_limit``.
   k ≥ 1 (q̇ → q̇/k, q̈ → q̈/k² on the same path) after which i and v stay within
   ``margin`` × limit, for k and every slower traversal; ∞ where even rest
   exceeds them (gravity alone).
+* :func:`drive_terms` → :class:`DriveTerms`: the coefficients of the scaling
+  law, computed once; ``scaling(margin)`` is time_scaling's k, ``binding``
+  also names the strut and limit that set it, ``current(k)``/``voltage(k)``
+  evaluate the law at any stretch.
 
 The scaling law (see docs/drivecheck.md).  At a fixed pose, the motor-side
 force splits into a part quadratic in (q̇, q̈) jointly — rigid and actuator
@@ -217,11 +221,9 @@ class DriveTerms:
         di = x * ((self.dA * x + self.dB) * x + self.dC)
         return self.resistance * self.current(k) + self.W * x + self.inductance * di
 
-    def scaling(self, margin: float = 0.9):
-        """k (N,) ≥ 1: the smallest stretch after which |i| ≤ margin·current_limit
-        and |v| ≤ margin·voltage_limit (each tightened by the friction bound)
-        hold at k and at every k' > k; inf where they fail at rest or a
-        coefficient is not finite (singular pose)."""
+    def _exits(self, margin):
+        """x* (N, 12) per sample for [current of struts 0-5, voltage of 0-5],
+        and the two tightened limits (N, 6) [A], [V]."""
         margin = float(margin)
         if not (0.0 < margin <= 1.0):
             raise ValueError(f'margin must be in (0, 1], got {margin}')
@@ -236,9 +238,35 @@ class DriveTerms:
         p0 = np.stack((self.C, R * self.C))
         lim = np.stack((lim_i, lim_v))
         x = _first_exit(p3.ravel(), p2.ravel(), p1.ravel(), p0.ravel(), lim.ravel())
-        x = x.reshape(p0.shape).min(axis=(0, 2))                    # (N,)
+        x = np.swapaxes(x.reshape(p0.shape), 0, 1).reshape(self.A.shape[0], 12)
+        return x, lim_i, lim_v
+
+    def scaling(self, margin: float = 0.9):
+        """k (N,) ≥ 1: the smallest stretch after which |i| ≤ margin·current_limit
+        and |v| ≤ margin·voltage_limit (each tightened by the friction bound)
+        hold at k and at every k' > k; inf where they fail at rest or a
+        coefficient is not finite (singular pose)."""
+        x = self._exits(margin)[0].min(axis=1)
         with np.errstate(divide='ignore'):
             return 1.0 / x
+
+    def binding(self, margin: float = 0.9):
+        """(k, strut, limit): :meth:`scaling`'s k (N,), and per sample the strut
+        (N,) int 0-5 and the limit (N,) str 'current' | 'voltage' that sets it;
+        where k = 1, the one using the largest fraction of its limit."""
+        x, lim_i, lim_v = self._exits(margin)
+        n = x.shape[0]
+        j = np.argmin(x, axis=1)
+        xm = x[np.arange(n), j]
+        free = xm >= 1.0
+        if np.any(free):
+            with np.errstate(divide='ignore', invalid='ignore'):
+                used = np.concatenate((np.abs(self.current()) / lim_i,
+                                       np.abs(self.voltage()) / lim_v), axis=1)
+            j = np.where(free, np.argmax(np.nan_to_num(used, nan=np.inf), axis=1), j)
+        with np.errstate(divide='ignore'):
+            k = 1.0 / xm
+        return k, j % 6, np.where(j < 6, 'current', 'voltage')
 
 
 def _poly(p3, p2, p1, p0, x):

@@ -219,6 +219,10 @@ def test_stretch_by_k_holds_and_is_tight(case, didt):
     assert rep_k.within(margin * (1 + 1e-9))
     assert peak_fraction(model, rep_k) == pytest.approx(margin, rel=1e-7)
     assert rep_k.worst[0] == int(np.argmax(k))
+    kb, strut, limit = dc.drive_terms(model, q, qd, qdd, **kw).binding(margin)
+    assert_allclose(kb, k, rtol=0)
+    n = int(np.argmax(k))
+    assert (strut[n], limit[n]) == (rep_k.worst[1], rep_k.worst[2]) and limit[n] == binds
     assert not stretched(0.98 * K).within(margin)
     terms = dc.drive_terms(model, q, qd, qdd, **kw)
     assert_allclose(terms.current(K), rep_k.current, rtol=1e-9, atol=1e-9)
@@ -255,6 +259,10 @@ def test_slow_move_needs_no_stretch(model):
     q, qd, qdd, qddd = samples(traj, t)
     assert dc.drive_report(model, q, qd, qdd, dt=DT).within(0.9)
     assert np.all(dc.time_scaling(model, q, qd, qdd, dt=DT) == 1.0)
+    rep = dc.drive_report(model, q, qd, qdd, dt=DT)
+    k, strut, limit = dc.drive_terms(model, q, qd, qdd, dt=DT).binding()
+    n = rep.worst[0]                                   # k = 1: the strut and limit used most
+    assert np.all(k == 1.0) and (strut[n], limit[n]) == rep.worst[1:3]
     assert np.all(dc.time_scaling(model, q, qd, qdd, qddd=qddd, friction=True) == 1.0)
 
 
@@ -270,7 +278,10 @@ def test_gravity_alone_over_the_limit_is_infinite(motor):
     z = np.zeros_like(q)
     rep = dc.drive_report(model, q, z, z)
     assert not rep.within(0.9)
-    assert rep.worst[2] == ('current' if 'current_limit' in motor else 'voltage')
+    kind = 'current' if 'current_limit' in motor else 'voltage'
+    assert rep.worst[2] == kind
+    k, strut, limit = dc.drive_terms(model, q, qd, qdd, dt=DT).binding()
+    assert np.all(np.isinf(k)) and np.all(limit == kind)
 
 
 def test_partly_infinite_and_monotone(model):
