@@ -87,6 +87,13 @@ def _inputs(q, qd, qdd, qddd, dt):
     return q, qd, qdd, qddd, dt
 
 
+def _margin(margin):
+    margin = float(margin)
+    if not (0.0 < margin <= 1.0):
+        raise ValueError(f'margin must be in (0, 1], got {margin}')
+    return margin
+
+
 def _backward_rate(x, dt):
     """(x[n] − x[n−1]) / dt along axis 0, 0 at n = 0 (feedforward_node's di/dt)."""
     d = np.zeros_like(x)
@@ -224,9 +231,7 @@ class DriveTerms:
     def _exits(self, margin):
         """x* (N, 12) per sample for [current of struts 0-5, voltage of 0-5],
         and the two tightened limits (N, 6) [A], [V]."""
-        margin = float(margin)
-        if not (0.0 < margin <= 1.0):
-            raise ValueError(f'margin must be in (0, 1], got {margin}')
+        margin = _margin(margin)
         R, L = self.resistance, self.inductance
         fb = self.friction_bound
         lim_i = margin * self.current_limit - fb
@@ -394,7 +399,7 @@ def drive_terms(model, q, qd, qdd, friction=False, qddd=None, dt=None) -> DriveT
     fb = np.zeros_like(A)
     if friction:
         # friction current at k = 1, and at the static reactions with the same
-        # sliding directions (q̇, q̈ → 0 along the path, regularisation scaled along)
+        # sliding directions (q̇, q̈ scaled towards 0 along the path)
         tau1 = dyn.inverse_dynamics(model, q, qd, qdd, friction=True, terms=False).motor_torques
         f1 = np.abs(tau1 / mo.torque_constant - (A + B + C))
         e = _SLOW
@@ -430,4 +435,5 @@ def time_scaling(model, q, qd, qdd, friction=False, margin=0.9, qddd=None, dt=No
     at rest (gravity alone, or gravity plus the friction bound), or at a
     singular pose.
     """
+    margin = _margin(margin)                                 # before the inverse dynamics
     return drive_terms(model, q, qd, qdd, friction=friction, qddd=qddd, dt=dt).scaling(margin)
