@@ -251,7 +251,6 @@ class _Interpreter:
         self.changed_offsets = False
         self.tip = tuple(float(v) for v in tip)   # tool tip in M [m] (floats: the hot path)
         self.R = _frozen(R)                    # M_R_T (read-only, shared by the blocks)
-        self.tool_no = tool
         self.tool = setup.tool_tip(tool) if tool else np.array(setup.no_tool)
         self.tool.setflags(write=False)
         self.motion = None                     # None (G80) | 'G0' | 'G1' | 'G2' | 'G3'
@@ -418,7 +417,7 @@ class _Interpreter:
         if 'tool' in gs:
             name, gw = gs['tool']
             if name == 'G49':
-                self._set_tool(0, np.array(self.setup.no_tool))
+                self._set_tool(self.setup.no_tool)
             else:
                 if 'H' not in val:
                     raise _err(lineno, gw, 'MISSING_WORD',
@@ -432,7 +431,7 @@ class _Interpreter:
                     known = ', '.join(str(k) for k in sorted(self.setup.tools)) or 'none'
                     raise _err(lineno, w, 'UNKNOWN_TOOL', f'tool {h} is not in the tool table (known: {known})')
                 used.add('H')
-                self._set_tool(h, self.setup.tool_tip(h))
+                self._set_tool(self.setup.tool_tip(h))
         # work offset
         if 'coord' in gs:
             self.coord = int(gs['coord'][0][1:]) - 53
@@ -469,12 +468,12 @@ class _Interpreter:
         if nonmodal == 'G10':
             self._g10(gs['nonmodal'][1], val, used, lineno)
 
-    def _set_tool(self, n, tip_P):
+    def _set_tool(self, tip_P):
         tip_P = np.array(tip_P, float)
         tip_P.setflags(write=False)
         # the platform does not move: the tip of the new tool is elsewhere in M
         self.tip = tuple(float(v) for v in np.asarray(self.tip) + self.R @ (tip_P - self.tool))
-        self.tool, self.tool_no = tip_P, n
+        self.tool = tip_P
         self.work = list(_to_frame(self.RGr, self.pG, self.tip))
 
     def _g10(self, gw, val, used, lineno):
@@ -553,7 +552,7 @@ class _Interpreter:
                 feed = self.feed
         if motion in ('G2', 'G3'):
             self.blocks.extend(self._arc(motion, mw, tip_end, work, R_end, feed, duration, val, used, lineno, src))
-        elif tip_end == self.tip and R_end is self.R:
+        elif tip_end == self.tip and (R_end is self.R or np.array_equal(R_end, self.R)):
             pass                                # no motion at all: nothing to plan
         else:
             self.blocks.append(Line(self.tip, tip_end, self.R, R_end, feed, rapid=motion == 'G0',

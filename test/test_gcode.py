@@ -193,6 +193,7 @@ def test_motion_starts_at_the_start_pose():
 
 def test_a_line_without_motion_is_no_block():
     assert [type(b) for b in run('G1 X0 F100').blocks] == [End]       # already there
+    assert [type(b) for b in run('G1 X0 A0 B0 C0 F100').blocks] == [End]
     assert [type(b) for b in run('G1 F100\nG0\nF200').blocks] == [End]
 
 
