@@ -475,8 +475,7 @@ class Executive:
         qdd = np.asarray(qdd, float)
         state = ex.state
         model = self.model
-        sp = (q, qd, qdd, kin.strut_lengths(model, q), kin.strut_rates(model, q, qd),
-              kin.strut_accelerations(model, q, qd, qdd))
+        sp = (q, qd, qdd, *kin.strut_setpoints(model, q, qd, qdd))
         if state in (DONE, ABORTED):
             self._set_hold(q)
             st = self._program_status(state, 'program done' if state == DONE else 'program aborted')

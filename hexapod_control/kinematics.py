@@ -23,6 +23,7 @@ __all__ = [
     'angular_velocity', 'angular_acceleration', 'InversePosition', 'inverse_position',
     'strut_lengths', 'inverse_jacobian_parts', 'inverse_jacobian', 'inverse_jacobian_1',
     'inverse_jacobian_2', 'inverse_jacobian_rate', 'strut_rates', 'strut_accelerations',
+    'strut_setpoints',
     'StrutMotion', 'strut_motion', 'universal_axes_world', 'FKResult', 'forward_kinematics',
     'FK_OK', 'FK_DIVERGED', 'FK_ITERATION_LIMIT', 'FK_SINGULAR', 'FK_OUT_OF_RANGE',
     'FK_TRIANGLE', 'FK_INVALID', 'FK_REASONS', 'PoseMargins', 'pose_margins', 'Violation',
@@ -424,6 +425,32 @@ def strut_accelerations(model: HexapodModel, q, qd, qdd):
     """(23) l̈ = J⁻¹ q̈ + (dJ⁻¹/dt) q̇: (..., 6) [m/s²].  q, qd, qdd: (..., 6)."""
     return (np.einsum('...ij,...j->...i', inverse_jacobian(model, q), qdd)
             + np.einsum('...ij,...j->...i', inverse_jacobian_rate(model, q, qd), qd))
+
+
+def strut_setpoints(model: HexapodModel, q, qd, qdd):
+    """(l, l̇, l̈) of the struts, each (..., 6) [m, m/s, m/s²], from the pose q and
+    its rates q̇, q̈ (..., 6) [X, Y, Z, φ, θ, ψ] in W: the strut vectors
+    differentiated directly — Lᵢ = pₒ + Rᵢ − bᵢ, L̇ᵢ = ṗₒ + ω × Rᵢ,
+    L̈ᵢ = p̈ₒ + α × Rᵢ + ω × (ω × Rᵢ) with ω (4), α (5); l̇ = nᵢ·L̇ᵢ and
+    l̈ = nᵢ·L̈ᵢ + (|L̇ᵢ|² − l̇²)/l — the same values as (8), (15) and (23)
+    through the Jacobian, at a fraction of the cost for one sample (the
+    servo tick's path)."""
+    q = np.asarray(q, dtype=float)
+    qd = np.asarray(qd, dtype=float)
+    qdd = np.asarray(qdd, dtype=float)
+    ip = inverse_position(model, q)
+    e, ed, edd = q[..., 3:], qd[..., 3:], qdd[..., 3:]
+    E = euler_rate_matrix(e)
+    Ed = euler_rate_matrix_dot(e, ed)
+    w = _mv(E, ed)[..., None, :]                                       # (4)
+    al = (_mv(E, edd) + _mv(Ed, ed))[..., None, :]                     # (5)
+    Ri = ip.Ri
+    wR = _cross(w, Ri)
+    Ld = qd[..., None, :3] + wR
+    Ldd = qdd[..., None, :3] + _cross(al, Ri) + _cross(w, wR)
+    ld = _dot(ip.n, Ld)
+    ldd = _dot(ip.n, Ldd) + (_dot(Ld, Ld) - ld * ld) / ip.l
+    return ip.l, ld, ldd
 
 
 # ---------------------------------------------------------------------------

@@ -338,3 +338,28 @@ def test_reachable_matches_check_pose(model):
     assert 0 < r.sum() < 200
     for q, ok in zip(Q, r):
         assert ok == (kin.check_pose(model, q) == [])
+
+
+def test_strut_setpoints_agree_with_the_jacobian_formulation():
+    """l, l̇, l̈ from the strut vectors differentiated directly equal (8), (15)
+    and (23) through J⁻¹ and dJ⁻¹/dt, batched and for one sample, and l̇, l̈
+    agree with central differences of l along a smooth motion."""
+    from hexapod_control.model import load_model
+    m = load_model()
+    rng = np.random.default_rng(7)
+    q = m.home_pose + rng.uniform(-1, 1, (50, 6)) * [0.1, 0.1, 0.1, 0.2, 0.2, 0.2]
+    qd = rng.uniform(-1, 1, (50, 6)) * [0.3, 0.3, 0.3, 0.5, 0.5, 0.5]
+    qdd = rng.uniform(-1, 1, (50, 6)) * 3.0
+    l, ld, ldd = kin.strut_setpoints(m, q, qd, qdd)
+    np.testing.assert_allclose(l, kin.strut_lengths(m, q), rtol=1e-13)
+    np.testing.assert_allclose(ld, kin.strut_rates(m, q, qd), rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(ldd, kin.strut_accelerations(m, q, qd, qdd), rtol=1e-10, atol=1e-12)
+    one = kin.strut_setpoints(m, q[3], qd[3], qdd[3])
+    for a, b in zip(one, (l[3], ld[3], ldd[3])):
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+    # along q(t) = q0 + qd t + qdd t²/2: differences of l
+    h = 1e-4
+    qt = [q[0] + qd[0] * t + 0.5 * qdd[0] * t * t for t in (-h, 0.0, h)]
+    lt = [kin.strut_lengths(m, x) for x in qt]
+    np.testing.assert_allclose(ld[0], (lt[2] - lt[0]) / (2 * h), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(ldd[0], (lt[2] - 2 * lt[1] + lt[0]) / h ** 2, rtol=1e-4, atol=1e-6)
