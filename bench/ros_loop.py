@@ -69,14 +69,8 @@ NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 # SCHED_FIFO priority of each process relative to --priority; fk_node, off the
 # critical path, yields to the plant on their core, and ik_node to the
 # feedforward on theirs: a setpoint then never waits behind ik_node's other
-# work (its /diagnostics report, ~0.45 ms, planning a new target), which made
-# about half of the cycles over 1 ms (their setpoints, in a log of every one,
-# came at the 0.25 s report period and the monitor's 1 s target period).
-# Pinned, 6 interleaved A/B runs (2026-12-15): feedforward +1: cycles over
-# 1 ms 0.05-0.28 %, median 0.37-0.48 ms; equal: 0.30-1.13 %, 0.41-0.53 ms;
-# late plant ticks 0.4-0.7 % against 0.3-0.5 % (one +1 run in a noisy minute
-# 1.06 %).  Tried before pinning: feedforward +2, ik +1, probe +3: 1.6-1.9 %
-# late plant ticks; plant +2: p99 7-10 ms.
+# work (its /diagnostics report, planning a new target).  The runs behind
+# this choice: docs/benchmarks.md.
 PRIORITY_OFFSET = {'feedforward_node': 1, 'ik_node': 0, 'plant_node': 0, 'fk_node': -1,
                    'monitor': 0}
 
@@ -84,9 +78,8 @@ PRIORITY_OFFSET = {'feedforward_node': 1, 'ik_node': 0, 'plant_node': 0, 'fk_nod
 # cpu_affinity of each node with --pin (2 cores or more): each core gets one
 # timer-driven node and one that reacts to another's messages, and the
 # setpoint -> voltage chain (ik -> feedforward) shares a core, as do the plant
-# and its observer.  Tried (1 kHz, 2026-12-15, 3 runs each): unpinned p99
-# 0.89-0.96 ms, median 0.60 ms; plant+fk / ik+ff 0.83-0.96 ms, median 0.49-0.51
-# ms, ~25 % less CPU; plant+ik / fk+ff 0.85-1.01 ms but 1.2-1.5 % late ik ticks.
+# and its observer (warm caches, no migration; the runs behind this choice:
+# docs/benchmarks.md).
 PIN = {'plant_node': '0', 'fk_node': '0', 'ik_node': '1', 'feedforward_node': '1'}
 
 

@@ -3,7 +3,7 @@
 # kp, kd, ki, whose defaults are derived from the machine file and
 # control_period (drive model, 25 Hz closed-loop bandwidth at 1 ms and
 # 25 Hz * 1 ms / control_period beyond, damping ratio 0.8, integral corner at
-# 1/8 of it; see the README, "ROS 2 nodes").  For the shipped machine at 1 ms:
+# 1/8 of it; see docs/design/gains.md).  For the shipped machine at 1 ms:
 #   kp: 1.724e7    # N/m
 #   kd: 3.349e4    # N*s/m (plus ≈ 1.42e5 N*s/m of back-emf damping)
 #   ki: 3.385e8    # N/(m*s)

@@ -15,8 +15,8 @@ e = l_set − l, ė = l̇_set − l̇:
 :class:`JointServo` holds the law's state (∫e, i_prev) for one machine and
 steps it once per control period.  It computes on Python floats (six struts:
 one numpy call per input and one for the output, against ~25 small numpy
-calls for the same law written with ``drives``' functions, each of which
-costs several µs in a cache-cold servo cycle); ``test_control`` holds it to
+calls for the same law written with ``drives``' functions, whose per-call
+overhead dominates a cache-cold servo cycle); ``test_control`` holds it to
 that vectorised formulation.  :func:`servo_voltages` is the same law for
 (..., 6) batches of independent loops, stateless (state in, state out).
 """

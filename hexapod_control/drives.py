@@ -1,4 +1,4 @@
-"""Ballscrew drives and DC motors (EQUATIONS.md §8, (82)–(85), (94)–(96)), numpy only.
+"""Ballscrew drives and DC motors (docs/equations.md §8, (82)–(85), (94)–(96)), numpy only.
 
 Per strut, one brush DC motor turns the ballscrew through an n:1 reduction:
 

@@ -1,4 +1,4 @@
-"""Inverse and forward-dynamics forms of the Stewart platform (EQUATIONS.md §6–8), numpy only.
+"""Inverse and forward-dynamics forms of the Stewart platform (docs/equations.md §6–8), numpy only.
 
 Every function takes leading batch dimensions: ``q: (..., 6)`` gives results
 of shape ``(..., 6)``, ``(..., 6, 3)`` or ``(..., 6, 6)``.  Frames: every
@@ -57,7 +57,7 @@ _NONE6 = (None,) * 6
 
 _cross = kin._cross
 
-try:  # the LAPACK gufuncs behind np.linalg.solve, without its ~3 µs of Python checks
+try:  # the LAPACK gufuncs behind np.linalg.solve, without its Python checks
     from numpy.linalg import _umath_linalg as _ula
     _gesv1, _gesv = _ula.solve1, _ula.solve
 except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
@@ -1134,7 +1134,7 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
         than tol, max_iter, omega_eps take the numpy route).  Off: the fast
         fused path only (no StrutMotion is built).
     terms : also return the split of the joint force into the terms (78)–(82)
-        (two more Newton-Euler sets and one more 6×6 solve: ~40 % more time;
+        (two more Newton-Euler sets and one more 6×6 solve;
         control loops that need only the torques pass terms=False).
     gravity : None/True (model.gravity), False (none), or (3,) in W [m/s²].
     friction_guess : None, or the friction torques to start the fixed point
@@ -1234,7 +1234,7 @@ _RESULT_FIELDS = frozenset(f.name for f in dataclasses.fields(InverseDynamicsRes
 
 def _result(fields):
     """InverseDynamicsResult(**fields) without the frozen dataclass's 19
-    object.__setattr__ calls (~2 µs of a ~90 µs single-pose call); every field given."""
+    object.__setattr__ calls (on the single-pose hot path); every field given."""
     r = object.__new__(InverseDynamicsResult)
     r.__dict__.update(fields)
     return r

@@ -1,4 +1,4 @@
-"""Coulomb friction in the spherical joints (EQUATIONS.md §10, (97)–(111)), numpy only.
+"""Coulomb friction in the spherical joints (docs/equations.md §10, (97)–(111)), numpy only.
 
 The ball of a spherical joint is fixed to the strut, the socket to the
 platform (joint aᵢ) or the base (joint bᵢ).  The reaction R on the ball splits

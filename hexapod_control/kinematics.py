@@ -1,4 +1,4 @@
-"""Kinematics of the Stewart platform (EQUATIONS.md §1, §3–5), numpy only.
+"""Kinematics of the Stewart platform (docs/equations.md §1, §3–5), numpy only.
 
 Every function takes leading batch dimensions: ``q: (..., 6)`` gives results of
 shape ``(..., 6)``, ``(..., 6, 3)``, ``(..., 6, 6)``.  A whole trajectory is one
@@ -217,7 +217,7 @@ class InversePosition:
 
 def _rotate_points(R, P):
     """R (..., 3, 3) applied to the rows of P (6, 3): (..., 6, 3).  Uses a
-    BLAS contraction for batches (40× faster than a plain einsum there)."""
+    BLAS contraction for batches (much faster than a plain einsum there)."""
     if R.ndim == 2:
         return P @ R.T
     return np.einsum('...jk,ik->...ij', R, P, optimize=True)
@@ -265,7 +265,7 @@ def _single_lengths(model, q, x):
     six floats, x = q[:3] as an array.
 
     With dᵢ = x − bᵢ, ᴾLᵢ = ᴾaᵢ + Rᵀdᵢ and lᵢ = |ᴾLᵢ|: the platform points
-    stay constant, which saves work (a fast path, ~6 µs).
+    stay constant, which saves work (a fast path).
     """
     R = _rot_single(q[3], q[4], q[5])
     LP = (x - model.base_points) @ R + model.platform_points
@@ -286,14 +286,14 @@ def _single_jacobian(model, l, LP, R, theta, psi):
 
 
 def _lengths_jacobian_single(model, q, want_j=True):
-    """Single-pose fast path: (l (6,), J⁻¹ (6, 6) or None); ~12 µs instead of
-    ~40 µs for the batched code."""
+    """Single-pose fast path: (l (6,), J⁻¹ (6, 6) or None); the batched code
+    costs several times more for one pose."""
     ql = q.tolist()
     l, LP, R = _single_lengths(model, ql, q[:3])
     return l, (_single_jacobian(model, l, LP, R, ql[4], ql[5]) if want_j else None)
 
 
-try:  # the gufunc behind np.linalg.solve, without its ~5 µs of Python checks
+try:  # the gufunc behind np.linalg.solve, without its Python checks
     from numpy.linalg import _umath_linalg as _ul
     _solve1 = _ul.solve1
 except (ImportError, AttributeError):  # pragma: no cover - other numpy builds

@@ -81,7 +81,7 @@ def _scalar(d: Mapping, key: str, path: str, positive=True, nonneg=False) -> flo
 
 @dataclass(frozen=True)
 class RigidPart:
-    """One axisymmetric part of a strut (EQUATIONS.md §6).
+    """One axisymmetric part of a strut (docs/equations.md §6).
 
     mass [kg]; com_distance [m] (l₁ from the platform joint for the moving
     part, l₂ from the base joint for the fixed part); inertia_axial /

@@ -1,4 +1,4 @@
-"""The simulated machine: voltage in, motion out (EQUATIONS.md §8, Fig. 7), numpy only.
+"""The simulated machine: voltage in, motion out (docs/equations.md §8, Fig. 7), numpy only.
 
 State x = (q, q̇, i): pose [X, Y, Z, φ, θ, ψ] in W [m, rad], its Euler-angle
 rates [m/s, rad/s] and the six motor currents [A].  The third-order vector ODE
@@ -38,14 +38,14 @@ dE/dt = vᵀi − R|i|² − (V_a/K_a)|l̇|² with E = ½q̇ᵀMq̇ + ½(M_a/K_a
 Fast plant.  :class:`FrozenPlant` (``simulate(mode='frozen')``) keeps the
 configuration-dependent coefficients of this model frozen over a window of a
 few ms, evaluated at the predicted window midpoint, and integrates each step
-of the then linear system exactly (matrix exponential): ≈ 10× cheaper than
+of the then linear system exactly (matrix exponential): much cheaper than
 the RK4 step, for real-time simulation; the RK4 ``step`` stays the reference.
 
 Friction.  ``friction=True`` switches on the joint friction of §10 through
 ``dynamics.inverse_dynamics(friction=True)``: forward dynamics solves the
 implicit (90) + (107) by a fixed point on q̈ (``_friction_fixed_point``); in a
 'fast' step stages 2–4 take one pass each (their defect correction).  It is
-slow (≈ 3 ms per friction inverse-dynamics call): a hook, not the hot path.
+slow (an iterated inverse dynamics per evaluation): a hook, not the hot path.
 """
 from __future__ import annotations
 

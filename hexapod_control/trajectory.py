@@ -1,4 +1,4 @@
-"""Reference trajectories for the platform (EQUATIONS.md §1, §9), numpy only.
+"""Reference trajectories for the platform (docs/equations.md §1, §9), numpy only.
 
 Every trajectory object has ``duration`` [s], ``sample(t) -> (q, qd, qdd)``
 and ``jerk(t) -> qddd``, vectorised over ``t`` (any shape ``T``): q is

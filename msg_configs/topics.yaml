@@ -21,7 +21,7 @@ frames:
 joint_names:
   # strut i joins base joint b_i to platform joint a_i (Tables I and II)
   struts: [strut_1, strut_2, strut_3, strut_4, strut_5, strut_6]
-  # generalized coordinates q of EQUATIONS.md (position of p_o in W, z-x-z angles)
+  # generalized coordinates q of docs/equations.md (position of p_o in W, z-x-z angles)
   pose: [x, y, z, phi, theta, psi]
 
 qos_profiles:
@@ -36,7 +36,7 @@ qos_profiles:
   # loop's critical path, may lag and catch up.  reader_reliability = the nodes'
   # real-time subscriptions: best effort (a servo sample is superseded by the
   # next one a period later; the writer then keeps no acknowledgement state for
-  # that reader, ~20 us less per message and reader); lockstep stays reliable.
+  # that reader); lockstep stays reliable.
   stream: {reliability: reliable, durability: volatile, history: keep_last, depth: 1000, reader_depth: 10,
            reader_reliability: best_effort}
   # commands and targets from people or tools

@@ -1,4 +1,4 @@
-"""Dynamics (EQUATIONS.md §6–8) against independent mechanics: potential and
+"""Dynamics (docs/equations.md §6–8) against independent mechanics: potential and
 kinetic energy computed body by body from the kinematics alone, power balance
 along trajectories, and the equation-by-equation Newton-Euler reference."""
 import sys

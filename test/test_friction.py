@@ -1,4 +1,4 @@
-"""Coulomb joint friction (EQUATIONS.md §10): two constructions, signs, limits."""
+"""Coulomb joint friction (docs/equations.md §10): two constructions, signs, limits."""
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose

@@ -1,4 +1,4 @@
-"""Kinematics against the paper and against finite differences (EQUATIONS.md §1, §3–5)."""
+"""Kinematics against the paper and against finite differences (docs/equations.md §1, §3–5)."""
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose

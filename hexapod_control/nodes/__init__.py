@@ -10,5 +10,5 @@ call -> publish.  Topic names, types and QoS come from the topic contract
 (hexapod_control.contract); parameters are declared once, with description,
 unit and range, in each node's ``PARAMS`` (see common.ParamSpec); the shared
 plumbing (parameters, diagnostics, watchdogs, the executor loop) is in
-``common``.  See the README, "ROS 2 nodes".
+``common``.  See the README and docs/parameters.md.
 """

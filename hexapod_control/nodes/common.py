@@ -299,7 +299,7 @@ COMMON_PARAMS = (
     ParamSpec('cpu_affinity', '', 'CPUs every thread of the node runs on, a Linux CPU list such '
               'as "1", "0-1" or "0,2", set when it starts spinning (empty: any CPU).  With '
               'realtime_priority: the benchmark pins plant and fk to one core, ik and '
-              'feedforward to the other (less migration, warm caches: ~25 % less CPU).  A '
+              'feedforward to the other (less migration, warm caches).  A '
               'string: in a params file cpu_affinity: "1", on the command line '
               '-p "cpu_affinity:=\'1\'"',
               check=_check_cpu_list, read_only=True),
@@ -443,7 +443,7 @@ class WindowSamples:
     and ``report(name, over_ns)`` -> {name_p50_ms, name_p99_ms, name_max_ms,
     name_n, name_over_period}: percentiles with numpy's default (linear)
     interpolation, on Python ints — np.percentile's first call imports
-    numpy.ma, an ~8 ms stall of the servo loop at its first report — and the
+    numpy.ma, a stall of the servo loop at its first report — and the
     count of samples over ``over_ns``; an empty window reports nothing."""
 
     __slots__ = ('samples', 'cap')
@@ -481,8 +481,8 @@ class RawInput:
 
     The servo-rate streams between the nodes carry the canonical layout of
     :mod:`hexapod_control.cdr`'s writers: ``reader`` (a cdr.LayoutReader)
-    parses those by their offsets (~5 µs, against ~20-25 µs for rclpy's
-    message objects and the conversion).  Anything else — another publisher's
+    parses those by their offsets, without building rclpy's message objects
+    and converting them.  Anything else — another publisher's
     serializer, a wrong name, length, frame or a non-finite value — goes the
     general way: rclpy's deserializer and ``convert(msg) -> values``, the
     validating conversion, so every refusal keeps its code and reason.
@@ -534,7 +534,7 @@ class GcPauses:
 
     def reset(self) -> None:
         """Start counting (after the freeze); reads the frozen count once: it is a
-        walk over the frozen objects (~1 ms for 150k, too slow for every report)."""
+        walk over the frozen objects, too slow for every report."""
         self.count, self.longest = 0, 0.0
         self.frozen = gc.get_freeze_count()
 
@@ -557,7 +557,7 @@ class Diagnostics:
     every ``period`` s (steady timer) and, at most every 0.1 s, right after a
     refusal or a fault.  A node with a servo cycle calls :meth:`after_cycle`
     at the end of each one: while it does, a periodic report waits for the end
-    of the next cycle, so that its ~0.3-0.5 ms of Python falls in the idle
+    of the next cycle, so that its Python work falls in the idle
     part of the servo period instead of delaying the next tick or setpoint.
     """
 
@@ -856,8 +856,8 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
             node.apply_scheduling()
         # everything built so far (modules, rclpy, the model, the node) lives as
         # long as the process: out of the collector's sight, a collection scans
-        # only what the loop itself allocates (a full collection of the ~150k
-        # start-up objects takes 20-35 ms here, a middle one ~0.5 ms)
+        # only what the loop itself allocates (a full collection of the start-up
+        # objects would be a pause of many servo periods)
         gc.collect()
         gc.freeze()
         if hasattr(node, 'gc_pauses'):

@@ -202,7 +202,7 @@ class FeedforwardNode(HexapodNode):
         ParamSpec('kp', lambda model, period=DESIGN_PERIOD: default_gains(model, period)['kp'],
                   'proportional gain on the strut length error (default from the drive model at '
                   'this control_period: 25 Hz at 1 ms, 25 Hz * 1 ms / control_period beyond; see '
-                  'the README, Nodes)', 'N/m', range=(0.0, 1e10), uses=('control_period',)),
+                  'docs/design/gains.md)', 'N/m', range=(0.0, 1e10), uses=('control_period',)),
         ParamSpec('kd', lambda model, period=DESIGN_PERIOD: default_gains(model, period)['kd'],
                   'derivative gain on the strut rate error (on top of the back-emf damping)',
                   'N*s/m', range=(0.0, 1e9), uses=('control_period',)),
@@ -419,7 +419,7 @@ class FeedforwardNode(HexapodNode):
             self.output_zero()                      # FOLLOWING_ERROR_STOP (latched)
             return
         q, qd, qdd, l_set = sp
-        # the term split costs ~40 % of the solve: only when it is published or
+        # the term split is a large part of the solve: only when it is published or
         # summed; decimated, it is computed after the voltages went out (its cycle
         # would otherwise be the slow one in ten, the tail of the latency)
         publish_terms = (self.cycles + 1) % p.terms_decimation == 0

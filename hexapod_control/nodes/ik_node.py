@@ -66,7 +66,7 @@ class IkNode(HexapodNode):
                   'sampling grid of the motion', 's', range=(1e-4, 0.1), read_only=True),
         ParamSpec('timer_phase', 0.2, 'real time: where in each control period (fraction, on the '
                   'system clock) the servo timer ticks; 0.2 of a period after plant_node\'s step '
-                  '(0.0), so that the setpoint -> voltage chain (~0.5 ms at 1 kHz) ends before '
+                  '(0.0), so that the setpoint -> voltage chain ends before '
                   'the plant\'s next step: the voltages act one period after the setpoint',
                   '', range=(0.0, 1.0), read_only=True),
         ParamSpec('linear_speed', 0.2, 'largest speed of p_o along the move (12 m/min as in '

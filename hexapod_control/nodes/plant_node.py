@@ -9,10 +9,10 @@ every ``marker_period`` s of wall time, ``visualization`` (MarkerArray of
 struts, platform and base).
 
 Integrator (``integrator``): ``frozen`` (default) — ``plant.FrozenPlant``,
-the coefficients frozen per 4 ms window and each step solved exactly: ≈ 45 µs
-per 1 ms step, q within 2e-8 m of RK4 at dt/4 through the circle's start
+the coefficients frozen per 4 ms window and each step solved exactly: far
+cheaper than RK4, q within 2e-8 m of RK4 at dt/4 through the circle's start
 (test_drives_plant.py), so the loop fits 1 kHz on a shared core; ``rk4`` —
-``plant.step``, the reference (≈ 0.5 ms per step).  Joint friction has only
+``plant.step``, the reference (docs/benchmarks.md has the costs).  Joint friction has only
 the RK4 path: with ``friction`` on the node uses rk4 and says so.
 
 Encoder model: position rounded to ``encoder_resolution`` plus Gaussian
@@ -91,13 +91,13 @@ class PlantNode(HexapodNode):
                   'pose at start [X, Y, Z, phi, theta, psi], at rest with the currents that hold it '
                   '(default: the machine home pose)', 'm, rad', length=6, read_only=True),
         ParamSpec('friction', False, 'simulate the joint friction of the machine file (when '
-                  'friction.coefficient > 0); ~10x the cost of a step', read_only=True),
+                  'friction.coefficient > 0); a much costlier step', read_only=True),
         ParamSpec('effort', 'actuator', 'JointState effort: actuator (force of the screw on the nut '
                   '(82), one more forward-dynamics call) or motor (K_t i / K_a, free)',
                   choices=('actuator', 'motor'), read_only=True),
         ParamSpec('integrator', 'frozen', 'plant integrator: frozen (coefficients frozen per 4 ms '
-                  'window, exact steps; ~45 us per 1 ms step, q within 2e-8 m of fine RK4) or rk4 '
-                  '(plant.step, the reference, ~0.5 ms per step; always used with friction); '
+                  'window, exact steps, far cheaper than RK4; q within 2e-8 m of fine RK4) or rk4 '
+                  '(plant.step, the reference; always used with friction); '
                   'frozen takes effort: actuator from its window model (no extra dynamics call)',
                   choices=('frozen', 'rk4'), read_only=True),
         ParamSpec('encoder_resolution', 1e-8, 'strut encoder quantum (0: ideal)', 'm',

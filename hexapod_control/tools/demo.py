@@ -421,7 +421,7 @@ class Sequencer:
         it stands on its brakes): the platform sags while the graph comes up
         (seconds), and beyond following_error_limit feedforward_node trips at
         its first cycle and holds the machine where it is.  Then the operator's procedure
-        (README, Safety): the setpoint to the machine (a target at its pose —
+        (docs/safety.md): the setpoint to the machine (a target at its pose —
         the true pose here, the estimate on a machine), then reset_fault.
         Returns the number of trips recovered (0 or 1)."""
         dn = self.dn
