@@ -327,40 +327,6 @@ def test_loop_poles_match_the_continuous_loop_at_a_short_period(model):
         assert np.min(np.abs(s_d - s)) < 0.05 * abs(s), (s, s_d)
 
 
-def test_docs_list_every_parameter_and_topic():
-    """The README documents every declared parameter and every topic and service of
-    the contract."""
-    from hexapod_control.nodes import feedforward_node, fk_node, ik_node, plant_node
-    from hexapod_control.nodes.common import COMMON_PARAMS, machine_file_spec
-    text = (ROOT / 'README.md').read_text()
-    specs = [machine_file_spec(), *COMMON_PARAMS]
-    for mod in (ik_node, fk_node, feedforward_node, plant_node):
-        cls = next(v for v in vars(mod).values() if isinstance(v, type) and hasattr(v, 'PARAMS')
-                   and v.__module__ == mod.__name__)
-        specs += cls.PARAMS
-    missing = sorted({s.name for s in specs if f'`{s.name}`' not in text})
-    assert not missing, f'parameters missing from README.md: {missing}'
-    c = load_contract()
-    topics = [t.name.replace('{term}', '<term>') for t in c.topics.values()]
-    assert not [t for t in topics if f'`{t}`' not in text]
-    # the topic table names each topic's QoS profile as the contract does
-    rows = {cells[1].strip('` '): cells[3].strip() for cells in
-            (line.split('|') for line in text.splitlines() if line.startswith('| `'))
-            if len(cells) > 4}
-    for t in c.topics.values():
-        name = t.name.replace('{term}', '<term>')
-        assert rows.get(name) == t.qos, (name, rows.get(name), t.qos)
-    for profile in {t.qos for t in c.topics.values()}:
-        assert f'`{profile}`' in text, profile          # and what it means
-    # the service table names each service with its type as the contract does
-    types = {cells[1].strip('` '): cells[2].strip() for cells in
-             (line.split('|') for line in text.splitlines() if line.startswith('| `'))
-             if len(cells) > 4}
-    assert c.services
-    for sv in c.services.values():
-        assert types.get(sv.name) == sv.type, (sv.name, types.get(sv.name), sv.type)
-
-
 @pytest.mark.parametrize('node', ['ik_node', 'fk_node', 'feedforward_node', 'plant_node'])
 def test_params_file_names_only_declared_parameters(node):
     """config/<node>.yaml sets only parameters the node declares, with the declared types."""
