@@ -35,7 +35,7 @@ _P2 = np.array([2, 0, 1])
 
 
 def _cross(a, b):
-    """Cross product over the last axis, 3-4× faster than np.cross here."""
+    """Cross product over the last axis, with fewer numpy calls than np.cross."""
     if a.size + b.size <= 96:                       # a few vectors: fewest numpy calls
         return a[..., _P1] * b[..., _P2] - a[..., _P2] * b[..., _P1]
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -326,7 +326,7 @@ def strut_lengths(model: HexapodModel, q):
 def _strut_lengths_columns(model, q):
     """Batched (8) in structure-of-arrays form: every operation is on one
     coordinate of every pose at once (1-D, contiguous), and no (..., 6, 3)
-    temporaries are made; ~10× faster than ``inverse_position(...).l``."""
+    temporaries are made; much faster than ``inverse_position(...).l``."""
     shape = q.shape[:-1]
     qf = q.reshape(-1, 6).T
     X, Y, Z = qf[0], qf[1], qf[2]

@@ -605,7 +605,7 @@ class FrozenPlant:
         solved for F, K_a F = K_t i − M_a l̈ − V_a l̇, from the window's model:
         q̈ (:meth:`acceleration`), l̇ = J⁻¹q̇ and l̈ = J⁻¹q̈ + J̇⁻¹q̇ with the
         window's J⁻¹ and H (no extra dynamics call; the frozen coefficients
-        make it differ from the exact value by ~1e-4 of F)."""
+        make it differ slightly from the exact value)."""
         qdd = self.acceleration()
         x, Ji = self._x, self._Ji
         qd = x[6:12]

@@ -238,8 +238,8 @@ class IkNode(HexapodNode):
 
     def prefetch(self):
         """Before a tick takes its stamp: sample the next block of the move when
-        this tick leaves the current one, so that the vectorised call (~0.2-0.4
-        ms for 256 setpoints) never sits between a tick's stamp and its
+        this tick leaves the current one, so that the vectorised call (a block of
+        setpoints) never sits between a tick's stamp and its
         publication (nor, after it, in the feedforward's cycle of that setpoint)."""
         m = self.active
         if m is None or m.block is None:

@@ -599,7 +599,7 @@ def make_parser():
                         'loop nearly fills, it starves (here the FIFO writers then spun in the '
                         'kernel: use it only with cores to spare)')
     p.add_argument('--friction', action='store_true', default=None,
-                   help='simulate and compensate the joint friction (slow: ~10x per step)')
+                   help='simulate and compensate the joint friction (a much slower plant step)')
     p.add_argument('--runs', default=None,
                    help='comma-separated subset of feedforward,feedback_only (default: both)')
     p.add_argument('--namespace', default=None, help='ROS namespace of the demo graph')
