@@ -202,7 +202,8 @@ def topics_md(contract=None) -> str:
     out += ['', '## QoS profiles', '',
             '`depth` is the writer\'s history; the nodes\' own real-time subscriptions use '
             '`reader_depth` and `reader_reliability` where a profile has them (on sim time they '
-            'use the writer\'s values).', '',
+            'use the writer\'s values).  Why each profile is what it is: the comments of '
+            '`msg_configs/topics.yaml`.', '',
             '| profile | reliability | durability | history | depth | reader_depth | '
             'reader_reliability |',
             '|---|---|---|---|---|---|---|']
