@@ -1,4 +1,4 @@
-"""Kinematics of the Stewart platform (EQUATIONS.md §1, §3–5), numpy only.
+"""Kinematics of the Stewart platform (docs/equations.md §1, §3–5), numpy only.
 
 Every function takes leading batch dimensions: ``q: (..., 6)`` gives results of
 shape ``(..., 6)``, ``(..., 6, 3)``, ``(..., 6, 6)``.  A whole trajectory is one
@@ -36,7 +36,7 @@ _P2 = np.array([2, 0, 1])
 
 
 def _cross(a, b):
-    """Cross product over the last axis, 3-4× faster than np.cross here."""
+    """Cross product over the last axis, with fewer numpy calls than np.cross."""
     if a.size + b.size <= 96:                       # a few vectors: fewest numpy calls
         return a[..., _P1] * b[..., _P2] - a[..., _P2] * b[..., _P1]
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -218,7 +218,7 @@ class InversePosition:
 
 def _rotate_points(R, P):
     """R (..., 3, 3) applied to the rows of P (6, 3): (..., 6, 3).  Uses a
-    BLAS contraction for batches (40× faster than a plain einsum there)."""
+    BLAS contraction for batches (much faster than a plain einsum there)."""
     if R.ndim == 2:
         return P @ R.T
     return np.einsum('...jk,ik->...ij', R, P, optimize=True)
@@ -266,7 +266,7 @@ def _single_lengths(model, q, x):
     six floats, x = q[:3] as an array.
 
     With dᵢ = x − bᵢ, ᴾLᵢ = ᴾaᵢ + Rᵀdᵢ and lᵢ = |ᴾLᵢ|: the platform points
-    stay constant, which saves work (a fast path, ~6 µs).
+    stay constant, which saves work (a fast path).
     """
     R = _rot_single(q[3], q[4], q[5])
     LP = (x - model.base_points) @ R + model.platform_points
@@ -287,14 +287,14 @@ def _single_jacobian(model, l, LP, R, theta, psi):
 
 
 def _lengths_jacobian_single(model, q, want_j=True):
-    """Single-pose fast path: (l (6,), J⁻¹ (6, 6) or None); ~12 µs instead of
-    ~40 µs for the batched code."""
+    """Single-pose fast path: (l (6,), J⁻¹ (6, 6) or None); the batched code
+    costs several times more for one pose."""
     ql = q.tolist()
     l, LP, R = _single_lengths(model, ql, q[:3])
     return l, (_single_jacobian(model, l, LP, R, ql[4], ql[5]) if want_j else None)
 
 
-try:  # the gufunc behind np.linalg.solve, without its ~5 µs of Python checks
+try:  # the gufunc behind np.linalg.solve, without its Python checks
     from numpy.linalg import _umath_linalg as _ul
     _solve1 = _ul.solve1
 except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
@@ -327,7 +327,7 @@ def strut_lengths(model: HexapodModel, q):
 def _strut_lengths_columns(model, q):
     """Batched (8) in structure-of-arrays form: every operation is on one
     coordinate of every pose at once (1-D, contiguous), and no (..., 6, 3)
-    temporaries are made; ~10× faster than ``inverse_position(...).l``."""
+    temporaries are made; much faster than ``inverse_position(...).l``."""
     shape = q.shape[:-1]
     qf = q.reshape(-1, 6).T
     X, Y, Z = qf[0], qf[1], qf[2]
