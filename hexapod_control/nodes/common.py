@@ -13,10 +13,12 @@ logs the reason and exits with status 2.
 (``machine_file`` first, then the node's ``PARAMS``), the machine model,
 diagnostics on ``/diagnostics`` and input rejection bookkeeping.
 
-:func:`run` is every node's ``main``: ``rclpy.init`` → node → the
-EventsExecutor spun with a *finite* timeout (its untimed spin never fires
-timers and ignores SIGTERM in this rclpy build) until SIGINT/SIGTERM or an
-external shutdown → ``destroy_node`` → ``rclpy.try_shutdown``.
+:func:`run` is every node's ``main``: ``rclpy.init`` (without rclpy's
+signal handlers: :class:`StopSignals`) → node → the EventsExecutor spun with
+a *finite* timeout (its untimed spin never fires timers and ignores SIGTERM
+in this rclpy build) until SIGINT/SIGTERM or an external shutdown →
+``destroy_node`` → ``rclpy.try_shutdown``.  Every callback of a node is
+guarded: an exception is counted and reported, the node goes on.
 """
 from __future__ import annotations
 
@@ -49,8 +51,8 @@ __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
     'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'LateTicks',
     'GcPauses', 'RawInput', 'WindowSamples', 'WindowStats',
-    'run',
-    'INTERNAL_ERROR', 'set_realtime_priority', 'set_cpu_affinity', 'parse_cpu_list',
+    'run', 'StopSignals',
+    'INTERNAL_ERROR', 'BAD_CLOCK', 'set_realtime_priority', 'set_cpu_affinity', 'parse_cpu_list',
 ]
 
 OK = int.from_bytes(DiagnosticStatus.OK, 'little')
@@ -58,6 +60,7 @@ WARN = int.from_bytes(DiagnosticStatus.WARN, 'little')
 ERROR = int.from_bytes(DiagnosticStatus.ERROR, 'little')
 STALE = int.from_bytes(DiagnosticStatus.STALE, 'little')
 INTERNAL_ERROR = 'INTERNAL_ERROR'
+BAD_CLOCK = 'BAD_CLOCK'         # a /clock message that is not a time (negative, nanosec >= 1e9)
 
 _TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER, float: Parameter.Type.DOUBLE,
           str: Parameter.Type.STRING}
@@ -345,7 +348,21 @@ def set_realtime_priority(priority: int) -> str | None:
 
 class ThrottledLog:
     """At most one log line per key per ``period`` seconds (steady clock); the
-    next line says how many were suppressed."""
+    next line says how many were suppressed.
+
+    rclpy binds a severity to each call site of a logger (a second severity
+    from the same line raises ``ValueError: Logger severity cannot be changed
+    between calls``): every severity is emitted from its own line
+    (``_EMIT``), whatever method or ``__call__`` level asked for it."""
+
+    _EMIT = {
+        'debug': lambda logger, text: logger.debug(text),
+        'info': lambda logger, text: logger.info(text),
+        'warning': lambda logger, text: logger.warning(text),
+        'error': lambda logger, text: logger.error(text),
+        'fatal': lambda logger, text: logger.fatal(text),
+    }
+    _ALIASES = {'warn': 'warning'}
 
     def __init__(self, logger, period: float = 2.0):
         self.logger = logger
@@ -354,6 +371,9 @@ class ThrottledLog:
         self._suppressed: Counter = Counter()
 
     def __call__(self, level: str, key: str, message: str) -> bool:
+        """Log ``message`` at ``level`` (debug, info, warn/warning, error,
+        fatal) unless ``key`` logged less than ``period`` s ago; True if logged."""
+        emit = self._EMIT[self._ALIASES.get(level, level)]
         now = time.monotonic()
         last = self._last.get(key)
         if last is not None and now - last < self.period:
@@ -361,7 +381,7 @@ class ThrottledLog:
             return False
         self._last[key] = now
         n = self._suppressed.pop(key, 0)
-        getattr(self.logger, level)(message + (f' ({n} similar suppressed)' if n else ''))
+        emit(self.logger, message + (f' ({n} similar suppressed)' if n else ''))
         return True
 
     def error(self, key: str, message: str) -> bool:
@@ -369,6 +389,9 @@ class ThrottledLog:
 
     def warn(self, key: str, message: str) -> bool:
         return self('warning', key, message)
+
+    def info(self, key: str, message: str) -> bool:
+        return self('info', key, message)
 
 
 class Watchdog:
@@ -627,6 +650,15 @@ class Diagnostics:
 
 # ---------------------------------------------------------------- node ----
 
+def clock_refusal(msg) -> str | None:
+    """None if the rosgraph_msgs/Clock ``msg`` is a time (sec >= 0, 0 <= nanosec
+    < 1e9), else the reason it is not."""
+    t = msg.clock
+    if t.sec < 0 or t.nanosec >= 1_000_000_000:
+        return f'/clock sec {t.sec}, nanosec {t.nanosec} is not a time (sec >= 0, nanosec < 1e9)'
+    return None
+
+
 class HexapodNode(Node):
     """Base of the four nodes: contract, parameters, model, diagnostics.
 
@@ -692,6 +724,15 @@ class HexapodNode(Node):
         with its traceback (throttled) and reported as INTERNAL_ERROR; the
         node keeps running either way."""
         c = self.contract
+        if key == 'clock' and not raw:
+            # the node's own /clock ticks (use_sim_time): a Clock that is not a
+            # time is refused, and counted once, by the TimeSource's guard
+            # (_clock_guard) that gets the same message
+            tick = callback
+
+            def callback(msg):
+                if clock_refusal(msg) is None:
+                    tick(msg)
 
         def guarded(msg):
             try:
@@ -700,6 +741,7 @@ class HexapodNode(Node):
                 self.reject(key, e.code, e.reason)
             except Exception as e:  # noqa: BLE001 - a control node must survive its own bugs
                 self.fault(key, e)
+        guarded.guarded = True
 
         # on sim time (the lockstep loop) every sample counts and a node that is
         # not in the loop's critical path (fk_node) may fall behind and catch
@@ -721,6 +763,7 @@ class HexapodNode(Node):
         ms, create, and check — a process preempted there (a loaded machine)
         tries again, up to 5 times, and says so if it never got within
         max(0.1 period, 0.3 ms) (at most a quarter period)."""
+        callback = self._timer_guard(callback)
         clock = self.get_clock()
         P = int(round(period * 1e9))
         at = int(round((phase % 1.0) * P))
@@ -764,13 +807,63 @@ class HexapodNode(Node):
         return self.create_service(c.srv_type(key), c.service_name(key), guarded)
 
     def steady_timer(self, period: float, callback):
-        """Timer on the steady clock (fires in wall time also with use_sim_time)."""
+        """Timer on the steady clock (fires in wall time also with use_sim_time);
+        ``callback()`` guarded as the servo timer's."""
+        return self.create_timer(period, self._timer_guard(callback),
+                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _timer_guard(self, callback):
+        """``callback()`` (no argument: the executor passes a TimerInfo to a
+        callback that takes one) with any exception counted and reported as
+        an INTERNAL_ERROR of ``timer`` (:meth:`fault`): the timer goes on."""
         def guarded():
             try:
                 callback()
-            except Exception as e:  # noqa: BLE001
+            except Exception as e:  # noqa: BLE001 - a control node must survive its own bugs
                 self.fault('timer', e)
-        return self.create_timer(period, guarded, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        return guarded
+
+    def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
+        """rclpy's ``Node.create_subscription`` with the callback guarded: a
+        callback that :meth:`subscription` did not wrap already has its
+        exceptions counted as INTERNAL_ERROR of the topic; rclpy's own /clock
+        subscription (the TimeSource's, created with ``use_sim_time``) goes
+        through :meth:`_clock_guard`."""
+        from rclpy.time_source import TimeSource
+        if isinstance(getattr(callback, '__self__', None), TimeSource):
+            callback = self._clock_guard(callback)
+        elif not getattr(callback, 'guarded', False):
+            inner = callback
+
+            def callback(msg):
+                try:
+                    inner(msg)
+                except Exception as e:  # noqa: BLE001 - a control node must survive its own bugs
+                    self.fault(topic, e)
+        return super().create_subscription(msg_type, topic, callback, *args, **kwargs)
+
+    def _clock_guard(self, set_clock):
+        """The /clock callback of rclpy's TimeSource (``set_clock(msg)`` sets
+        the node clock) behind a check: a Clock that is not a time (sec < 0 or
+        nanosec >= 1e9; rclpy raises ValueError on a negative one) is refused
+        as BAD_CLOCK on /diagnostics and changes nothing — the node clock
+        stays where it was; any other exception is an INTERNAL_ERROR of
+        ``clock``.  Installed while the node is being built (before
+        ``self.diag`` exists); a message can only come once it spins."""
+        def on_clock(msg):
+            reason = clock_refusal(msg)
+            if reason is not None:
+                if hasattr(self, 'diag'):
+                    self.reject('clock', BAD_CLOCK, f'{reason}; the node clock stays at '
+                                f'{self.get_clock().now().nanoseconds * 1e-9:.9f} s')
+                return
+            try:
+                set_clock(msg)
+            except Exception as e:  # noqa: BLE001 - bytes from the wire
+                if hasattr(self, 'diag'):
+                    self.fault('clock', e)
+        on_clock.guarded = True
+        return on_clock
 
     # -- reporting
     def reject(self, topic: str, code: str, reason: str) -> None:
@@ -824,18 +917,93 @@ class HexapodNode(Node):
 
 # ---------------------------------------------------------------- main ----
 
-MAX_EXECUTOR_ERRORS = 100     # executor failures a node survives before it gives up
+MAX_EXECUTOR_ERRORS = 100     # executor failures within EXECUTOR_ERROR_WINDOW that end a node
+EXECUTOR_ERROR_WINDOW = 10.0  # s
+
+
+class StopSignals:
+    """SIGINT and SIGTERM as a request to stop, for a process whose rclpy
+    context is initialised with ``signal_handler_options=SignalHandlerOptions.NO``.
+
+    rclpy's own handler shuts the context down from the signal, while the
+    executor still runs callbacks that publish (``publisher's context is
+    invalid``).  This one (Python's handler, run in the main thread between
+    two bytecodes) only records the first signal (``signum``), counts them
+    (``count``) and calls ``on_stop()`` (at every signal: a tool may treat a
+    second one as "now"): it takes no lock, touches no ROS entity and logs
+    nothing.  The owner then stops spinning,
+    destroys its node and shuts the context down, in that order.
+
+    ``install()`` before ``rclpy.init``; ``restore()`` puts the previous
+    handlers back — unless a signal came: a process on its way out keeps
+    ignoring further ones (a second Ctrl-C while it stops).
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.count = 0
+        self.on_stop: Callable[[], Any] | None = None
+        self._previous: dict = {}
+
+    def install(self) -> 'StopSignals':
+        for s in self.SIGNALS:
+            self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.count += 1
+        if self.signum is None:
+            self.signum = signum
+        if self.on_stop is not None:
+            try:
+                self.on_stop()
+            except Exception:  # noqa: BLE001 - nothing may escape a signal handler
+                pass
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name if self.signum is not None else ''
+
+    def restore(self) -> None:
+        if self.requested:
+            return
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+        self._previous.clear()
 
 
 def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
         spin_timeout: float = 0.2) -> int:
     """init → node → EventsExecutor loop → clean shutdown; returns the exit status
-    (0, or 2 when the node refused its parameters or machine file)."""
+    (0; 2 when the node refused its parameters or machine file; 1 when the
+    executor failed persistently).
+
+    Stop (SIGINT, SIGTERM; :class:`StopSignals`, rclpy's handlers off): the
+    handler queues a task that completes the stop future; the executor runs
+    it between two callbacks and returns, no callback runs after that; the
+    node logs ``stopping (SIGINT)`` (INFO), is destroyed, and only then is
+    the context shut down: nothing can publish on a dead context.  A
+    callback's exception is caught at the callback (HexapodNode's guards);
+    one that escapes to the executor is counted as INTERNAL_ERROR of
+    ``executor`` and the node goes on, unless more than MAX_EXECUTOR_ERRORS
+    come within EXECUTOR_ERROR_WINDOW s (a FATAL line, status 1)."""
+    from collections import deque
+
     from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
-    rclpy.init(args=sys.argv if args is None else list(args))
+    stop = StopSignals().install()
+    rclpy.init(args=sys.argv if args is None else list(args),
+               signal_handler_options=SignalHandlerOptions.NO)
     node = None
+    executor = None
     status = 0
     try:
         try:
@@ -844,10 +1012,10 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
             rclpy.logging.get_logger(getattr(node_factory, 'NODE_NAME', 'hexapod_control')).fatal(
                 f'refusing to start: {e}')
             return 2
-        except (KeyboardInterrupt, ExternalShutdownException):
+        except ExternalShutdownException:
             return 0
         except Exception:
-            if not rclpy.ok():          # SIGINT/SIGTERM while starting: a clean stop
+            if not rclpy.ok():          # shut down from elsewhere while starting
                 return 0
             raise
         executor = EventsExecutor()
@@ -862,39 +1030,51 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
         gc.freeze()
         if hasattr(node, 'gc_pauses'):
             node.gc_pauses.reset()          # count the loop's collections, not that one
-        stop = Future()
+        done = Future()
 
-        def on_sigterm(signum, frame):
-            if not stop.done():
-                stop.set_result(signum)
-            executor.wake()
+        def complete():                     # a task: runs in the executor, between callbacks
+            if not done.done():
+                done.set_result(stop.signum)
 
-        previous = signal.signal(signal.SIGTERM, on_sigterm)
-        executor_errors = 0
-        try:
-            while rclpy.ok() and not stop.done():
-                try:
-                    executor.spin_until_future_complete(stop, timeout_sec=spin_timeout)
-                except RuntimeError as e:
-                    # the experimental EventsExecutor occasionally fails to hand an
-                    # event to Python ("Unable to convert call argument ...", seen
-                    # under heavy load): that one event is lost, the node goes on
-                    # and reports it; only a persistent failure ends the node
-                    if not rclpy.ok() or stop.done():
-                        break
-                    executor_errors += 1
-                    if hasattr(node, 'fault'):
-                        node.fault('executor', e)
-                    if executor_errors > MAX_EXECUTOR_ERRORS:
-                        raise
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            signal.signal(signal.SIGTERM, previous)
-            executor.remove_node(node)
-            executor.shutdown()
+        stop.on_stop = lambda: executor.create_task(complete)
+        if stop.requested:                  # a signal while the node was being built
+            complete()
+        failures: deque = deque()
+        while rclpy.ok() and not done.done():
+            try:
+                executor.spin_until_future_complete(done, timeout_sec=spin_timeout)
+            except ExternalShutdownException:
+                break
+            except Exception as e:  # noqa: BLE001 - a control node must survive its own bugs
+                # a callback's exception escaped its guard (the guards cover every
+                # callback of ours), or the experimental EventsExecutor failed to
+                # hand an event to Python ("Unable to convert call argument ...",
+                # seen under heavy load): that one event is lost, the node goes on
+                # and reports it; only a persistent failure ends the node
+                if not rclpy.ok() or done.done():
+                    break
+                now = time.monotonic()
+                failures.append(now)
+                while failures[0] < now - EXECUTOR_ERROR_WINDOW:
+                    failures.popleft()
+                if hasattr(node, 'fault'):
+                    node.fault('executor', e)
+                if len(failures) > MAX_EXECUTOR_ERRORS:
+                    node.get_logger().fatal(
+                        f'giving up: {len(failures)} executor failures within '
+                        f'{EXECUTOR_ERROR_WINDOW:g} s, the last {type(e).__name__}: {e}')
+                    status = 1
+                    break
+        if stop.requested:
+            node.get_logger().info(f'stopping ({stop.name})')
     finally:
+        stop.on_stop = None
+        if executor is not None:
+            if node is not None:
+                executor.remove_node(node)
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
     return status

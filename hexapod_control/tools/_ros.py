@@ -4,7 +4,11 @@ A tool is a short-lived rclpy program: ``--ros-args`` (namespace, remaps,
 ``use_sim_time``) go to ``rclpy.init``; everything before them to argparse.
 It spins an EventsExecutor with a *finite* timeout (its untimed spin never
 dispatches timers and ignores SIGTERM in this rclpy build, ROS_NOTES) until
-its own condition, a deadline, SIGINT or SIGTERM.
+its own condition, a deadline, SIGINT or SIGTERM.  Signals are the tool's
+own (``nodes.common.StopSignals``, rclpy's handlers off): a signal only sets
+``stopped``; the tool leaves its loop, destroys its node and only then shuts
+the context down, so nothing runs on a dead context and no traceback is
+printed.
 
 Servo-rate topics are taken *raw* (CDR bytes, no deserialisation in the
 callback) and only the newest sample is deserialised when it is shown:
@@ -13,7 +17,6 @@ a Python subscriber cannot afford to deserialise a dozen 1 kHz streams.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 from typing import Callable, Optional, Sequence
@@ -84,6 +87,10 @@ class ToolContext:
 
         with ToolContext('target', argv) as t:
             t.spin_until(lambda: ..., timeout=5.0)
+
+    The handlers are installed before ``rclpy.init`` and stay after the
+    context when a signal came (a second Ctrl-C while the tool stops is
+    ignored); otherwise the previous ones are put back on exit.
     """
 
     def __init__(self, node_name: str, argv: Sequence[str], node_factory: Optional[Callable] = None):
@@ -94,12 +101,17 @@ class ToolContext:
         self.signal = None
         self.node = None
         self.executor = None
-        self._previous = {}
+        self._signals = None
 
     def __enter__(self):
         import rclpy
         from rclpy.experimental import EventsExecutor
-        rclpy.init(args=self.argv)
+        from rclpy.signals import SignalHandlerOptions
+
+        from ..nodes.common import StopSignals
+        self._signals = StopSignals().install()
+        self._signals.on_stop = self._on_signal
+        rclpy.init(args=self.argv, signal_handler_options=SignalHandlerOptions.NO)
         try:
             self.node = (self.node_factory() if self.node_factory is not None
                          else rclpy.create_node(self.node_name))
@@ -107,24 +119,16 @@ class ToolContext:
             self.executor.add_node(self.node)
         except BaseException:
             rclpy.try_shutdown()
+            self._signals.restore()
             raise
-        for s in (signal.SIGINT, signal.SIGTERM):
-            self._previous[s] = signal.signal(s, self._on_signal)
         return self
 
-    def _on_signal(self, signum, frame):
+    def _on_signal(self):
         self.stopped = True
-        self.signal = signum
-        if self.executor is not None:
-            try:
-                self.executor.wake()
-            except Exception:  # noqa: BLE001 - best effort from a signal handler
-                pass
+        self.signal = self._signals.signum
 
     def __exit__(self, *exc):
         import rclpy
-        for s, h in self._previous.items():
-            signal.signal(s, h)
         try:
             if self.executor is not None:
                 if self.node is not None:
@@ -134,6 +138,7 @@ class ToolContext:
                 self.node.destroy_node()
         finally:
             rclpy.try_shutdown()
+            self._signals.restore()
         return False
 
     @property

@@ -639,7 +639,7 @@ def main(argv=None) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
         return _run(args, full, settings, fraction, runs, friction, out)
-    except Interrupted:
+    except (Interrupted, KeyboardInterrupt):     # Ctrl-C in or out of the graph's spin
         print('\n[demo] interrupted: every process was stopped', file=sys.stderr)
         return _ros.EXIT_INTERRUPTED
     except DemoError as e:

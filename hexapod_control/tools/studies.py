@@ -207,6 +207,15 @@ def print_table(summary, file=sys.stdout):
 
 
 def main(argv=None) -> int:
+    """Exit status: 0 done, 2 bad arguments or machine file, 130 interrupted (Ctrl-C)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print('studies: interrupted', file=sys.stderr)
+        return 130
+
+
+def _main(argv=None) -> int:
     from .. import trajectory as tr
     from ..model import ModelError, load_model
 
