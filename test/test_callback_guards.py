@@ -84,11 +84,12 @@ def test_stop_signals_record_the_first_signal_and_count_the_rest():
             time.sleep(0.01)                     # Python runs the handler between bytecodes
         assert stop.count == 2 and stop.signum == signal.SIGTERM and stop.name == 'SIGTERM'
         assert calls == [signal.SIGTERM, signal.SIGTERM]
-        stop.restore()                           # a signal came: the handlers stay
-        assert signal.getsignal(signal.SIGINT) == stop._handle
         fresh = StopSignals().install()
         fresh.restore()                          # no signal: the previous ones come back
         assert signal.getsignal(signal.SIGINT) == stop._handle
+        stop.restore()                           # a signal came: further ones are ignored
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN
     finally:
         for s, h in before.items():
             signal.signal(s, h)

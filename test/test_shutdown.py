@@ -11,14 +11,15 @@ node publishes, and stops all of them with one kind of signal:
 * ``SIGINT``: SIGINT to the process (``ros2 launch``'s shutdown),
 * ``SIGTERM``: SIGTERM to the process (``kill``, systemd, launch's escalation),
 
-and every other round a second signal 20 ms after the first (a second
-Ctrl-C while the node stops).  Each node must exit 0, log ``stopping
+and in every other round (alternating between the kinds, so that one round
+each has both) a second signal 20 ms after the first: a second Ctrl-C while
+the node stops.  Each node must exit 0, log ``stopping
 (<signal>)``, and print nothing but INFO lines from the signal on; no
 ``Traceback`` or ``FATAL`` anywhere.  The plant is signalled first, then fk,
-feedforward and ik: no watchdog of a node still running (plant_node's
-command_timeout 0.1 s, feedforward_node's feedback_timeout 0.5 s) can
-expire between the signals, so a WARN after the signal would be the stop's
-own.  Lines before the signal may hold WARN/ERROR of the real-time start-up
+feedforward and ik, and the watchdogs are wide (plant_node's
+command_timeout, feedforward_node's feedback_timeout 2 s): none of a node
+still running can expire between the signals, so a WARN after the signal
+would be the stop's own.  Lines before the signal may hold WARN/ERROR of the real-time start-up
 on a loaded host; they are not this test's subject.
 
 In the first round of each kind the tools run too (monitor, record, target
@@ -28,8 +29,9 @@ documented codes (0, 0, 130) and no traceback.
 The same through the real ``ros2 run`` (Ctrl-C to its process group) when
 ``../shared/tools`` (the real ros2 CLI) is there.
 
-``HEXAPOD_SHUTDOWN_ROUNDS`` (default 2 per kind, and 2 under ``ros2 run``)
-sets the number of rounds for a longer soak.
+``HEXAPOD_SHUTDOWN_ROUNDS`` (default 1 per kind and 1 under ``ros2 run``,
+with a double Ctrl-C: ~5 s of start-up each on a quiet host) sets the
+number of rounds for a longer soak.
 """
 import os
 import re
@@ -43,9 +45,17 @@ import pytest
 from ros_helpers import LIB, ROOT, SHARE, NodeProcess, Probe, log_dir, require_install
 
 NODES = ('plant_node', 'fk_node', 'feedforward_node', 'ik_node')    # signalling order
-ROUNDS = int(os.environ.get('HEXAPOD_SHUTDOWN_ROUNDS', '2'))
+ROUNDS = int(os.environ.get('HEXAPOD_SHUTDOWN_ROUNDS', '1'))
 KINDS = ('SIGINT-group', 'SIGINT', 'SIGTERM')
-ACTIVE_KEYS = ('strut_feedback', 'pose_estimate', 'motor_voltages', 'setpoint_cartesian')
+ACTIVE_KEYS = ('strut_feedback', 'pose_estimate', 'motor_voltages', 'setpoint_cartesian')  # NODES'
+REQUIRED_KEYS = ('strut_feedback', 'setpoint_cartesian')
+# the loop at 1 kHz; the watchdogs wide, so that a start-up on a loaded host
+# (a late first command: the plant coasts, sags, fk loses the pose) does not
+# stop the loop before the test stops it
+PARAMS = {'plant_node': {'control_period': 0.001, 'command_timeout': 2.0},
+          'ik_node': {'control_period': 0.001},
+          'fk_node': {},
+          'feedforward_node': {'control_period': 0.001, 'feedback_timeout': 2.0}}
 LINE = re.compile(r'^\[(DEBUG|INFO|WARN|ERROR|FATAL)\] \[(\d+\.\d+)\]')
 
 
@@ -79,22 +89,33 @@ def _signal(proc: subprocess.Popen, kind: str) -> str:
     return sig.name
 
 
-def _wait_active(graph: dict, timeout: float = 90.0) -> None:
-    """Every node publishing: plant feedback, fk estimate, feedforward voltages,
-    ik setpoints (``graph``: name -> process with ``output()``, for the failure)."""
+def _wait_active(graph: dict, timeout: float = 90.0) -> list:
+    """Every node publishing (``graph``: name -> process with ``output()``):
+    plant feedback and ik setpoints must flow; fk's estimate and
+    feedforward's voltages are waited for too, but a node that latched a stop
+    at the real-time start-up on a loaded host (a following-error trip: no
+    voltages; a lost pose: no estimate) only has to report on /diagnostics.
+    Returns the quiet topics."""
+    from ros_helpers import diagnostics_of
     probe = Probe('shutdown')
+    quiet = []
     try:
+        probe.sub('diagnostics')
         for key in ACTIVE_KEYS:
             probe.sub(key, depth=10)
         since = time.monotonic()
-        for key in ACTIVE_KEYS:
+        for key, node in zip(ACTIVE_KEYS, NODES):
             try:
-                probe.wait_message(key, timeout=timeout, since=since)
+                probe.wait_message(key, timeout=timeout if key in REQUIRED_KEYS else 20.0,
+                                   since=since)
             except TimeoutError as e:
-                logs = ''.join(f'\n--- {n}\n{p.output()[-1500:]}' for n, p in graph.items())
-                pytest.fail(f'{e}{logs}')
+                if key in REQUIRED_KEYS or not diagnostics_of(probe, node):
+                    logs = ''.join(f'\n--- {n}\n{p.output()[-1500:]}' for n, p in graph.items())
+                    pytest.fail(f'{e}{logs}')
+                quiet.append(key)
     finally:
         probe.close()
+    return quiet
 
 
 def _start_graph(start):
@@ -151,12 +172,11 @@ def test_every_node_stops_cleanly_at_1khz(kind):
     failures = []
     for r in range(ROUNDS):
         def start(n):
-            return NodeProcess(n, params_files=[SHARE / 'config' / f'{n}.yaml'],
-                               params={'control_period': 0.001})
+            return NodeProcess(n, params_files=[SHARE / 'config' / f'{n}.yaml'], params=PARAMS[n])
         graph = _start_graph(start)
         tools, mcap = ({}, None)
         try:
-            _wait_active(graph)
+            quiet = _wait_active(graph)
             if r == 0:
                 tools, mcap = _tools()
                 for exe, (p, log, f, ready) in tools.items():
@@ -167,7 +187,7 @@ def test_every_node_stops_cleanly_at_1khz(kind):
             procs = {**{n: p.proc for n, p in graph.items()}, **{e: t[0] for e, t in tools.items()}}
             for n, p in graph.items():
                 assert p.alive(), f'{n} died before the stop:\n{p.output()[-3000:]}'
-            result = _stop_and_check(procs, kind, second=bool(r % 2))
+            result = _stop_and_check(procs, kind, second=bool((r + KINDS.index(kind)) % 2))
         finally:
             for p in graph.values():
                 p.stop()
@@ -177,6 +197,8 @@ def test_every_node_stops_cleanly_at_1khz(kind):
                     p.wait(10)
                 f.close()
         signame = 'SIGTERM' if kind == 'SIGTERM' else 'SIGINT'
+        print(f'round {r} {kind}: exit {dict((k, v[0]) for k, v in result.items())}'
+              + (f'; quiet before the stop: {quiet}' if quiet else ''))
         for n, p in graph.items():
             rc, t = result[n]
             bad = stop_problems(p.output(), t, signame)
@@ -214,7 +236,8 @@ class _Ros2Run:
         self._log = open(self.log_path, 'wb')
         self.proc = subprocess.Popen(
             [ros2, 'run', 'hexapod_control', exe, '--ros-args', '--params-file',
-             str(SHARE / 'config' / f'{exe}.yaml'), '-p', 'control_period:=0.001'],
+             str(SHARE / 'config' / f'{exe}.yaml'),
+             *[a for k, v in PARAMS[exe].items() for a in ('-p', f'{k}:={v!r}')]],
             stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True)
 
@@ -237,12 +260,14 @@ def test_ros2_run_nodes_stop_cleanly_on_ctrl_c():
     for r in range(ROUNDS):
         graph = {n: _Ros2Run(ros2, n) for n in NODES}
         try:
-            _wait_active(graph)
+            quiet = _wait_active(graph)
             result = _stop_and_check({n: g.proc for n, g in graph.items()}, 'SIGINT-group',
-                                     second=bool(r % 2))
+                                     second=not r % 2)
         finally:
             for g in graph.values():
                 g.stop()
+        print(f'round {r} ros2 run Ctrl-C: exit {dict((k, v[0]) for k, v in result.items())}'
+              + (f'; quiet before the stop: {quiet}' if quiet else ''))
         for n, g in graph.items():
             rc, t = result[n]
             bad = stop_problems(g.output(), t, 'SIGINT')

@@ -931,12 +931,15 @@ class StopSignals:
     two bytecodes) only records the first signal (``signum``), counts them
     (``count``) and calls ``on_stop()`` (at every signal: a tool may treat a
     second one as "now"): it takes no lock, touches no ROS entity and logs
-    nothing.  The owner then stops spinning,
-    destroys its node and shuts the context down, in that order.
+    nothing.  The owner then stops spinning, destroys its node and shuts the
+    context down, in that order.
 
     ``install()`` before ``rclpy.init``; ``restore()`` puts the previous
-    handlers back — unless a signal came: a process on its way out keeps
-    ignoring further ones (a second Ctrl-C while it stops).
+    handlers back — unless a signal came: then the process is on its way
+    out and further ones are ignored (SIG_IGN: a second Ctrl-C while it
+    stops).  SIG_IGN rather than a Python handler: the interpreter's
+    finalization resets Python handlers to SIG_DFL, where a second signal
+    would end the process by the signal after its clean stop.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -971,10 +974,8 @@ class StopSignals:
         return signal.Signals(self.signum).name if self.signum is not None else ''
 
     def restore(self) -> None:
-        if self.requested:
-            return
         for s, h in self._previous.items():
-            signal.signal(s, h)
+            signal.signal(s, signal.SIG_IGN if self.requested else h)
         self._previous.clear()
 
 

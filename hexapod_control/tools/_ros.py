@@ -88,9 +88,9 @@ class ToolContext:
         with ToolContext('target', argv) as t:
             t.spin_until(lambda: ..., timeout=5.0)
 
-    The handlers are installed before ``rclpy.init`` and stay after the
-    context when a signal came (a second Ctrl-C while the tool stops is
-    ignored); otherwise the previous ones are put back on exit.
+    The handlers are installed before ``rclpy.init``; on exit the previous
+    ones are put back, or, when a signal came, further ones are ignored (a
+    second Ctrl-C while the tool stops).
     """
 
     def __init__(self, node_name: str, argv: Sequence[str], node_factory: Optional[Callable] = None):
