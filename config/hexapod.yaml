@@ -118,3 +118,20 @@ limits:
   min_universal_margin: 0.2         # smallest |cᵢ·nᵢ| of a universal joint
   base_joint_angle_max: 0.7         # rad (40°) from the home strut direction, universal joint
   platform_joint_angle_max: 0.7     # rad (40°), spherical joint cone
+  # Strut speed for the motion planner: the motor's no-load speed at the 150 V
+  # rail is V/K_b = 150/0.30 = 500 rad/s = 79.6 rev/s, i.e. 39.8 screw rev/s
+  # through the 2:1 reduction, × 10 mm pitch = 0.40 m/s.  The R·i drop at the
+  # 20 A peak (20 V) and the voltage needed for current changes (L di/dt) take
+  # ≈ 25 % of it: 0.30 m/s.
+  strut_speed: 0.30                 # m/s
+  # Strut acceleration: the peak force of one drive is K_t·i_max·n·2π/p =
+  # 0.30·20·2·2π/0.010 = 7540 N.  The rotor and screw reflect as a mass of
+  # (J_m n² + J_s)(2π/p)² = 8.5e-4·3.95e5 = 335 kg on the strut, plus the
+  # moving strut part (14 kg) and a share of the 150 kg platform (≈ 50 kg
+  # when two to three struts carry its acceleration): ≈ 400 kg, so the drive
+  # alone allows ≈ 19 m/s².  Gravity (≈ 300 N per strut) and friction take
+  # little of it; the coupling of the six struts through the platform and
+  # the back-EMF at speed take much more: 5 m/s² keeps the current well
+  # inside the limit, and the drive check (motion.plan_program's drive_check)
+  # enforces the exact current and voltage along each planned program.
+  strut_acceleration: 5.0           # m/s²

@@ -192,12 +192,16 @@ class Limits:
     min_universal_margin: smallest |cᵢ·nᵢ| of a universal joint;
     base_joint_angle_max / platform_joint_angle_max [rad]: largest angle of a
     strut from its home direction at that joint (None: unchecked).
+    strut_speed [m/s] / strut_acceleration [m/s²]: largest |l̇ᵢ| / |l̈ᵢ| the
+    motion planner (``motion.plan_program``) allows (None: unlimited).
     """
     min_sin_theta: float = 0.05
     max_condition: float = 1000.0
     min_universal_margin: float = 0.1
     base_joint_angle_max: float | None = None
     platform_joint_angle_max: float | None = None
+    strut_speed: float | None = None
+    strut_acceleration: float | None = None
 
 
 def share_file(*parts: str) -> str:
@@ -332,7 +336,8 @@ class HexapodModel:
         ld = d.get('limits', {}) or {}
         lim_kw = {}
         for k in ('min_sin_theta', 'max_condition', 'min_universal_margin',
-                  'base_joint_angle_max', 'platform_joint_angle_max'):
+                  'base_joint_angle_max', 'platform_joint_angle_max', 'strut_speed',
+                  'strut_acceleration'):
             if k in ld and ld[k] is not None:
                 lim_kw[k] = _scalar(ld, k, 'limits')
         limits = Limits(**lim_kw)
