@@ -2,7 +2,7 @@
 """Benchmarks of the numpy core: per-call µs and batch throughput.
 
     make bench                    # everything below
-    python bench/run.py kinematics dynamics plant control   # chosen sections
+    python bench/run.py kinematics dynamics plant control motion   # chosen sections
 
 Numbers, not tests: they depend on the machine (2 cores here) and its load.
 Each figure is the best of several repeats (the least disturbed run).
@@ -155,8 +155,51 @@ def bench_control(model):
                lambda: control.servo_voltages(model, gains, 1e-3, F, LS, LDS, L, LD, integ), n)
 
 
+def _contour_program(n):
+    """n small G1 segments (≈ 0.05 mm) along a 7-lobed contour of ≈ 30 mm
+    radius, G64 P0.01 mm: a CAM-like part program."""
+    from hexapod_control.toolpath import Blend, Line, Source
+    ph = np.linspace(0.0, 2 * np.pi * n / 4000.0, n + 1)
+    r = 0.03 + 0.005 * np.sin(7 * ph)
+    P = np.stack((r * np.cos(ph), r * np.sin(ph), 0.002 * np.sin(3 * ph)), -1)
+    eye = np.eye(3)
+    return [Line(P[i], P[i + 1], eye, eye, 0.1, blend=Blend(1e-5), source=Source(i + 1))
+            for i in range(n)]
+
+
+def bench_motion(model):
+    """The motion planner: a 10,000-line program, and one servo tick."""
+    from hexapod_control import motion as mo
+    from hexapod_control.toolpath import load_setup
+    setup = load_setup()
+    blocks = _contour_program(10_000)
+    lim = mo.MotionLimits()
+    wall, cpu = [], []
+    for _ in range(3):
+        t0, c0 = time.perf_counter(), time.process_time()
+        plan = mo.plan_program(model, setup, blocks, lim, 1e-3)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    ROWS.append(('plan_program, 10,000 G1 lines (wall)', f'{min(wall):10.2f} s', '≤ 2 s', min(wall) <= 2.0))
+    ROWS.append(('plan_program, 10,000 G1 lines (CPU)', f'{min(cpu):10.2f} s', None, None))
+    ROWS.append(('  that plan: duration / length / judge rounds',
+                 f'{plan.duration:.1f} s / {plan.length * 1e3:.0f} mm / {plan.iterations}', None, None))
+    ex = mo.Execution(plan, 1e-3)
+    n = min(20_000, int(plan.duration / 1e-3) - 10)
+    per = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        ex.step(1e-3)
+        per.append(time.perf_counter() - t0)
+    per = np.array(per) * 1e6
+    ROWS.append(('Execution.step (one 1 ms servo tick), median', f'{np.median(per):10.2f} µs/call', '≤ 50 µs',
+                 float(np.median(per)) <= 50))
+    ROWS.append(('Execution.step, 99th percentile / max', f'{np.percentile(per, 99):.1f} / {per.max():.0f} µs',
+                 None, None))
+
+
 SECTIONS = {'kinematics': bench_kinematics, 'dynamics': bench_dynamics, 'plant': bench_plant,
-            'control': bench_control}
+            'control': bench_control, 'motion': bench_motion}
 
 
 def main(argv=None):

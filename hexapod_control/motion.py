@@ -58,6 +58,9 @@ MAX_BLEND_TURN = math.radians(160.0)
 _GRID_DS = 0.002            # m: largest grid step of the limit curve along a piece
 _EPS_LEN = 1e-9             # m: a move shorter than this has no tool-tip motion
 _MAX_ITER = 14
+_TOL_USE = 0.9             # part of a blend tolerance used (the rest covers the sampled check)
+_MIN_FEED_FACTOR = 1e-3    # slowest the judge may make a place, relative to its first limit curve
+_MAX_KNOTS = 20_000_000    # a plan longer than this many periods is refused
 _ACCEPT = 1.02              # residual excess over the planning targets accepted after 3 rounds
 _DEBUG = bool(__import__('os').environ.get('HEXAPOD_MOTION_DEBUG'))
 
@@ -554,18 +557,26 @@ def _make_blend(m1, m2, d1, d2, tol, tol_ang):
             if dev <= tol:
                 return C, d1, d2
         else:
-            u = np.linspace(0.0, 1.0, 41)
+            u = np.linspace(0.0, 1.0, 65)
             X, B1 = _poly_eval(C, u, 1)
-            Y = np.array([m1.pos(m1.L - d1 + d1 * f) for f in np.linspace(0, 1, 17)]
-                         + [m2.pos(d2 * f) for f in np.linspace(0, 1, 17)[1:]])
+            Y = np.array([m1.pos(m1.L - d1 + d1 * f) for f in np.linspace(0, 1, 33)]
+                         + [m2.pos(d2 * f) for f in np.linspace(0, 1, 33)[1:]])
             dev = _distance_to_polyline(X, Y)
-            if dev <= tol:
+            if dev <= _TOL_USE * tol:
                 if np.min(_norm(B1)) < 1e-3 * lam:
                     return None
                 return C, d1, d2
-        f = max(0.3, min(0.9, 0.95 * tol / dev))
+        f = max(0.3, min(0.9, 0.95 * _TOL_USE * tol / dev))
         d1, d2 = d1 * f, d2 * f
     return None
+
+
+def _seg_dist(X, A, B):
+    """Distance of points X (n, k, 3) to the segments A-B (n, 3)."""
+    d = B - A
+    dd = np.maximum(np.einsum('ij,ij->i', d, d), 1e-300)
+    t = np.clip(np.einsum('nkj,nj->nk', X - A[:, None], d) / dd[:, None], 0.0, 1.0)
+    return _norm(X - (A[:, None] + t[..., None] * d[:, None]))
 
 
 def _run_corners(run, limits):
@@ -591,27 +602,71 @@ def _run_corners(run, limits):
               & (np.abs(dWv).max(1) < 1e-9))
     th = np.arccos(np.clip(np.einsum('ij,ij->i', T1, T2), -1.0, 1.0))
     d = np.where(th < math.pi / 2, tol * 64.0 / (7.0 * np.maximum(np.sin(th), 1e-12)), tol * 64.0 / 7.0)
-    d = np.minimum(d, 0.5 * np.minimum(L[:-1], L[1:]))
     dW = _norm(dWv)
     with np.errstate(divide='ignore'):
         d = np.where(dW > 0, np.minimum(d, 2.0 * tol / ROT_LENGTH / dW), d)
+    d1 = np.minimum(d, 0.5 * L[:-1])            # cut from the end of move k
+    d2 = np.minimum(d, 0.5 * L[1:])             # cut from the start of move k + 1
+    d = np.minimum(d1, d2)
     kinds = np.array([mv.kind for mv in run])
     lines = (kinds[:-1] == _LINE) & (kinds[1:] == _LINE)
     fast = lines & ~smooth & (d >= 1e-9)
     if fast.any():
         i = np.flatnonzero(fast)
-        P0 = np.array([run[k].blk.end for k in i], float) - d[i, None] * T1[i]
-        P1 = np.array([run[k + 1].blk.start for k in i], float) + d[i, None] * T2[i]
-        lam = 2.5 * d[i, None]
-        z = np.zeros_like(P0)
-        C = _hermite5(P0, lam * T1[i], z, P1, lam * T2[i], z)
+        Cpt = np.array([run[k].blk.end for k in i], float)             # the programmed corners
+        e1, e2 = d1[i].copy(), d2[i].copy()
+        # a move eaten entirely by the blends at both its ends is a junction of
+        # two blends: they share a curvature there (the mean of the two
+        # corners' turning per length, normal to the move), so that a chain of
+        # tiny segments gets a curve of slowly varying curvature instead of
+        # one returning to zero at every segment's middle
+        pos = np.full(m - 1, -1)
+        pos[i] = np.arange(len(i))
+        Kc = (T2[i] - T1[i]) / (e1 + e2)[:, None]
+        kk = np.arange(1, m - 1)
+        junc = (pos[kk - 1] >= 0) & (pos[kk] >= 0) & (d2[kk - 1] + d1[kk] >= L[kk] * (1 - 1e-9))
+        Kj = np.zeros((m, 3))
+        jk = kk[junc]
+        if jk.size:
+            Km = 0.5 * (Kc[pos[jk - 1]] + Kc[pos[jk]])
+            Dk = T2[jk - 1]
+            Kj[jk] = Km - np.einsum('ij,ij->i', Km, Dk)[:, None] * Dk
+        uu = np.linspace(0.0, 1.0, 17)
+        for _ in range(2 * m + 8):
+            P0 = Cpt - e1[:, None] * T1[i]
+            P1 = Cpt + e2[:, None] * T2[i]
+            # tangent lengths: 2.5 × the cut puts the Bézier's inner control
+            # points on the corner (closed-form deviation); with a shared
+            # curvature the chord-like length (e1 + e2) keeps the curve near circular
+            cv = (np.abs(Kj[i]).max(1) + np.abs(Kj[i + 1]).max(1) > 0)[:, None]
+            l0 = np.where(cv, (e1 + e2)[:, None], 2.5 * e1[:, None])
+            l1 = np.where(cv, (e1 + e2)[:, None], 2.5 * e2[:, None])
+            A0 = l0 ** 2 * Kj[i]                       # at the end of move k
+            A1 = l1 ** 2 * Kj[i + 1]                   # at the start of move k + 1
+            C = _hermite5(P0, l0 * T1[i], A0, P1, l1 * T2[i], A1)
+            X = _poly_eval(C[:, None], np.broadcast_to(uu, (len(i), len(uu))), 0)[0]   # (n, 17, 3)
+            dev = np.minimum(_seg_dist(X, P0, Cpt), _seg_dist(X, Cpt, P1)).max(1)
+            bad = dev > _TOL_USE * tol[i]
+            if not bad.any():
+                break
+            curved = bad & (np.abs(Kj[i]).max(1) + np.abs(Kj[i + 1]).max(1) > 0)
+            straight = bad & ~curved
+            f = np.clip(0.9 * _TOL_USE * tol[i] / np.maximum(dev, 1e-300), 0.3, 0.9)
+            e1 = np.where(straight, e1 * f, e1)
+            e2 = np.where(straight, e2 * f, e2)
+            Kj[i[bad]] = 0.0
+            Kj[i[bad] + 1] = 0.0
         for n_, k in enumerate(i):
-            data[k] = (C[n_], float(d[k]), float(d[k]))
-            cuts[k, 1] = cuts[k + 1, 0] = d[k]
+            if min(e1[n_], e2[n_]) < 1e-9:
+                data[k] = 'stop'
+                continue
+            data[k] = (C[n_], float(e1[n_]), float(e2[n_]))
+            cuts[k, 1] = e1[n_]
+            cuts[k + 1, 0] = e2[n_]
     for k in np.flatnonzero(~fast & ~smooth):
         res = None
         if d[k] >= 1e-9:
-            res = _make_blend(run[k], run[k + 1], float(d[k]), float(d[k]), float(tol[k]),
+            res = _make_blend(run[k], run[k + 1], float(d1[k]), float(d2[k]), float(tol[k]),
                               float(tol[k]) / ROT_LENGTH)
         if res is None:
             data[k] = 'stop'
@@ -843,6 +898,8 @@ def _build_profile(sg, v, timeline, gidx, h, Ns):
             tc = np.concatenate(([0.0], np.cumsum(dt)))
             T = tc[-1]
             L = s1 - s0
+            if not T < _MAX_KNOTS * h:
+                raise PlanError('limits', ent[3], f'the program would take {T:.3g} s at its limits')
             n = max(2, int(math.ceil(T / h - 1e-9)))
             c = n * h / T
             tk = np.arange(n + 1) * (h / c)
@@ -1115,7 +1172,7 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
                   f'rj {rj.max():.3f} k {kmax:.3f}')
         if not bad.any():
             break
-        if it == _MAX_ITER:
+        if it == _MAX_ITER or (kk is not None and float(ld0.min()) * float(fv.min()) < _MIN_FEED_FACTOR):
             break
         fv = np.where(bad, fv * 0.97 ** it, 1.0)
         fa = np.where(bad, fa * 0.93 ** it, 1.0)
