@@ -601,7 +601,8 @@ def _run_corners(run, limits):
     smooth = ((np.abs(T1 - T2).max(1) < 1e-9) & (np.abs(K1 - K2).max(1) < 1e-6)
               & (np.abs(dWv).max(1) < 1e-9))
     th = np.arccos(np.clip(np.einsum('ij,ij->i', T1, T2), -1.0, 1.0))
-    d = np.where(th < math.pi / 2, tol * 64.0 / (7.0 * np.maximum(np.sin(th), 1e-12)), tol * 64.0 / 7.0)
+    tu = _TOL_USE * tol           # line-line corner: deviation (7/64)·d·sin(turn)
+    d = np.where(th < math.pi / 2, tu * 64.0 / (7.0 * np.maximum(np.sin(th), 1e-12)), tu * 64.0 / 7.0)
     dW = _norm(dWv)
     with np.errstate(divide='ignore'):
         d = np.where(dW > 0, np.minimum(d, 2.0 * tol / ROT_LENGTH / dW), d)
@@ -875,11 +876,17 @@ def _passes(sg, vlim, at, stop):
 
 
 class _Profile:
-    """s(t) on knots t_k = k·h: S, V, A (K+1,), jerk Jk (K,) per step; raw
-    positions Sraw (K+1,); events: pause knots [(k, line)], dwell spans."""
+    """s(t) on knots t_k = k·h: S, V, A (K+1,), jerk Jk (K+1,) per step (last 0);
+    raw positions Sraw (K+1,); pauses [(k, line, optional)], waits (dwells)
+    [(k0, k1, line)]."""
 
 
 def _build_profile(sg, v, timeline, gidx, h, Ns):
+    """The filtered profile from the grid speeds v (G,) of the passes: per
+    section, resample the raw profile on the knots (stretched to a whole
+    number of steps, scaled to its exact length), then average its
+    acceleration over Ns[section] steps (exact integration: piecewise-linear
+    acceleration), followed by the rest that lets the filter come to rest."""
     Sl, Vl, Al, Jl, Rl = [], [], [], [], []
     pauses, waits = [], []
     k = 0
@@ -1078,7 +1085,8 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
     path, timeline = _build(list(blocks), limits, limits.feed_max)
     h = period
     if path.n == 0:
-        return _static_plan(model, setup, blocks, limits, period, timeline)
+        src = next((e[-1] for e in timeline if isinstance(e[-1], Source)), None)
+        raise PlanError('bad_block', src, 'the program has no motion')
     sg, gpiece = _grid(path)
     ev = path.evaluate(sg, idx=gpiece)
     st1 = mach.state(ev, np.ones(len(sg)), np.zeros(len(sg)), np.zeros(len(sg)))
@@ -1225,8 +1233,8 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
         line_k[k0:k1] = ln
     lsd = np.abs(st['ld']).max(-1)
     plan = Plan(
-        duration=P.K * h, length=float(sum(path.L[path.kind != _LINE]) + float(
-            np.sum(path.L[(path.kind == _LINE)] * _norm(path.D[path.kind == _LINE])))),
+        duration=P.K * h, length=float(np.sum(path.L * (path.kind != _LINE))
+                                       + np.sum(path.L * _norm(path.D) * (path.kind == _LINE))),
         blocks=tuple(blocks), period=h, iterations=it, drive_factor_max=kmax,
         peak_feed=float(_norm(st['v']).max()), peak_acceleration=float(_norm(st['a']).max()),
         peak_jerk=float(_norm(st['j']).max()), peak_strut_speed=float(lsd.max()),
@@ -1236,9 +1244,6 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
         _line=line_k, _feed=_norm(st['v']), _s_total=path.total)
     return plan
 
-
-def _static_plan(model, setup, blocks, limits, period, timeline):
-    raise PlanError('bad_block', timeline[0][-1] if timeline else None, 'the program has no motion')
 
 
 # -------------------------------------------------------------- execution --
@@ -1287,7 +1292,6 @@ class Execution:
             for c in range(self._K // self._CHUNK + 1):
                 self._chunk(c)
         self.tau = 0.0
-        self.r = 0.0 if plan._P.pauses and plan._P.pauses[0][0] == 0 else 1.0
         self.r = 1.0
         self.rd = 0.0
         self.override = 1.0
@@ -1324,7 +1328,7 @@ class Execution:
         f = x - k
         c, i = divmod(k, self._CHUNK)
         tab = self._chunk(c)
-        Y = _quintic_basis(f) @ tab[i:i + 2].reshape(6, 6)
+        Y = np.dot(_quintic_basis(f), tab[i:i + 2].reshape(6, 6))
         return Y[0], Y[1] / h, Y[2] / (h * h)
 
     # ---- controls ------------------------------------------------------------
