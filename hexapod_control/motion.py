@@ -62,7 +62,6 @@ _TOL_USE = 0.9             # part of a blend tolerance used (the rest covers the
 _MIN_FEED_FACTOR = 1e-3    # slowest the judge may make a place, relative to its first limit curve
 _MAX_KNOTS = 20_000_000    # a plan longer than this many periods is refused
 _ACCEPT = 1.02              # residual excess over the planning targets accepted after 3 rounds
-_DEBUG = bool(__import__('os').environ.get('HEXAPOD_MOTION_DEBUG'))
 
 
 @dataclass(frozen=True)
@@ -1175,9 +1174,6 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
         bad = (fv < 1.0 - 1e-9) | (fa < 1.0 - 1e-9)
         if it >= 3 and rv.max() <= 1.0 + 1e-6 and max(ra.max(), rj.max()) <= _ACCEPT and kmax <= 1.0 + 1e-3:
             break
-        if _DEBUG:
-            print(f'iter {it}: K {P.K} bad {int(bad.sum())} rv {rv.max():.3f} ra {ra.max():.3f} '
-                  f'rj {rj.max():.3f} k {kmax:.3f}')
         if not bad.any():
             break
         if it == _MAX_ITER or (kk is not None and float(ld0.min()) * float(fv.min()) < _MIN_FEED_FACTOR):
