@@ -1329,11 +1329,15 @@ class Execution:
 
     # ---- controls ------------------------------------------------------------
     def set_override(self, f):
-        """Feed override 0.0 .. 2.0 (clipped); takes effect from the next tick."""
+        """Feed override 0.0 .. 2.0 (clipped); takes effect from the next tick,
+        at once before the first (the plan starts at rest: nothing to ramp)."""
         f = float(f)
         if not math.isfinite(f):
             raise ValueError('override must be finite')
         self.override = min(max(f, 0.0), 2.0)
+        if self.time == 0.0 and self.tau == 0.0 and self.state == 'running':
+            self.r = min(self.override, float(self.plan._head[0]))
+            self.rd = 0.0
 
     def hold(self):
         """Jerk-limited stop on the path; state 'holding', then 'held'."""

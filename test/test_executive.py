@@ -123,3 +123,22 @@ def test_program_controls_without_a_program_say_so(model):
 def test_program_id_is_the_sha256_prefix():
     import hashlib
     assert exe.program_id('G0 X0\n') == hashlib.sha256(b'G0 X0\n').hexdigest()[:12]
+
+
+def test_a_program_runs_at_the_override_set_before_it(model):
+    """Override 0.5 set while idle: the program's commanded speed never exceeds
+    half its F, from the first tick (no ramp from 1.0 at the start)."""
+    from hexapod_control import motion
+    from hexapod_control.toolpath import load_setup
+    limits = motion.MotionLimits()
+    ex = exe.Executive(model, model.home_pose, T, setup=load_setup(), motion_limits=limits)
+    assert ex.set_override(0.5) is None
+    text = ('G21 G90 G94 G17 G49 G61\nG10 L2 P2 X0 Y0 Z0 A0 B0 C0\nG55\n'
+            'G1 X60 Y0 Z0 F6000\nG1 X0\nM2\n')
+    st = ex.submit_program(text)
+    assert st.state == exe.RUNNING, st
+    sp = run_until_idle(ex)
+    v = np.array([np.linalg.norm(s[1][:3]) for s in sp])
+    assert float(v.max()) == pytest.approx(0.05, rel=0.01)        # 6000 mm/min × 0.5
+    assert ex.status.state == exe.DONE
+    np.testing.assert_allclose(ex.hold, model.home_pose, atol=1e-9)
