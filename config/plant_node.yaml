@@ -16,7 +16,8 @@
     encoder_noise: 0.0             # m (std)
     velocity_noise: 0.0            # m/s (std)
     noise_seed: 0
-    command_timeout: 0.1           # s, realtime: coast after this without a command
+    command_timeout: 0.1           # s, realtime: stop after this without a command
+    on_command_timeout: brake      # brake (drive watchdog, latched) | coast (zero voltage)
     hold_until_commanded: true     # realtime: braked (still) until the first command
     republish_period: 0.25         # s, lockstep: re-publish feedback and /clock while waiting
     marker_period: 0.1             # s, MarkerArray period (0: off)

@@ -2,9 +2,19 @@
 
 Parsing functions validate at the boundary and raise :class:`InputError` (a
 ``ValueError``) carrying a stable ``code`` (``NON_FINITE``, ``BAD_LENGTH``,
-``BAD_JOINT_NAMES``, ``BAD_QUATERNION``, ``BAD_FRAME``, ``BAD_LAYOUT``, ...)
-so a node can count rejections per cause, report them and keep running.
-Building functions take arrays that the caller has already checked.
+``BAD_JOINT_NAMES``, ``BAD_QUATERNION``, ``BAD_FRAME``, ``BAD_LAYOUT``,
+``IMPLAUSIBLE``, ...) so a node can count rejections per cause, report them
+and keep running.  ``bounds``: the plausibility boxes of the fields
+(:class:`hexapod_control.plausibility.InputBounds`' message views, field
+name -> Box): a finite value outside its box is refused as ``IMPLAUSIBLE``
+before anything is computed from it.  Building functions take arrays that
+the caller has already checked.
+
+Stamps: :class:`StampGuard` refuses a stamp before the last accepted one
+(``STAMP_BACKWARDS``), more than ``lead`` ahead of the node's own clock
+(``STAMP_AHEAD``) or more than ``age`` behind it (``STAMP_STALE``), and a
+refused stamp leaves the guard as it was: one message stamped a year ahead
+cannot make the genuine stream "backwards".
 
 Conventions (REP 103 and the topic contract): poses q = [X, Y, Z, φ, θ, ψ]
 with pₒ in W [m] and z-x-z Euler angles [rad], W_R_P = Rz(φ)Rx(θ)Rz(ψ);
@@ -26,7 +36,8 @@ from . import kinematics as kin
 
 __all__ = [
     'InputError', 'NON_FINITE', 'BAD_LENGTH', 'BAD_JOINT_NAMES', 'BAD_QUATERNION', 'BAD_FRAME',
-    'BAD_LAYOUT', 'BAD_MESSAGE', 'STAMP_BACKWARDS', 'QUATERNION_TOLERANCE',
+    'BAD_LAYOUT', 'BAD_MESSAGE', 'IMPLAUSIBLE', 'STAMP_BACKWARDS', 'STAMP_AHEAD', 'STAMP_STALE',
+    'QUATERNION_TOLERANCE', 'STAMP_LEAD', 'STAMP_AGE', 'check_box',
     'stamp_to_ns', 'ns_to_stamp', 'ns_to_sec', 'header_stamp_ns',
     'quaternion_from_rotation', 'quaternion_from_euler_zxz', 'rotation_from_quaternion',
     'pose_to_msg', 'pose_from_msg', 'pose_stamped_to_msg', 'pose_stamped_bytes',
@@ -46,7 +57,19 @@ BAD_QUATERNION = 'BAD_QUATERNION'
 BAD_FRAME = 'BAD_FRAME'
 BAD_LAYOUT = 'BAD_LAYOUT'
 BAD_MESSAGE = 'BAD_MESSAGE'
+IMPLAUSIBLE = 'IMPLAUSIBLE'
 STAMP_BACKWARDS = 'STAMP_BACKWARDS'
+STAMP_AHEAD = 'STAMP_AHEAD'
+STAMP_STALE = 'STAMP_STALE'
+
+# Stamp window (StampGuard defaults; the nodes' max_stamp_lead / max_stamp_age):
+# a stamp more than STAMP_LEAD ahead of the node's clock cannot come from a
+# publisher whose clock agrees with it (real time: the same host or NTP, ms;
+# lockstep: a message may run one period ahead of the /clock that follows it);
+# one more than STAMP_AGE behind is stale (a replayed recording, a clock of
+# another epoch).
+STAMP_LEAD = 1.0              # s
+STAMP_AGE = 10.0              # s
 
 # |‖q‖ − 1| above this is refused as "not a unit quaternion" (a float32
 # round trip or a hand-typed 4-decimal quaternion stays well inside).
@@ -85,25 +108,53 @@ def ns_to_sec(ns: int) -> float:
 
 
 class StampGuard:
-    """Refuses stamps that go backwards on one input (equal stamps pass:
-    a re-published message).  ``allow_zero``: a zero stamp means "unstamped"
-    (``ros2 topic pub`` default) and is not compared."""
+    """The stamps of one input: refuses a stamp before the last accepted one
+    (equal stamps pass: a re-published message) and one outside the window
+    of the node's clock ``now_ns``: more than ``lead`` [s] ahead
+    (``STAMP_AHEAD``) or more than ``age`` [s] behind (``STAMP_STALE``).
+    :meth:`check` never changes the guard; only :meth:`accept` does, so a
+    refused stamp advances nothing.  ``allow_zero``: a zero stamp means
+    "unstamped" (``ros2 topic pub`` default) and is not compared."""
 
-    def __init__(self, allow_zero: bool = False):
+    def __init__(self, allow_zero: bool = False, lead: float = STAMP_LEAD, age: float = STAMP_AGE):
         self.last = None
         self.allow_zero = allow_zero
+        self.lead_ns = int(round(lead * 1e9))
+        self.age_ns = int(round(age * 1e9))
 
-    def check(self, ns: int) -> None:
+    def check_window(self, ns: int, now_ns: int) -> None:
+        """Refuse ``ns`` outside [now − age, now + lead] (raises InputError)."""
+        if self.allow_zero and ns == 0:
+            return
+        if ns > now_ns + self.lead_ns:
+            raise InputError(STAMP_AHEAD, f'stamp {ns * 1e-9:.9f} s is {(ns - now_ns) * 1e-9:.6g} s '
+                                          f'ahead of this node\'s clock ({now_ns * 1e-9:.9f} s; '
+                                          f'at most {self.lead_ns * 1e-9:g} s)')
+        if ns < now_ns - self.age_ns:
+            raise InputError(STAMP_STALE, f'stamp {ns * 1e-9:.9f} s is {(now_ns - ns) * 1e-9:.6g} s '
+                                          f'behind this node\'s clock ({now_ns * 1e-9:.9f} s; '
+                                          f'at most {self.age_ns * 1e-9:g} s)')
+
+    def check(self, ns: int, now_ns: int | None = None) -> None:
+        """Refuse ``ns`` before the last accepted stamp, then (with ``now_ns``)
+        outside the window."""
         if self.allow_zero and ns == 0:
             return
         if self.last is not None and ns < self.last:
             raise InputError(STAMP_BACKWARDS, f'stamp {ns * 1e-9:.9f} s is before the last '
                                               f'accepted {self.last * 1e-9:.9f} s')
+        if now_ns is not None:
+            self.check_window(ns, now_ns)
 
     def accept(self, ns: int) -> None:
         if self.allow_zero and ns == 0:
             return
         self.last = ns
+
+    def take(self, ns: int, now_ns: int | None = None) -> None:
+        """:meth:`check`, then :meth:`accept`."""
+        self.check(ns, now_ns)
+        self.accept(ns)
 
     def reset(self) -> None:
         self.last = None
@@ -111,12 +162,24 @@ class StampGuard:
 
 # ------------------------------------------------------------ helpers ----
 
-def _vector(values, n: int, what: str) -> np.ndarray:
+def check_box(a, box, what: str) -> None:
+    """Refuse ``a`` (n,) outside ``box`` (a plausibility.Box, or None: no
+    check) with ``IMPLAUSIBLE``, naming the element and the bound."""
+    if box is None:
+        return
+    k = box.violation(a)
+    if k is not None:
+        raise InputError(IMPLAUSIBLE, f'{what}[{k}] = {float(a[k]):.6g} is outside the plausible '
+                                      f'range [{box.lo[k]:.6g}, {box.hi[k]:.6g}] of this machine')
+
+
+def _vector(values, n: int, what: str, box=None) -> np.ndarray:
     a = np.asarray(values, dtype=float)
     if a.shape != (n,):
         raise InputError(BAD_LENGTH, f'{what}: expected {n} values, got {a.size}')
     if not np.all(np.isfinite(a)):
         raise InputError(NON_FINITE, f'{what}: non-finite value in {a.tolist()}')
+    check_box(a, box, what)
     return a
 
 
@@ -206,14 +269,16 @@ def pose_stamped_bytes(writer, q, stamp_ns: int) -> bytes:
 
 
 def pose_from_msg(msg, frame_id: str | None = None, reference=None,
-                  tolerance: float = QUATERNION_TOLERANCE) -> np.ndarray:
+                  tolerance: float = QUATERNION_TOLERANCE, bounds=None) -> np.ndarray:
     """q (6,) from a geometry_msgs/PoseStamped (or Pose when frame_id is None).
 
     The z-x-z angles are taken on the branch nearest ``reference`` (3,) (or
     a full pose (6,); default θ <= 0, see kinematics.euler_zxz_from_rotation).
     Refuses non-finite values, a zero or non-unit quaternion (| |q| − 1 | >
     ``tolerance``; within it the quaternion is normalised) and a frame_id
-    other than ``frame_id``.
+    other than ``frame_id``; with ``bounds`` (a Box over q, e.g.
+    ``InputBounds.pose``) a position outside it (before anything is
+    computed) or angles outside it (``IMPLAUSIBLE``).
     """
     pose = msg.pose if hasattr(msg, 'header') else msg
     if hasattr(msg, 'header'):
@@ -224,6 +289,7 @@ def pose_from_msg(msg, frame_id: str | None = None, reference=None,
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(quat))):
         raise InputError(NON_FINITE, f'pose: non-finite position {x.tolist()} or '
                                      f'orientation {quat.tolist()}')
+    check_box(x, bounds, 'pose position')        # (the first three elements of the box)
     norm = float(np.linalg.norm(quat))
     if norm < 1e-9:
         raise InputError(BAD_QUATERNION, 'pose: zero quaternion')
@@ -236,7 +302,9 @@ def pose_from_msg(msg, frame_id: str | None = None, reference=None,
         ref = np.asarray(reference, dtype=float)
         ref = ref[3:] if ref.shape == (6,) else ref
     e = kin.euler_zxz_from_rotation(R, reference=ref)
-    return np.concatenate((x, e))
+    q = np.concatenate((x, e))
+    check_box(q, bounds, 'pose')
+    return q
 
 
 # --------------------------------------------------------- trajectory ----
@@ -257,17 +325,20 @@ def trajectory_to_msg(names: Sequence[str], positions, velocities, accelerations
     return msg
 
 
-def trajectory_from_msg(msg, names: Sequence[str], frame_id: str | None = None):
+def trajectory_from_msg(msg, names: Sequence[str], frame_id: str | None = None,
+                        bounds: Mapping | None = None):
     """(positions, velocities, accelerations), each (n,), from a one-point
-    JointTrajectory whose joint_names are ``names``."""
+    JointTrajectory whose joint_names are ``names``; ``bounds``: field name
+    -> Box (``InputBounds.cartesian`` or ``.struts``)."""
     n = len(names)
     _check_frame(msg, frame_id, 'trajectory')
     _check_names(msg.joint_names, names, 'trajectory')
     if len(msg.points) != 1:
         raise InputError(BAD_LENGTH, f'trajectory: expected one point, got {len(msg.points)}')
     pt = msg.points[0]
-    return (_vector(pt.positions, n, 'positions'), _vector(pt.velocities, n, 'velocities'),
-            _vector(pt.accelerations, n, 'accelerations'))
+    b = bounds or {}
+    return tuple(_vector(getattr(pt, f), n, f, b.get(f))
+                 for f in ('positions', 'velocities', 'accelerations'))
 
 
 # -------------------------------------------------------- joint state ----
@@ -288,18 +359,26 @@ def joint_state_to_msg(names: Sequence[str], position=None, velocity=None, effor
     return msg
 
 
-def joint_state_from_msg(msg, names: Sequence[str], velocity: bool = True, effort: bool = False):
+def joint_state_from_msg(msg, names: Sequence[str], velocity: bool = True, effort: bool = False,
+                         bounds: Mapping | None = None):
     """(position, velocity or None, effort or None), each (n,), from a JointState.
 
     The names must be exactly ``names`` (same order); position is required,
-    velocity when ``velocity`` and effort when ``effort``.
+    velocity when ``velocity`` and effort when ``effort``; a field that is
+    not required may be empty, else it is checked as a required one (a NaN
+    effort nobody reads is still a broken message).  ``bounds``: field name
+    -> Box (``InputBounds.joint_state``).
     """
     n = len(names)
+    b = bounds or {}
     _check_names(msg.name, names, 'joint_state')
-    pos = _vector(msg.position, n, 'position')
-    vel = _vector(msg.velocity, n, 'velocity') if velocity else None
-    eff = _vector(msg.effort, n, 'effort') if effort else None
-    return pos, vel, eff
+    pos = _vector(msg.position, n, 'position', b.get('position'))
+    vel = eff = None
+    if velocity or len(msg.velocity):
+        vel = _vector(msg.velocity, n, 'velocity', b.get('velocity'))
+    if effort or len(msg.effort):
+        eff = _vector(msg.effort, n, 'effort', b.get('effort'))
+    return pos, (vel if velocity else None), (eff if effort else None)
 
 
 # -------------------------------------------------------------- twist ----
@@ -336,10 +415,12 @@ def float_array_to_msg(values, label: str = 'strut'):
     return msg
 
 
-def float_array_from_msg(msg, n: int = 6, label: str = 'strut') -> np.ndarray:
+def float_array_from_msg(msg, n: int = 6, label: str = 'strut',
+                         bounds: Mapping | None = None) -> np.ndarray:
     """(n,) from a Float64MultiArray; an empty layout (``ros2 topic pub``) is
-    accepted, otherwise it must be one dimension ``label`` of size n."""
-    v = _vector(msg.data, n, 'data')
+    accepted, otherwise it must be one dimension ``label`` of size n.
+    ``bounds``: {'data': Box} (``InputBounds.voltages``)."""
+    v = _vector(msg.data, n, 'data', (bounds or {}).get('data'))
     dims = msg.layout.dim
     if dims and (len(dims) != 1 or dims[0].size != n or dims[0].label not in (label, '')
                  or msg.layout.data_offset != 0):

@@ -328,8 +328,8 @@ def test_loop_poles_match_the_continuous_loop_at_a_short_period(model):
 
 
 def test_docs_list_every_parameter_and_topic():
-    """The README documents every declared parameter and every topic and service of
-    the contract."""
+    """The README (with docs/*.md for parameters) documents every declared
+    parameter and every topic and service of the contract."""
     from hexapod_control.nodes import feedforward_node, fk_node, ik_node, plant_node
     from hexapod_control.nodes.common import COMMON_PARAMS, machine_file_spec
     text = (ROOT / 'README.md').read_text()
@@ -338,8 +338,9 @@ def test_docs_list_every_parameter_and_topic():
         cls = next(v for v in vars(mod).values() if isinstance(v, type) and hasattr(v, 'PARAMS')
                    and v.__module__ == mod.__name__)
         specs += cls.PARAMS
-    missing = sorted({s.name for s in specs if f'`{s.name}`' not in text})
-    assert not missing, f'parameters missing from README.md: {missing}'
+    docs = text + ''.join(f.read_text() for f in sorted((ROOT / 'docs').glob('*.md')))
+    missing = sorted({s.name for s in specs if f'`{s.name}`' not in docs})
+    assert not missing, f'parameters missing from README.md and docs/: {missing}'
     c = load_contract()
     topics = [t.name.replace('{term}', '<term>') for t in c.topics.values()]
     assert not [t for t in topics if f'`{t}`' not in text]

@@ -44,11 +44,12 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from .. import conversions as cv
 from ..contract import ContractError, load_contract
 from ..model import ModelError, default_machine_file, load_model
+from ..plausibility import InputBounds
 
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
     'declare_parameters', 'HexapodNode', 'Diagnostics', 'ThrottledLog', 'Watchdog', 'LateTicks',
-    'GcPauses', 'RawInput', 'WindowSamples', 'WindowStats',
+    'GcPauses', 'RawInput', 'WindowSamples', 'WindowStats', 'STAMP_PARAMS',
     'run',
     'INTERNAL_ERROR', 'set_realtime_priority', 'set_cpu_affinity', 'parse_cpu_list',
 ]
@@ -306,6 +307,18 @@ COMMON_PARAMS = (
 )
 
 
+# the stamp window of the nodes with stamped inputs (conversions.StampGuard)
+STAMP_PARAMS = (
+    ParamSpec('max_stamp_lead', cv.STAMP_LEAD, 'stamp window: an input stamped more than this '
+              'ahead of the node\'s clock is refused (STAMP_AHEAD) and advances nothing, so '
+              'one message stamped in the future cannot make the genuine stream "backwards"',
+              's', range=(1e-3, 1e9), read_only=True),
+    ParamSpec('max_stamp_age', cv.STAMP_AGE, 'stamp window: an input stamped more than this '
+              'behind the node\'s clock is refused as stale (STAMP_STALE)', 's',
+              range=(1e-3, 1e9), read_only=True),
+)
+
+
 def _each_thread(apply, refused: str) -> str | None:
     """``apply(tid)`` for every thread of this process (Linux; threads created
     later inherit what their creator has).  None on success, else ``refused``
@@ -486,28 +499,69 @@ class RawInput:
     serializer, a wrong name, length, frame or a non-finite value — goes the
     general way: rclpy's deserializer and ``convert(msg) -> values``, the
     validating conversion, so every refusal keeps its code and reason.
-    ``fields``: the reader's arrays, in the order ``convert`` returns them."""
+    ``fields``: the reader's arrays, in the order ``convert`` returns them.
+    ``bounds``: field name -> plausibility Box, checked on the offset path
+    for every array of the layout (also one not returned, such as an effort
+    nobody reads); ``convert`` must check the same boxes (the constructors
+    :meth:`joint_state`, :meth:`trajectory`, :meth:`float_array` pass one
+    mapping to both).  A message too short to hold a header, or one rclpy
+    cannot deserialize, is refused as ``BAD_MESSAGE`` naming the expected
+    type."""
 
-    __slots__ = ('reader', 'msg_type', 'convert', 'fields', 'stamped')
+    __slots__ = ('reader', 'msg_type', 'convert', 'fields', 'stamped', 'checks')
 
     def __init__(self, reader, msg_type, convert: Callable, fields: Sequence[str],
-                 stamped: bool = True):
+                 stamped: bool = True, bounds: Mapping | None = None):
         self.reader = reader
         self.msg_type = msg_type
         self.convert = convert
         self.fields = tuple(fields)
         self.stamped = stamped
+        self.checks = tuple((name, box) for name, box in (bounds or {}).items()
+                            if box is not None and name in {a[0] for a in reader.arrays})
+
+    @classmethod
+    def joint_state(cls, names: Sequence[str], msg_type, bounds: Mapping | None = None):
+        """strut_feedback: (stamp, (position, velocity)); effort checked when present."""
+        from .. import cdr
+        return cls(cdr.JointStateWriter(names).reader(), msg_type,
+                   lambda m: cv.joint_state_from_msg(m, names, velocity=True, bounds=bounds)[:2],
+                   ('position', 'velocity'), bounds=bounds)
+
+    @classmethod
+    def trajectory(cls, names: Sequence[str], frame_id: str, msg_type, bounds: Mapping | None = None):
+        """A one-point JointTrajectory: (stamp, (positions, velocities, accelerations))."""
+        from .. import cdr
+        return cls(cdr.TrajectoryWriter(names, frame_id).reader(), msg_type,
+                   lambda m: cv.trajectory_from_msg(m, names, frame_id, bounds=bounds),
+                   ('positions', 'velocities', 'accelerations'), bounds=bounds)
+
+    @classmethod
+    def float_array(cls, n: int, msg_type, bounds: Mapping | None = None):
+        """motor_voltages: (None, (data,))."""
+        from .. import cdr
+        return cls(cdr.Float64ArrayWriter(n).reader(), msg_type,
+                   lambda m: (cv.float_array_from_msg(m, n, bounds=bounds),), ('data',),
+                   stamped=False, bounds=bounds)
 
     def __call__(self, raw):
         r = self.reader.read(raw)
         if r is not None:
             stamp, arrays = r
+            for name, box in self.checks:
+                cv.check_box(arrays[name], box, name)
             return stamp, tuple(arrays[f] for f in self.fields)
         from rclpy.serialization import deserialize_message
+        what = f'{len(raw)} bytes as {self.msg_type.__name__}'
+        if self.stamped and len(raw) < 12:
+            # encapsulation + the header stamp: rclpy would take a few bytes for a message
+            raise cv.InputError(cv.BAD_MESSAGE, f'cannot deserialize {what}: too short for a header')
         try:
             msg = deserialize_message(raw, self.msg_type)
         except Exception as e:  # noqa: BLE001 - bytes from the wire
-            raise cv.InputError(cv.BAD_MESSAGE, f'cannot deserialize: {e}') from None
+            # (rmw's own text can be a stale error of another type: ours names this one)
+            raise cv.InputError(cv.BAD_MESSAGE, f'cannot deserialize {what} '
+                                                f'({type(e).__name__})') from None
         return (cv.header_stamp_ns(msg) if self.stamped else None), self.convert(msg)
 
 
@@ -661,6 +715,8 @@ class HexapodNode(Node):
         self.gc_pauses = GcPauses()
         self.diag = Diagnostics(self, self._reported_status, self.p.diagnostics_period,
                                 hardware_id=self.model.name)
+        self.bounds = InputBounds.from_model(self.model)      # plausibility of every input field
+        self._sim_clock = bool(self.get_parameter('use_sim_time').value)
 
     def destroy_node(self):
         self.gc_pauses.close()
@@ -820,6 +876,16 @@ class HexapodNode(Node):
 
     def diagnostic_status(self):
         return OK, 'ok', {}
+
+    # -- stamped inputs
+    def now_ns(self) -> int:
+        """The node's clock [ns]: /clock with use_sim_time, else the system
+        clock (what rclpy's clock reads then, without its ~µs of objects)."""
+        return self.get_clock().now().nanoseconds if self._sim_clock else time.time_ns()
+
+    def stamp_guard(self, allow_zero: bool = False) -> cv.StampGuard:
+        """A StampGuard with the node's stamp window (STAMP_PARAMS in PARAMS)."""
+        return cv.StampGuard(allow_zero, lead=self.p.max_stamp_lead, age=self.p.max_stamp_age)
 
 
 # ---------------------------------------------------------------- main ----

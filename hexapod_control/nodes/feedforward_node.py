@@ -61,8 +61,8 @@ from .. import control
 from .. import dynamics as dyn
 from .. import kinematics as kin
 from .. import plant
-from .common import (ERROR, OK, WARN, HexapodNode, ParamSpec, RawInput, Watchdog, WindowSamples,
-                     WindowStats, run)
+from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, ParamSpec, RawInput, Watchdog,
+                     WindowSamples, WindowStats, run)
 
 NODE_NAME = 'feedforward_node'
 
@@ -71,6 +71,7 @@ SETPOINT_OUT_OF_RANGE = 'SETPOINT_OUT_OF_RANGE'
 # following-error trip stages (the diagnostics' `fault` value; '' when none)
 FOLLOWING_ERROR_HOLD = 'FOLLOWING_ERROR_HOLD'      # stage 1: controlled stop at the measured lengths
 FOLLOWING_ERROR_STOP = 'FOLLOWING_ERROR_STOP'      # stage 2: the hold failed too, zero voltage
+NUMERIC_FAILURE = 'NUMERIC_FAILURE'    # a cycle's computation failed: its stamp got the hold
 F_TERMS = ('rigid_inertial', 'coriolis', 'gravity', 'friction')    # parts of fᵢ (70)
 MAX_GAP_PERIODS = 10      # the step bound scales with the stamp gap up to this many periods
 
@@ -228,6 +229,7 @@ class FeedforwardNode(HexapodNode):
                   range=(0.0, math.pi)),
         ParamSpec('terms_decimation', 1, 'publish the per-term topics every N-th cycle', '',
                   range=(1, 100000)),
+        *STAMP_PARAMS,
     )
 
     def __init__(self, **kwargs):
@@ -242,8 +244,8 @@ class FeedforwardNode(HexapodNode):
         self.cycle_time = WindowStats()       # setpoint callback: parse, cycle, publish
         self.sp_to_v = None if sim else WindowSamples()    # ns, setpoint stamp -> voltages published
         self.stamp_sync = self.p.sync == 'stamp' or (self.p.sync == 'auto' and sim)
-        self.sp_guard = cv.StampGuard()
-        self.fb_guard = cv.StampGuard()
+        self.sp_guard = self.stamp_guard()
+        self.fb_guard = self.stamp_guard()
         self.setpoints = {}                # stamp -> (q, qd, qdd, l)
         self.last_sp = None                # last accepted (q, qd, qdd, l)
         self.fb = None                     # (stamp, l, ld)
@@ -268,6 +270,10 @@ class FeedforwardNode(HexapodNode):
         self.fault_at = (0, 0.0)
         self.fe_trips = 0
         self.fe_max = 0.0
+        self.last_ok_sp = None             # what the last computed cycle regulated to
+        self.sends = 0                     # voltage messages sent (or held back for the plant)
+        self.numeric_failures = 0
+        self.last_numeric_failure = ''
         self.params_changed(self.p, set())
 
         self.w_v = cdr.Float64ArrayWriter(6)                 # messages serialized once per cycle
@@ -278,16 +284,12 @@ class FeedforwardNode(HexapodNode):
         self.pub_enable = self.publisher('drive_enable')
         self.drive_enabled = None                 # last published drive_enable
         self.update_drive_enable()
-        # raw subscriptions: our writers' layout read by offsets, anything else the general way
-        names, frame = self.pose_names, self.p.world_frame
-        self.in_sp = RawInput(cdr.TrajectoryWriter(names, frame).reader(),
-                              c.msg_type('setpoint_cartesian'),
-                              lambda m: cv.trajectory_from_msg(m, names, frame),
-                              ('positions', 'velocities', 'accelerations'))
-        struts = self.strut_names
-        self.in_fb = RawInput(cdr.JointStateWriter(struts).reader(), c.msg_type('strut_feedback'),
-                              lambda m: cv.joint_state_from_msg(m, struts, velocity=True)[:2],
-                              ('position', 'velocity'))
+        # raw subscriptions: our writers' layout read by offsets, anything else the
+        # general way; every field checked against its plausibility box
+        self.in_sp = RawInput.trajectory(self.pose_names, self.p.world_frame,
+                                         c.msg_type('setpoint_cartesian'), self.bounds.cartesian)
+        self.in_fb = RawInput.joint_state(self.strut_names, c.msg_type('strut_feedback'),
+                                          self.bounds.joint_state)
         self.subscription('setpoint_cartesian', self.on_setpoint, raw=True)
         self.subscription('strut_feedback', self.on_feedback, raw=True)
         self.srv_reset = self.service('reset_fault', self.on_reset_fault)
@@ -315,16 +317,19 @@ class FeedforwardNode(HexapodNode):
     # -------------------------------------------------------------- inputs --
     def on_setpoint(self, raw):
         t0 = time.perf_counter()
-        if not self.sim_time:
-            self.sp_age.add((time.time_ns() - cdr.header_stamp_ns(raw)) * 1e-9)
+        arrival = time.time_ns()
         try:
-            self.take_setpoint(raw)
+            self.take_setpoint(raw, arrival)
         finally:
             self.cycle_time.add(time.perf_counter() - t0)
             self.diag.after_cycle()
 
-    def take_setpoint(self, raw):
+    def take_setpoint(self, raw, arrival):
         stamp, (q, qd, qdd) = self.in_sp(raw)
+        # outside the stamp window: refused before it is compared with anything
+        self.sp_guard.check_window(stamp, arrival if not self.sim_time else self.now_ns())
+        if not self.sim_time:
+            self.sp_age.add((arrival - stamp) * 1e-9)
         jump = None
         if self.last_sp is not None:
             # on floats: six numbers (each numpy call costs µs in a cache-cold cycle)
@@ -370,8 +375,7 @@ class FeedforwardNode(HexapodNode):
 
     def on_feedback(self, raw):
         stamp, (l, ld) = self.in_fb(raw)
-        self.fb_guard.check(stamp)
-        self.fb_guard.accept(stamp)
+        self.fb_guard.take(stamp, self.now_ns())
         self.fb = (stamp, l, ld)
         self.watchdog.feed()
         if self.stamp_sync:
@@ -392,19 +396,49 @@ class FeedforwardNode(HexapodNode):
             return
         for k in [k for k in self.setpoints if k <= t]:
             del self.setpoints[k]
-        self.done_stamp = t
-        self.cycle(t, sp)
+        self.cycle(t, sp)            # sends voltages for t whatever happens, then t is done
 
     def latest_cycle(self, stamp, sp):
         if self.fb is None:
             return
         if self.watchdog.expired:
-            self.output_zero()
+            self.output_zero(stamp)
             return
         self.cycle(stamp, sp)
 
     def cycle(self, stamp, sp):
-        """One control cycle: inverse dynamics -> PD+I -> DC motor model -> publish."""
+        """One control cycle for ``stamp``; it always ends in voltages sent for
+        that stamp (and, stamp sync, the stamp marked done): the computed ones
+        or, when the computation fails numerically (a non-finite or
+        overflowing intermediate, a singular solve), the safe output — the
+        hold of the last pose a cycle regulated to, at rest (stop category 2),
+        or, if that fails too or there is none, zero voltage."""
+        sends = self.sends
+        try:
+            self.compute_cycle(stamp, sp)
+            return
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError) as ex:
+            if self.sends != sends:
+                raise                 # after its voltages went out (the terms): nothing to replace
+            self.numeric_failures += 1
+            self.last_numeric_failure = f'{type(ex).__name__}: {ex} at stamp {stamp}'
+            self.log.error('numeric', f'cycle failed numerically ({self.last_numeric_failure}): '
+                           'holding the last regulated pose at rest')
+            self.diag.reject('cycle', NUMERIC_FAILURE, self.last_numeric_failure)
+        if self.last_ok_sp is not None:
+            z = np.zeros(6)
+            try:
+                self.compute_cycle(stamp, (self.last_ok_sp[0], z, z, self.last_ok_sp[3]))
+                return
+            except (ArithmeticError, ValueError, np.linalg.LinAlgError) as ex:
+                self.log.error('numeric.hold', f'the hold failed too ({type(ex).__name__}: {ex}): '
+                               'zero voltage')
+        self.output_zero(stamp)
+
+    def compute_cycle(self, stamp, sp):
+        """One control cycle: inverse dynamics -> PD+I -> DC motor model -> publish.
+        Raises (nothing sent, servo state kept) when a number is not finite
+        before the voltages are sent."""
         q, qd, qdd, l_set = sp
         t_fb, l, ld = self.fb
         model, p = self.model, self.p
@@ -416,7 +450,7 @@ class FeedforwardNode(HexapodNode):
             l = l + ld * dt
         sp = self.supervise(sp, l)
         if sp is None:
-            self.output_zero()                      # FOLLOWING_ERROR_STOP (latched)
+            self.output_zero(stamp)                 # FOLLOWING_ERROR_STOP (latched)
             return
         q, qd, qdd, l_set = sp
         # the term split costs ~40 % of the solve: only when it is published or
@@ -433,13 +467,11 @@ class FeedforwardNode(HexapodNode):
         else:
             f = sum(terms[t] for t in F_TERMS if self.enabled[t]) + np.zeros(6)
             ff = sum(terms[t] for t in dyn.TERM_KEYS if self.enabled[t]) + np.zeros(6)
-        try:
-            v, clamped = self.servo.step(ff, l_set, ld_set, l, ld)             # PD+I, (82), (94)-(96)
-        except FloatingPointError as ex:                                       # nothing sent, state kept
-            raise FloatingPointError(f'{ex} at stamp {stamp}') from None
+        v, clamped = self.servo.step(ff, l_set, ld_set, l, ld)   # PD+I, (82)-(96); raises: state kept
         if clamped:
             self.clamped += 1
-        self.send(v)
+        self.send(v, stamp)
+        self.last_ok_sp = sp
         if self.sp_to_v is not None:
             self.sp_to_v.add(time.time_ns() - stamp)       # real time: stamp -> voltages sent
         self.cycles += 1
@@ -511,9 +543,18 @@ class FeedforwardNode(HexapodNode):
     def on_reset_fault(self, request, response):
         """reset_fault (std_srvs/Trigger): clear a following-error trip when the
         current setpoint's strut lengths are within the limit of the measured
-        ones (resuming would not jump)."""
+        ones (resuming would not jump).  Without a fault, while the drives may
+        be enabled, it sends drive_enable true again: the operator's re-enable
+        of drives that stopped on their own command watchdog (plant_node
+        releases them only at a command that holds the platform)."""
         if not self.fault_code:
-            response.success, response.message = True, 'no fault: nothing to reset'
+            msg = 'no fault: nothing to reset'
+            if self.drive_enabled:
+                from std_msgs.msg import Bool
+                self.pub_enable.publish(Bool(data=True))
+                msg += '; drive_enable true sent again (re-enables drives stopped by their watchdog)'
+                self.get_logger().info(msg)
+            response.success, response.message = True, msg
             return response
         if self.fb is None or self.watchdog.expired or self.last_sp is None:
             response.success = False
@@ -556,7 +597,13 @@ class FeedforwardNode(HexapodNode):
             if self.cycles or not on:
                 self.get_logger().info(f'drive_enable: {str(on).lower()}')
 
-    def send(self, v):
+    def send(self, v, stamp=None):
+        """Publish the voltages v (6,) [V] of the cycle for ``stamp`` (stamp
+        sync: that stamp is then done, even while they wait for the plant
+        to subscribe)."""
+        if stamp is not None and self.stamp_sync:
+            self.done_stamp = stamp
+        self.sends += 1
         self.last_v = v
         self.last_output_zero = not np.any(v)
         msg = self.w_v.encode(v)
@@ -576,10 +623,10 @@ class FeedforwardNode(HexapodNode):
             self.v_matched = True
             self.pub_v.publish(msg)
 
-    def output_zero(self):
+    def output_zero(self, stamp=None):
         self.servo.reset()
         self.zero_outputs += 1
-        self.send(np.zeros(6))
+        self.send(np.zeros(6), stamp)
 
     def on_watchdog_timer(self):
         self.flush()
@@ -606,6 +653,7 @@ class FeedforwardNode(HexapodNode):
                 'fault': self.fault_code, 'following_error_trips': self.fe_trips,
                 'drive_enable': self.drive_enabled,
                 'following_error_max_m': self.fe_max,
+                'numeric_failures': self.numeric_failures,
                 **self.cycle_time.report('setpoint_callback')}
         if not self.sim_time:
             vals.update(self.sp_age.report('setpoint_age'))

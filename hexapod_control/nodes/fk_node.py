@@ -21,7 +21,7 @@ import numpy as np
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
-from .common import ERROR, OK, WARN, HexapodNode, ParamSpec, RawInput, run
+from .common import ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, ParamSpec, RawInput, run
 
 NODE_NAME = 'fk_node'
 
@@ -41,6 +41,7 @@ class FkNode(HexapodNode):
         ParamSpec('initial_guess', lambda model: model.home_pose.tolist(),
                   'first guess [X, Y, Z, phi, theta, psi] (default: the machine home pose)',
                   'm, rad', length=6, read_only=True),
+        *STAMP_PARAMS,
     )
 
     def __init__(self, **kwargs):
@@ -51,8 +52,8 @@ class FkNode(HexapodNode):
         self.estimate = None            # last converged pose
         self.commanded = None           # last commanded pose (setpoint/pose)
         self.reseed = False
-        self.fb_guard = cv.StampGuard()
-        self.sp_guard = cv.StampGuard()
+        self.fb_guard = self.stamp_guard()
+        self.sp_guard = self.stamp_guard()
         self.solved = 0
         self.failures = {}
         self.last_failure = ''
@@ -64,20 +65,16 @@ class FkNode(HexapodNode):
         self.w_twist = cdr.TwistStampedWriter(self.p.world_frame)
         self.pub_pose = self.publisher('pose_estimate')
         self.pub_twist = self.publisher('twist_estimate')
-        struts = self.strut_names
-        self.in_fb = RawInput(cdr.JointStateWriter(struts).reader(), c.msg_type('strut_feedback'),
-                              lambda m: cv.joint_state_from_msg(m, struts, velocity=True)[:2],
-                              ('position', 'velocity'))
+        self.in_fb = RawInput.joint_state(self.strut_names, c.msg_type('strut_feedback'),
+                                          self.bounds.joint_state)
         self.subscription('strut_feedback', self.on_feedback, raw=True)
         self.subscription('setpoint_pose', self.on_setpoint)
         self.get_logger().info('ready')
 
     def on_setpoint(self, msg):
         ref = self.estimate if self.estimate is not None else self.guess
-        q = cv.pose_from_msg(msg, self.p.world_frame, reference=ref)
-        stamp = cv.header_stamp_ns(msg)
-        self.sp_guard.check(stamp)
-        self.sp_guard.accept(stamp)
+        q = cv.pose_from_msg(msg, self.p.world_frame, reference=ref, bounds=self.bounds.pose)
+        self.sp_guard.take(cv.header_stamp_ns(msg), self.now_ns())
         self.commanded = q
 
     def solve(self, l, guess):
@@ -87,8 +84,7 @@ class FkNode(HexapodNode):
 
     def on_feedback(self, raw):
         stamp, (l, ld) = self.in_fb(raw)
-        self.fb_guard.check(stamp)
-        self.fb_guard.accept(stamp)
+        self.fb_guard.take(stamp, self.now_ns())
         guess = self.commanded if (self.reseed and self.commanded is not None) else self.guess
         r = self.solve(l, guess)
         if not r.converged and self.commanded is not None and guess is not self.commanded:

@@ -34,7 +34,7 @@ from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from ..trajectory import LinearMove
-from .common import OK, WARN, HexapodNode, LateTicks, ParameterError, ParamSpec, run
+from .common import OK, STAMP_PARAMS, WARN, HexapodNode, LateTicks, ParameterError, ParamSpec, run
 
 NODE_NAME = 'ik_node'
 
@@ -95,6 +95,7 @@ class IkNode(HexapodNode):
         ParamSpec('start_pose', lambda model: model.home_pose.tolist(),
                   'initial setpoint [X, Y, Z, phi, theta, psi] (default: the machine home pose)',
                   'm, rad', read_only=True, length=6),
+        *STAMP_PARAMS,
     )
 
     def __init__(self, **kwargs):
@@ -118,7 +119,7 @@ class IkNode(HexapodNode):
         self.ticks = 0
         self.late = LateTicks(self.p.control_period)      # real-time timer ticks
         self.rejected_targets = 0
-        self.target_guard = cv.StampGuard(allow_zero=True)
+        self.target_guard = self.stamp_guard(allow_zero=True)
 
         frame = self.p.world_frame
         self.w_cart = cdr.TrajectoryWriter(self.pose_names, frame)      # serialized once per tick
@@ -144,10 +145,9 @@ class IkNode(HexapodNode):
     def on_target(self, msg):
         start = self.queue_start()
         goal = cv.pose_from_msg(msg, self.p.world_frame, reference=start,
-                                tolerance=self.p.quaternion_tolerance)
+                                tolerance=self.p.quaternion_tolerance, bounds=self.bounds.pose)
         stamp = cv.header_stamp_ns(msg)
-        self.target_guard.check(stamp)
-        self.target_guard.accept(stamp)
+        self.target_guard.take(stamp, self.now_ns())
         self.seq += 1
         motion, code, text = self.plan(start, goal, stamp)
         if motion is None:

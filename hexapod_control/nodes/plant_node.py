@@ -25,8 +25,13 @@ Modes (``mode``):
   clock.  Until the first valid command the machine stands still, as a real
   one does on its brakes at power-up (``hold_until_commanded``; otherwise it
   would sag under gravity while the graph comes up).  Watchdog: no valid
-  command for ``command_timeout`` s → zero voltage (the drives coast) and a
-  WARN on /diagnostics.
+  command for ``command_timeout`` s → the drive's watchdog stop
+  (``on_command_timeout: brake``, the default): the holding brakes engage
+  where the struts are, latched until the controller re-enables
+  (``drive_enable`` true after the stop) and a fresh command holds the
+  platform (``hexapod_control.brakes``), ERROR ``COMMAND_TIMEOUT_STOP`` on
+  /diagnostics (IEC 60204-1 stop category 1); ``coast``: zero voltage (the
+  platform sinks under gravity, for studies) and a WARN.
 * ``lockstep`` — every valid ``motor_voltages`` message advances the plant by
   exactly one ``control_period``; the plant then publishes feedback and true
   pose stamped with the new simulated time and ``/clock`` (the other nodes run
@@ -37,11 +42,14 @@ Modes (``mode``):
 
 Holding brakes: ``drive_enable`` false (feedforward_node stopped the drives:
 a following-error stop, or no feedback) engages them — the struts stop where
-they are, at rest, and stay until true releases them with the currents that
-hold the platform there (in lockstep, time still advances per command).
+they are, at rest, and stay (in lockstep, time still advances per command).
+They release only after a ``drive_enable`` true that came after the stop,
+at the first fresh command that holds the platform where it stands (a stray
+true, or zero voltage, releases nothing), with the currents that hold it
+there.  The rule and its stop categories: ``hexapod_control.brakes``.
 
-Refused commands (non-finite, wrong length or layout) are counted, reported
-and ignored (realtime: the previous command stays until the watchdog
+Refused commands (non-finite, wrong length or layout, beyond the plausible
+range of ``hexapod_control.plausibility``) are counted, reported and ignored (realtime: the previous command stays until the watchdog
 expires); voltages beyond the rail are clamped by the plant (counted).
 """
 from __future__ import annotations
@@ -51,13 +59,15 @@ import time
 
 import numpy as np
 
+from .. import brakes as br
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import plant
-from .common import OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog, run
+from .common import ERROR, OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog, run
 
 NODE_NAME = 'plant_node'
+COMMAND_TIMEOUT_STOP = 'COMMAND_TIMEOUT_STOP'     # the diagnostics' code of the watchdog stop
 
 
 def _actuator_force(model, state, friction):
@@ -108,9 +118,14 @@ class PlantNode(HexapodNode):
                   range=(0.0, 1.0)),
         ParamSpec('noise_seed', 0, 'seed of the encoder noise', '', range=(0, 2 ** 31 - 1),
                   read_only=True),
-        ParamSpec('command_timeout', 0.1, 'watchdog: realtime coasts (zero voltage) after this '
-                  'long without a valid command; lockstep reports waiting (wall clock)', 's',
+        ParamSpec('command_timeout', 0.1, 'watchdog: realtime stops after this long without a '
+                  'valid command (on_command_timeout); lockstep reports waiting (wall clock)', 's',
                   range=(0.001, 60.0)),
+        ParamSpec('on_command_timeout', 'brake', 'realtime, no valid command for command_timeout: '
+                  'brake (the drive watchdog engages the holding brakes, latched until drive_enable '
+                  'true and a holding command; IEC 60204-1 stop category 1) or coast (zero voltage: '
+                  'the platform sinks under gravity; for studies)', choices=('brake', 'coast'),
+                  read_only=True),
         ParamSpec('hold_until_commanded', True, 'realtime: the machine stands still (its brakes '
                   'hold it) until the first valid motor_voltages command; false: it coasts at zero '
                   'voltage from the start (and sags under gravity while the graph comes up)',
@@ -164,10 +179,11 @@ class PlantNode(HexapodNode):
         self.pub_pose = self.publisher('true_pose')
         self.pub_clock = self.publisher('clock') if self.lockstep else None
         self.pub_markers = self.publisher('markers')
-        self.in_v = RawInput(cdr.Float64ArrayWriter(6).reader(), c.msg_type('motor_voltages'),
-                             lambda m: (cv.float_array_from_msg(m, 6),), ('data',), stamped=False)
+        self.in_v = RawInput.float_array(6, c.msg_type('motor_voltages'), self.bounds.voltages)
         self.subscription('motor_voltages', self.on_voltages, raw=True)
-        self.brakes = False                     # drive_enable false: holding brakes engaged
+        self.brakes = br.DriveBrakes(hold_at_start=p.hold_until_commanded and not self.lockstep,
+                                     brake_on_timeout=p.on_command_timeout == 'brake')
+        self.stop_message = ''                  # why the brakes are on (a latched stop)
         self.subscription('drive_enable', self.on_drive_enable)
         if self.lockstep:
             self.steady_timer(0.05, self.on_republish_timer)
@@ -197,8 +213,18 @@ class PlantNode(HexapodNode):
         self.fresh_command = True
         self.watchdog.feed()
         self.coasting = False
+        if self.brakes.engaged:
+            holds = (br.holding_command(self.model, self.state.i, v)[0]
+                     if self.brakes.wants_hold_check() else False)
+            reason = self.brakes.reason
+            if self.brakes.command(holds) == 'released':
+                self.set_rest(self.state.q)
+                if reason != br.STARTUP:
+                    self.log.warn('brakes', f'{reason} cleared: drive_enable true and a holding '
+                                            'command; brakes released')
+                    self.diag.soon()
         if self.lockstep:
-            if not self.brakes:
+            if not self.brakes.engaged:
                 self.advance(v)
             self.t_ns += self.period_ns
             self.publish_state()
@@ -206,16 +232,20 @@ class PlantNode(HexapodNode):
 
     def on_drive_enable(self, msg):
         """drive_enable (the controller's): false engages the holding brakes —
-        the struts stop where they are, at rest — true releases them, with the
-        currents that hold the platform there (the drives take over)."""
-        brakes = not bool(msg.data)
-        if brakes == self.brakes:
-            return
-        self.brakes = brakes
-        self.set_rest(self.state.q)
-        self.log.warn('brakes', 'drive_enable false: holding brakes engaged' if brakes else
-                      'drive_enable true: brakes released')
-        self.diag.soon()
+        the struts stop where they are, at rest; true re-enables: the brakes
+        release at the next command that holds the platform there (the
+        drives take over from the holding currents; see hexapod_control.brakes)."""
+        on = bool(msg.data)
+        if self.brakes.drive_enable(on) == 'engaged':
+            self.set_rest(self.state.q)
+            self.stop_message = 'drive_enable false: standing on the holding brakes'
+            self.log.warn('brakes', 'drive_enable false: holding brakes engaged')
+            self.diag.soon()
+        elif on and self.brakes.latched:
+            self.log.warn('brakes.enable', f'drive_enable true during {self.brakes.reason}: '
+                                           'the brakes release at the next command that holds the '
+                                           'platform where it stands')
+            self.diag.soon()
 
     def set_rest(self, q):
         """The machine at rest at q, with the currents that hold it (and the
@@ -226,12 +256,21 @@ class PlantNode(HexapodNode):
 
     @property
     def braked(self) -> bool:
-        """Standing on the brakes: drive_enable false, or (realtime) no command yet."""
-        return self.brakes or (self.commands == 0 and self.p.hold_until_commanded
-                               and not self.lockstep)
+        """Standing on the brakes (a stop, or in real time no command yet)."""
+        return self.brakes.engaged
 
     def on_timer(self):
         self.late.tick()
+        if self.watchdog.expired and self.brakes.command_timeout() == 'engaged':
+            self.set_rest(self.state.q)
+            self.stop_message = (
+                f'{COMMAND_TIMEOUT_STOP}: no motor_voltages for {self.watchdog.age():.3f} s '
+                f'(command_timeout {self.p.command_timeout} s): the drive watchdog stopped the '
+                f'struts on the holding brakes (IEC 60204-1 stop category '
+                f'{br.STOP_CATEGORY[br.COMMAND_TIMEOUT]}); latched until drive_enable true and '
+                f'a command that holds the platform')
+            self.log.error('command_timeout', self.stop_message)
+            self.diag.soon()
         if self.braked:
             self.t_ns = self.get_clock().now().nanoseconds        # braked: time only
             self.publish_state()
@@ -323,7 +362,11 @@ class PlantNode(HexapodNode):
                 'step_time_max_ms': 1e3 * self.step_time_max,
                 'pose': np.round(s.q, 9).tolist(), 'currents_A': np.round(s.i, 6).tolist(),
                 'friction': self.friction, 'integrator': self.integrator,
-                'brakes': self.braked}
+                'brakes': self.braked, 'stop': self.brakes.reason,
+                'on_command_timeout': self.p.on_command_timeout}
+        if self.brakes.reason in br.STOP_CATEGORY:
+            vals['stop_category'] = br.STOP_CATEGORY[self.brakes.reason]
+            vals['enabled_since_stop'] = self.brakes.enabled_since_stop
         level, msg = OK, 'running'
         if self.lockstep:
             if self.commands == 0:
@@ -336,13 +379,20 @@ class PlantNode(HexapodNode):
             # period): the setpoint -> voltage chain missed the step, one period
             # more of delay in the loop
             vals['steps_on_previous_command'] = self.repeated
-            if self.braked:
+            if self.brakes.reason == br.STARTUP:
                 level, msg = OK, 'holding (brakes) until the first motor_voltages'
             elif self.coasting:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: coasting ' \
                                    'at zero voltage'
-        if self.brakes:                          # the controller's stop, either mode
-            level, msg = WARN, 'drive_enable false: standing on the holding brakes'
+        if self.brakes.reason == br.DRIVE_DISABLED:          # the controller's stop, either mode
+            level, msg = WARN, ('drive_enable false: standing on the holding brakes (the '
+                                'controller\'s stop, IEC 60204-1 category 0)'
+                                + ('; re-enabled: releasing at the first holding command'
+                                   if self.brakes.enabled_since_stop else ''))
+        elif self.brakes.reason == br.COMMAND_TIMEOUT:       # the drive's own watchdog stop
+            level, msg = ERROR, self.stop_message + (
+                '; re-enabled: releasing at the first holding command'
+                if self.brakes.enabled_since_stop else '')
         return level, msg, vals
 
 

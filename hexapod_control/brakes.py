@@ -1,0 +1,133 @@
+"""The drives' holding brakes: when they engage and when they may release, numpy only.
+
+plant_node stands for the servo drives and their holding brakes.  The rule
+is this module's :class:`DriveBrakes` (one object per machine, stepped by
+the node's events); :func:`holding_command` is its test of a command.
+
+Engaged (the struts stand where they are, at rest; nothing the voltages say
+moves them) by
+
+* ``STARTUP`` — before the first valid command (``hold_until_commanded``,
+  real time): the machine at power-up.  The first valid command releases.
+* ``DRIVE_DISABLED`` — ``drive_enable`` false from the controller
+  (feedforward_node's stop: a following-error stop or no feedback; it sends
+  zero voltage meanwhile: IEC 60204-1 stop category 0, power removed, brakes
+  hold).
+* ``COMMAND_TIMEOUT`` — the drive's own watchdog: no valid command for
+  ``command_timeout`` (a crashed controller, a cut link).  The drive stops
+  the struts itself, engages the brakes and removes the torque: stop
+  category 1 (a controlled stop by the drive, then power removed; the
+  simulated brake stops the struts at once).  Real time only: in lockstep the
+  plant's time stops with the commands, so nothing moves.
+
+``DRIVE_DISABLED`` and ``COMMAND_TIMEOUT`` are latched: the brakes release
+only when both hold:
+
+1. a ``drive_enable`` true arrived after the stop engaged (the controller
+   re-enabled: a true kept from before the stop does not count), and
+2. a fresh valid command arrives that *holds the platform where it stands*
+   (:func:`holding_command`): released, the drives start from the currents
+   that hold the platform at rest there, and that command keeps it there.
+
+So a stray ``true`` never drops the platform: while the controller has the
+drives stopped it sends zero voltage, which does not hold, and the brakes
+stay; and without commands nothing is released at all.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ['STARTUP', 'DRIVE_DISABLED', 'COMMAND_TIMEOUT', 'STOP_CATEGORY', 'HOLD_TOLERANCE',
+           'holding_command', 'DriveBrakes']
+
+STARTUP = 'STARTUP'
+DRIVE_DISABLED = 'DRIVE_DISABLED'
+COMMAND_TIMEOUT = 'COMMAND_TIMEOUT'
+STOP_CATEGORY = {DRIVE_DISABLED: 0, COMMAND_TIMEOUT: 1}      # IEC 60204-1 9.2.2
+
+# A command holds when every strut's steady current at rest, v/R, is within
+# this fraction of the largest holding current of its own holding current
+# (zero voltage is a whole holding current away: it never holds under gravity).
+HOLD_TOLERANCE = 0.5
+
+
+def holding_command(model, i_hold, v, tolerance: float = HOLD_TOLERANCE):
+    """Whether the voltages v (6,) [V] hold the platform at rest where the
+    holding currents are i_hold (6,) [A] (``plant.initial_state``'s):
+    (holds, strut index of the largest deviation, that deviation [A]).
+
+    At rest there is no back-emf, so v settles the currents at v/R (95); the
+    command holds when max |v/R − i_hold| ≤ tolerance · max |i_hold| (at
+    least 1 % of the amplifier's current limit, for a machine that needs
+    almost no current to stand)."""
+    i_v = np.asarray(v, dtype=float) / model.motor.resistance
+    i_hold = np.asarray(i_hold, dtype=float)
+    d = np.abs(i_v - i_hold)
+    k = int(np.argmax(d))
+    lim = max(tolerance * float(np.max(np.abs(i_hold))), 0.01 * model.motor.current_limit)
+    return bool(np.all(np.isfinite(d)) and d[k] <= lim), k, float(d[k])
+
+
+class DriveBrakes:
+    """The brake latch of the drives (see the module docstring).
+
+    ``reason``: '' (released) or STARTUP / DRIVE_DISABLED / COMMAND_TIMEOUT;
+    ``enabled_since_stop``: a drive_enable true arrived after the latched
+    stop engaged.  The event methods return 'engaged', 'released' or None;
+    the owner makes the machine stand (engaged) or hands it to the drives
+    at the holding currents (released).
+    ``hold_at_start``: engaged (STARTUP) until the first command;
+    ``brake_on_timeout``: :meth:`command_timeout` engages COMMAND_TIMEOUT
+    (False: the owner coasts, as a drive without brakes)."""
+
+    def __init__(self, hold_at_start: bool = True, brake_on_timeout: bool = True):
+        self.reason = STARTUP if hold_at_start else ''
+        self.brake_on_timeout = brake_on_timeout
+        self.enabled_since_stop = False
+        self.stops = 0                      # latched stops engaged so far
+
+    @property
+    def engaged(self) -> bool:
+        return bool(self.reason)
+
+    @property
+    def latched(self) -> bool:
+        """A latched stop (needs the controller's re-enable)."""
+        return self.reason in (DRIVE_DISABLED, COMMAND_TIMEOUT)
+
+    def _engage(self, reason: str):
+        was = self.engaged
+        self.reason = reason
+        self.enabled_since_stop = False
+        self.stops += 1
+        return None if was else 'engaged'
+
+    def drive_enable(self, on: bool):
+        """drive_enable received: false engages (latched), true marks the re-enable."""
+        if not on:
+            if self.reason == DRIVE_DISABLED:
+                self.enabled_since_stop = False
+                return None
+            return self._engage(DRIVE_DISABLED)
+        if self.latched:
+            self.enabled_since_stop = True
+        return None
+
+    def command_timeout(self):
+        """The command watchdog expired (real time)."""
+        if self.brake_on_timeout and not self.engaged:
+            return self._engage(COMMAND_TIMEOUT)
+        return None
+
+    def wants_hold_check(self) -> bool:
+        """Whether a command may release now if it holds (cheap to ask per command)."""
+        return self.latched and self.enabled_since_stop
+
+    def command(self, holds: bool = False):
+        """A valid command arrived; ``holds``: :func:`holding_command` of it
+        (only needed when :meth:`wants_hold_check`)."""
+        if self.reason == STARTUP or (self.wants_hold_check() and holds):
+            self.reason = ''
+            self.enabled_since_stop = False
+            return 'released'
+        return None
