@@ -57,7 +57,7 @@ def test_feedforward_watchdog_zeroes_the_voltage_without_feedback(launcher, prob
     pub_sp = probe.wait_matched('setpoint_cartesian', timeout=20)
     q = model.home_pose
     l = kin.strut_lengths(model, q)
-    clock = [1_000_000_000]
+    clock = [time.time_ns()]            # real time: stamps on the node's (system) clock
 
     def setpoint():
         clock[0] += 10_000_000
@@ -104,7 +104,7 @@ def test_fk_reseeds_from_the_commanded_pose_and_never_publishes_a_failure(launch
     pub_sp = probe.wait_matched('setpoint_pose', timeout=20)
     q0 = model.home_pose
     q1 = q0 + np.array([0.2, -0.05, 0.1, 0.0, 0.05, 0.0])
-    stamp = [1_000_000_000]
+    stamp = [time.time_ns()]            # real time: stamps on the node's (system) clock
 
     def feedback(q=None, l=None):
         stamp[0] += 1_000_000
@@ -145,14 +145,17 @@ def test_feedforward_step_bound_follows_the_stamp_gap_and_holds_on_a_jump(launch
     hold): the following-error trip, which would take over, is off."""
     require_install('feedforward_node')
     model = load_model()
+    # the stamps advance by exact periods, slower than the wall clock: a stamp
+    # age bound far beyond the test's length keeps the stamp window out of it
     launcher.start('feedforward_node', params={'feedback_timeout': 5.0,
-                                               'following_error_limit': 0.0})
+                                               'following_error_limit': 0.0,
+                                               'max_stamp_age': 3600.0})
     jf = probe.sub('joint_forces')
     probe.sub('diagnostics')
     pub_fb = probe.wait_matched('strut_feedback', timeout=20)
     pub_sp = probe.wait_matched('setpoint_cartesian', timeout=20)
     q0 = model.home_pose
-    t = [1_000_000_000]
+    t = [time.time_ns()]
     z = np.zeros(6)
 
     def send(q, dt_ms=1):
@@ -285,8 +288,11 @@ def test_nodes_freeze_the_start_up_heap_and_report_collections(launcher, probe):
 
 
 def test_plant_coasts_and_reports_without_commands(launcher, probe):
+    """on_command_timeout: coast (for studies; the default brakes): zero voltage
+    after command_timeout, a WARN, time and feedback go on."""
     require_install('plant_node')
-    pl = launcher.start('plant_node', params={'command_timeout': 0.2, 'marker_period': 0.0})
+    pl = launcher.start('plant_node', params={'command_timeout': 0.2, 'marker_period': 0.0,
+                                              'on_command_timeout': 'coast'})
     fb = probe.sub('strut_feedback')
     probe.sub('diagnostics')
     pub = probe.wait_matched('motor_voltages', timeout=20)
@@ -321,44 +327,192 @@ def test_plant_coasts_and_reports_without_commands(launcher, probe):
     assert pl.alive()
 
 
-def test_plant_stands_on_its_brakes_while_the_drives_are_disabled(launcher, probe):
-    """drive_enable false engages plant_node's holding brakes: the struts stop
-    and stay, whatever voltage comes; true releases them and the voltages act
-    again."""
+def _plant_rig(launcher, probe, **params):
+    """plant_node alone in real time: (feedback deque, voltage and drive_enable
+    publishers, moved(since) -> largest strut travel [m] since then)."""
     require_install('plant_node')
-    launcher.start('plant_node', params={'marker_period': 0.0})
+    launcher.start('plant_node', params={'marker_period': 0.0, **params})
     fb = probe.sub('strut_feedback')
     probe.sub('diagnostics')
     pub_v = probe.wait_matched('motor_voltages', timeout=20)
     pub_en = probe.wait_matched('drive_enable', timeout=20)
-    push = [30.0] * 6                                    # far from holding: the struts run
-    send = lambda: pub_v.publish(cv.float_array_to_msg(push))     # noqa: E731
 
     def moved(since):
         ls = np.array([m.position for t, m in fb if t >= since])
         return float(np.ptp(ls, axis=0).max()) if len(ls) > 1 else 0.0
-    # until the plant takes commands (its reader may match ours later than we see it)
+    return fb, pub_v, pub_en, moved
+
+
+def _send_until_taken(probe, send):
+    """Commands until the plant counts one (its reader may match ours later than we see it)."""
     end = time.monotonic() + 20
     while time.monotonic() < end:
         pump(probe, 0.1, send)
         d = diagnostics_of(probe, 'plant_node')
         if d is not None and int(cv.status_values(d).get('commands', 0)) > 0:
-            break
+            return
+    raise TimeoutError('plant_node took no command')
+
+
+def _holding_voltages(probe, model):
+    """The voltages that hold the platform at rest where plant_node reports it
+    (R times the holding currents at its pose)."""
+    import json
+
+    from hexapod_control import plant
+    d = diag_where(probe, 'plant_node', lambda v: 'pose' in v, timeout=20, what='the plant pose')
+    q = np.array(json.loads(cv.status_values(d)['pose']))
+    return plant.initial_state(model, q).i * model.motor.resistance
+
+
+def _pump_until(probe, send, pred, what, timeout=20.0):
+    """send() every 10 ms until pred() (host speed does not matter, only the outcome)."""
+    end = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > end:
+            raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
+        pump(probe, 0.05, send)
+
+
+def _plant_values(probe, pred, what, timeout=20.0):
+    return cv.status_values(diag_where(probe, 'plant_node', pred, timeout, what))
+
+
+def test_plant_stands_on_its_brakes_while_the_drives_are_disabled(launcher, probe):
+    """drive_enable false engages plant_node's holding brakes: the struts stop
+    and stay, whatever voltage comes.  A true alone releases nothing while the
+    commands would not hold the platform (here 30 V, far from holding: a
+    stray true never drops or throws the platform); the first command that
+    holds it where it stands releases them, and the voltages act again."""
+    model = load_model()
+    # commands at ~100 Hz from the probe: a generous watchdog keeps its stop out of this test
+    fb, pub_v, pub_en, moved = _plant_rig(launcher, probe, command_timeout=2.0)
+    volts = [[30.0] * 6]                               # far from holding: the struts run
+    send = lambda: pub_v.publish(cv.float_array_to_msg(volts[0]))     # noqa: E731
+    _send_until_taken(probe, send)
     t0 = time.monotonic()
-    pump(probe, 0.3, send)
-    assert moved(t0) > 1e-4                              # released: it moves
+    _pump_until(probe, send, lambda: moved(t0) > 1e-4, 'the struts to run')   # released: it moves
     pub_en.publish(Bool(data=False))
-    diag_where(probe, 'plant_node', lambda v: v.get('brakes') == 'true', what='brakes engaged')
+    _plant_values(probe, lambda v: v.get('brakes') == 'true', 'brakes engaged')
     t1 = time.monotonic()
     pump(probe, 0.5, send)
     assert moved(t1) == 0.0                              # braked: not a nanometre
     d = diagnostics_of(probe, 'plant_node')
     assert cv.status_level(d) == 1 and 'brakes' in d.message, d.message
+    assert cv.status_values(d)['stop'] == 'DRIVE_DISABLED' and 'category 0' in d.message
     pub_en.publish(Bool(data=True))
-    diag_where(probe, 'plant_node', lambda v: v.get('brakes') == 'false', what='brakes released')
-    t2 = time.monotonic()
+    _plant_values(probe, lambda v: v.get('enabled_since_stop') == 'true', 'the re-enable noted')
+    pump(probe, 0.5, send)                               # re-enabled, but 30 V does not hold
+    assert moved(t1) == 0.0
+    assert cv.status_values(diagnostics_of(probe, 'plant_node'))['brakes'] == 'true'
+    volts[0] = _holding_voltages(probe, model).tolist()
+    _pump_until(probe, send, lambda: cv.status_values(diagnostics_of(probe, 'plant_node'))[
+        'brakes'] == 'false', 'brakes released by a holding command')
+    t3 = time.monotonic()
     pump(probe, 0.3, send)
-    assert moved(t2) > 1e-4
+    assert moved(t3) < 1e-5                              # held where it stood
+    volts[0] = [30.0] * 6
+    t4 = time.monotonic()
+    _pump_until(probe, send, lambda: moved(t4) > 1e-4, 'the struts to follow again')
+
+
+def test_plant_brakes_on_command_timeout_latched_until_reenabled(launcher, probe):
+    """The drive's watchdog (default on_command_timeout: brake): commands stop
+    -> within command_timeout the struts stand on the holding brakes, ERROR
+    COMMAND_TIMEOUT_STOP with its stop category on /diagnostics; commands
+    alone (even holding ones) do not release, nor does a drive_enable true
+    with zero voltage (the controller's stop output); a true after the stop
+    and a holding command do, and the platform is where it stopped."""
+    model = load_model()
+    fb, pub_v, pub_en, moved = _plant_rig(launcher, probe, command_timeout=0.2)
+    pub_en.publish(Bool(data=True))                     # enabled before the stop: does not count
+    volts = [_holding_voltages(probe, model).tolist()]
+    send = lambda: pub_v.publish(cv.float_array_to_msg(volts[0]))     # noqa: E731
+    _send_until_taken(probe, send)
+    v = _plant_values(probe, lambda v: v.get('stop') == 'COMMAND_TIMEOUT',
+                      'the watchdog stop')               # no more commands
+    d = diagnostics_of(probe, 'plant_node')
+    assert cv.status_level(d) == 2, d.message
+    assert 'COMMAND_TIMEOUT_STOP' in d.message and 'stop category 1' in d.message, d.message
+    assert v['stop_category'] == '1' and v['brakes'] == 'true', v
+    t1 = time.monotonic()
+    probe.wait_for(lambda: len([1 for t, _ in fb if t >= t1]) > 20, 20, 'feedback while braked')
+    pump(probe, 0.5, send)                              # holding commands again: still latched
+    assert moved(t1) == 0.0                             # braked, time goes on
+    v = _plant_values(probe, lambda v: int(v['commands']) > 0 and v['stop'] == 'COMMAND_TIMEOUT',
+                      'still latched')
+    assert v['brakes'] == 'true' and v['enabled_since_stop'] == 'false', v
+    volts[0] = [0.0] * 6                                 # the controller's zero voltage ...
+    pub_en.publish(Bool(data=True))                     # ... and a (stray) true: nothing released
+    _pump_until(probe, send, lambda: cv.status_values(diagnostics_of(probe, 'plant_node')).get(
+        'enabled_since_stop') == 'true', 'the re-enable noted')
+    pump(probe, 0.5, send)
+    assert moved(t1) == 0.0
+    assert cv.status_values(diagnostics_of(probe, 'plant_node'))['brakes'] == 'true'
+    volts[0] = _holding_voltages(probe, model).tolist()
+    _pump_until(probe, send, lambda: cv.status_values(diagnostics_of(probe, 'plant_node'))[
+        'brakes'] == 'false', 'released by a holding command')
+    t2 = time.monotonic()
+    pump(probe, 0.1, send)
+    assert moved(t2) < 1e-5                              # held where it stopped
+
+
+def test_lockstep_cycle_goes_on_after_hostile_setpoints_and_stamps(launcher, probe):
+    """feedforward_node in lockstep (use_sim_time, stamp sync), the probe as
+    plant and ik: at every step the genuine feedback and setpoint come with
+    hostile ones of the same stamp — a 1e300 rate, a 1e300 acceleration, a
+    setpoint and a feedback stamped a year ahead, a truncated message.  Each
+    is refused with its code, and every step still gets its voltages (before:
+    FloatingPointError after the stamp was marked done, and the loop stopped
+    for good; a future stamp made the genuine stream 'backwards')."""
+    from rosgraph_msgs.msg import Clock
+    require_install('feedforward_node')
+    model = load_model()
+    # (a wall-clock feedback watchdog beyond the test's length: the probe's steps are slow)
+    launcher.start('feedforward_node', params={'use_sim_time': True, 'feedback_timeout': 60.0})
+    volts = probe.sub('motor_voltages')
+    probe.sub('diagnostics')
+    pub_fb = probe.wait_matched('strut_feedback', timeout=20)
+    pub_sp = probe.wait_matched('setpoint_cartesian', timeout=20)
+    pub_clock = probe.wait_matched('clock', timeout=20)
+    q = model.home_pose
+    l = kin.strut_lengths(model, q)
+    z = np.zeros(6)
+    year = 365 * 86400 * 1_000_000_000
+    P = 1_000_000
+
+    def step(k, hostile):
+        t = k * P
+        pub_clock.publish(Clock(clock=cv.ns_to_stamp(t)))
+        if hostile:
+            pub_fb.publish(cv.joint_state_to_msg(NAMES, l, z, z, t + year))
+            pub_sp.publish(cv.trajectory_to_msg(POSE, q, z + 1e300, z, t, 'world'))
+            pub_sp.publish(cv.trajectory_to_msg(POSE, q, z, z + 1e300, t, 'world'))
+            pub_sp.publish(cv.trajectory_to_msg(POSE, q, z, z, t + year, 'world'))
+            pub_sp.publish(b'\x00\x01\x00\x00\x07')            # truncated: 5 bytes
+        pub_fb.publish(cv.joint_state_to_msg(NAMES, l, z, z, t))
+        pub_sp.publish(cv.trajectory_to_msg(POSE, q, z, z, t, 'world'))
+
+    # the first step until the node answers it (discovery), then one step per answer
+    n0 = len(volts)
+    probe.wait_for(lambda: step(1, False) or len(volts) > n0, 20, 'the first voltages')
+    k = 1
+    for k in range(2, 42):
+        n = len(volts)
+        step(k, hostile=k % 2 == 0)
+        probe.wait_for(lambda: len(volts) > n, 10, f'the voltages of step {k}')
+    d = diag_where(probe, 'feedforward_node',
+                   lambda v: int(v.get('rejected.setpoint_cartesian.IMPLAUSIBLE', 0)) >= 40
+                   and int(v.get('rejected.setpoint_cartesian.STAMP_AHEAD', 0)) >= 20
+                   and int(v.get('rejected.strut_feedback.STAMP_AHEAD', 0)) >= 20
+                   and int(v.get('rejected.setpoint_cartesian.BAD_MESSAGE', 0)) >= 20,
+                   timeout=10, what='every hostile message counted')
+    v = cv.status_values(d)
+    assert int(v['cycles']) >= 41 and v['numeric_failures'] == '0' and v['fault'] == '', v
+    assert v['zero_outputs'] == '0', v
+    rest = _rest_voltages(model, q)
+    for _, m in list(volts)[-40:]:                      # every step held home, as without them
+        np.testing.assert_allclose(m.data, rest, atol=1e-6)
 
 
 def test_path_through_a_singularity_is_refused(launcher, probe, tmp_path):
@@ -464,13 +618,13 @@ class _Rig:
         probe.sub('diagnostics')
         self.pub_fb = probe.wait_matched('strut_feedback', timeout=20)
         self.pub_sp = probe.wait_matched('setpoint_cartesian', timeout=20)
-        self.t = 1_000_000_000
+        self.t = time.time_ns()         # stamps on the node's (system) clock
         self.Trigger = Trigger
         self.q0 = self.model.home_pose
         self.l0 = kin.strut_lengths(self.model, self.q0)
 
     def send(self, q, l):
-        self.t += 2_000_000
+        self.t = max(self.t + 2_000_000, time.time_ns())      # >= 2 periods: step bound 10 mm
         z = np.zeros(6)
         self.pub_fb.publish(cv.joint_state_to_msg(NAMES, l, z, z, self.t))
         self.pub_sp.publish(cv.trajectory_to_msg(POSE, q, z, z, self.t, 'world'))

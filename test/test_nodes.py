@@ -43,8 +43,10 @@ class Loop:
         self.voltage_limit = model.motor.voltage_limit
 
     def next_stamp(self) -> int:
-        self._stamp += 1
-        return self._stamp * 1_000_000_000
+        """A target stamp on the nodes' (sim) clock, after the previous one: ik_node
+        refuses a stamp more than max_stamp_lead ahead of its clock."""
+        self._stamp = max(self._stamp + 1, self.sim_ns())
+        return self._stamp
 
     def last(self, key, **fields):
         """Newest message of ``key`` that the tests did not publish themselves."""
@@ -370,6 +372,14 @@ def _target(loop, mutate=None, frame='world', stamp=None):
     return msg
 
 
+YEAR = 365 * 86400 * 1_000_000_000
+
+
+def _with_effort(msg, effort):
+    msg.effort = list(effort)
+    return msg
+
+
 def _set(obj, **kw):
     for k, v in kw.items():
         setattr(obj, k, v)
@@ -424,6 +434,32 @@ BAD_INPUTS = {
     'feedback_stamp_backwards': ('strut_feedback', lambda lp: _feedback(
         lp, lambda p, v, n: (p, v, n), stamp=1), [('feedforward_node', 'STAMP_BACKWARDS'),
                                                   ('fk_node', 'STAMP_BACKWARDS')]),
+    # finite but implausible values, and stamps far ahead of the nodes' clock
+    'target_huge': ('pose_target', lambda lp: _target(lp, lambda p: _set(p.position, x=1e300)),
+                    [('ik_node', 'IMPLAUSIBLE')]),
+    'target_stamp_ahead': ('pose_target', lambda lp: _target(lp, stamp=lp.sim_ns() + YEAR),
+                           [('ik_node', 'STAMP_AHEAD')]),
+    'setpoint_huge_rate': ('setpoint_cartesian', lambda lp: _setpoint(
+        lp, lambda m: _set(m.points[0], velocities=[1e300] * 6)),
+        [('feedforward_node', 'IMPLAUSIBLE')]),
+    'setpoint_huge_acceleration': ('setpoint_cartesian', lambda lp: _setpoint(
+        lp, lambda m: _set(m.points[0], accelerations=[0.0] * 5 + [-1e300])),
+        [('feedforward_node', 'IMPLAUSIBLE')]),
+    'setpoint_stamp_ahead': ('setpoint_cartesian', lambda lp: _setpoint(
+        lp, stamp=lp.sim_ns() + YEAR), [('feedforward_node', 'STAMP_AHEAD')]),
+    'setpoint_pose_stamp_ahead': ('setpoint_pose', lambda lp: _setpoint_pose(
+        lp, stamp=lp.sim_ns() + YEAR), [('fk_node', 'STAMP_AHEAD')]),
+    'feedback_huge': ('strut_feedback', lambda lp: _feedback(
+        lp, lambda p, v, n: (p, v[:5] + [1e300], n)),
+        [('feedforward_node', 'IMPLAUSIBLE'), ('fk_node', 'IMPLAUSIBLE')]),
+    'feedback_effort_nan': ('strut_feedback', lambda lp: _with_effort(
+        _feedback(lp, lambda p, v, n: (p, v, n)), [math.nan] * 6),
+        [('feedforward_node', 'NON_FINITE'), ('fk_node', 'NON_FINITE')]),
+    'feedback_stamp_ahead': ('strut_feedback', lambda lp: _feedback(
+        lp, lambda p, v, n: (p, v, n), stamp=lp.sim_ns() + YEAR),
+        [('feedforward_node', 'STAMP_AHEAD'), ('fk_node', 'STAMP_AHEAD')]),
+    'voltages_huge': ('motor_voltages', lambda lp: cv.float_array_to_msg([1.0] * 5 + [1e300]),
+                      [('plant_node', 'IMPLAUSIBLE')]),
     'voltages_nan': ('motor_voltages', lambda lp: cv.float_array_to_msg([1.0] * 5 + [math.nan]),
                      [('plant_node', 'NON_FINITE')]),
     'voltages_wrong_length': ('motor_voltages', lambda lp: cv.float_array_to_msg([1.0] * 7),

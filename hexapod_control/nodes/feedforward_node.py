@@ -326,8 +326,10 @@ class FeedforwardNode(HexapodNode):
 
     def take_setpoint(self, raw, arrival):
         stamp, (q, qd, qdd) = self.in_sp(raw)
-        # outside the stamp window: refused before it is compared with anything
-        self.sp_guard.check_window(stamp, arrival if not self.sim_time else self.now_ns())
+        # not backwards but outside the stamp window: refused before it is compared
+        # with anything (a backwards one is refused below, as a jump or as backwards)
+        if self.sp_guard.last is None or stamp >= self.sp_guard.last:
+            self.sp_guard.check_window(stamp, arrival if not self.sim_time else self.now_ns())
         if not self.sim_time:
             self.sp_age.add((arrival - stamp) * 1e-9)
         jump = None

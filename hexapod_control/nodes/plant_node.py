@@ -269,7 +269,7 @@ class PlantNode(HexapodNode):
                 f'struts on the holding brakes (IEC 60204-1 stop category '
                 f'{br.STOP_CATEGORY[br.COMMAND_TIMEOUT]}); latched until drive_enable true and '
                 f'a command that holds the platform')
-            self.log.error('command_timeout', self.stop_message)
+            self.log.warn('command_timeout', self.stop_message)      # (ERROR on /diagnostics)
             self.diag.soon()
         if self.braked:
             self.t_ns = self.get_clock().now().nanoseconds        # braked: time only
