@@ -2,7 +2,7 @@
 
 plant_node stands for the servo drives and their holding brakes.  The rule
 is this module's :class:`DriveBrakes` (one object per machine, stepped by
-the node's events); :func:`holding_command` is its test of a command.
+the node's events); :func:`takes_weight` is its test of a command.
 
 Engaged (the struts stand where they are, at rest; nothing the voltages say
 moves them) by
@@ -25,47 +25,49 @@ only when both hold:
 
 1. a ``drive_enable`` true arrived after the stop engaged (the controller
    re-enabled: a true kept from before the stop does not count), and
-2. a fresh valid command arrives that *holds the platform where it stands*
-   (:func:`holding_command`): released, the drives start from the currents
-   that hold the platform at rest there, and that command keeps it there.
+2. a fresh valid command arrives that *takes the platform's weight*
+   (:func:`takes_weight`): not the zero voltage of a stopped controller.
+   Released, the drives start from the currents that hold the platform at
+   rest where it stands, and the command acts from there (a holding command
+   keeps it there; what a moving one does is the controller's to supervise:
+   its following-error trip).
 
 So a stray ``true`` never drops the platform: while the controller has the
-drives stopped it sends zero voltage, which does not hold, and the brakes
+drives stopped it sends zero voltage, which takes no weight, and the brakes
 stay; and without commands nothing is released at all.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['STARTUP', 'DRIVE_DISABLED', 'COMMAND_TIMEOUT', 'STOP_CATEGORY', 'HOLD_TOLERANCE',
-           'holding_command', 'DriveBrakes']
+__all__ = ['STARTUP', 'DRIVE_DISABLED', 'COMMAND_TIMEOUT', 'STOP_CATEGORY', 'WEIGHT_FRACTION',
+           'takes_weight', 'DriveBrakes']
 
 STARTUP = 'STARTUP'
 DRIVE_DISABLED = 'DRIVE_DISABLED'
 COMMAND_TIMEOUT = 'COMMAND_TIMEOUT'
 STOP_CATEGORY = {DRIVE_DISABLED: 0, COMMAND_TIMEOUT: 1}      # IEC 60204-1 9.2.2
 
-# A command holds when every strut's steady current at rest, v/R, is within
-# this fraction of the largest holding current of its own holding current
-# (zero voltage is a whole holding current away: it never holds under gravity).
-HOLD_TOLERANCE = 0.5
+# A command takes the platform's weight when its voltages, as a vector over the
+# six struts, are at least this fraction of the holding voltages R i_hold.
+WEIGHT_FRACTION = 0.5
 
 
-def holding_command(model, i_hold, v, tolerance: float = HOLD_TOLERANCE):
-    """Whether the voltages v (6,) [V] hold the platform at rest where the
-    holding currents are i_hold (6,) [A] (``plant.initial_state``'s):
-    (holds, strut index of the largest deviation, that deviation [A]).
+def takes_weight(model, i_hold, v, fraction: float = WEIGHT_FRACTION):
+    """Whether the voltages v (6,) [V] take the platform's weight from the
+    brakes, where the currents that hold it at rest are i_hold (6,) [A]
+    (``plant.initial_state``'s): (ok, |v| [V], the threshold [V]).
 
-    At rest there is no back-emf, so v settles the currents at v/R (95); the
-    command holds when max |v/R − i_hold| ≤ tolerance · max |i_hold| (at
-    least 1 % of the amplifier's current limit, for a machine that needs
-    almost no current to stand)."""
-    i_v = np.asarray(v, dtype=float) / model.motor.resistance
-    i_hold = np.asarray(i_hold, dtype=float)
-    d = np.abs(i_v - i_hold)
-    k = int(np.argmax(d))
-    lim = max(tolerance * float(np.max(np.abs(i_hold))), 0.01 * model.motor.current_limit)
-    return bool(np.all(np.isfinite(d)) and d[k] <= lim), k, float(d[k])
+    At rest there is no back-emf, so v settles the currents at v/R (95):
+    the command is finite and |v| ≥ fraction · R |i_hold| (norms over the
+    struts; at least 0.1 % of the rail, for a machine that needs almost no
+    current to stand).  Zero voltage — a stopped controller's output — never
+    is; a holding command (|v| = R |i_hold|) or a moving one is."""
+    v = np.asarray(v, dtype=float)
+    norm = float(np.linalg.norm(v))
+    threshold = max(fraction * model.motor.resistance * float(np.linalg.norm(i_hold)),
+                    1e-3 * model.motor.voltage_limit)
+    return bool(np.all(np.isfinite(v)) and norm >= threshold), norm, threshold
 
 
 class DriveBrakes:
@@ -119,14 +121,14 @@ class DriveBrakes:
             return self._engage(COMMAND_TIMEOUT)
         return None
 
-    def wants_hold_check(self) -> bool:
-        """Whether a command may release now if it holds (cheap to ask per command)."""
+    def wants_weight_check(self) -> bool:
+        """Whether a command may release now if it takes the weight (cheap to ask per command)."""
         return self.latched and self.enabled_since_stop
 
-    def command(self, holds: bool = False):
-        """A valid command arrived; ``holds``: :func:`holding_command` of it
-        (only needed when :meth:`wants_hold_check`)."""
-        if self.reason == STARTUP or (self.wants_hold_check() and holds):
+    def command(self, takes: bool = False):
+        """A valid command arrived; ``takes``: :func:`takes_weight` of it
+        (only needed when :meth:`wants_weight_check`)."""
+        if self.reason == STARTUP or (self.wants_weight_check() and takes):
             self.reason = ''
             self.enabled_since_stop = False
             return 'released'

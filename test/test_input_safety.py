@@ -269,39 +269,42 @@ def test_stamp_window_keeps_unstamped_targets_and_the_defaults():
 
 # ------------------------------------------------------------- brakes ----
 
-def test_holding_command_accepts_the_holding_voltages_only(model):
+def test_takes_weight_refuses_the_zero_voltage_of_a_stopped_controller(model):
     s = plant.initial_state(model, model.home_pose)
     R = model.motor.resistance
-    assert br.holding_command(model, s.i, s.i * R)[0]
-    assert br.holding_command(model, s.i, s.i * R * 1.3)[0]          # within half
-    holds, k, d = br.holding_command(model, s.i, np.zeros(6))          # zero voltage drops it
-    assert not holds and d == pytest.approx(np.max(np.abs(s.i)))
-    assert not br.holding_command(model, s.i, s.i * R + [0, 0, 0, 30.0, 0, 0])[0]
-    assert not br.holding_command(model, s.i, [math.nan] * 6)[0]
+    hold = s.i * R
+    assert br.takes_weight(model, s.i, hold)[0]                        # holding
+    assert br.takes_weight(model, s.i, hold + [0, 0, 0, 30.0, 0, 0])[0]  # moving: the controller's
+    assert br.takes_weight(model, s.i, [30.0] * 6)[0]
+    ok, norm, threshold = br.takes_weight(model, s.i, np.zeros(6))      # zero voltage: it would drop
+    assert not ok and norm == 0.0
+    assert threshold == pytest.approx(0.5 * np.linalg.norm(hold))
+    assert not br.takes_weight(model, s.i, 0.4 * hold)[0]
+    assert not br.takes_weight(model, s.i, [math.nan] * 6)[0]
 
 
-def test_drive_brakes_latch_until_reenabled_and_a_holding_command():
+def test_drive_brakes_latch_until_reenabled_and_a_command_takes_the_weight():
     b = br.DriveBrakes(hold_at_start=True, brake_on_timeout=True)
     assert b.reason == br.STARTUP
     assert b.command_timeout() is None and b.reason == br.STARTUP      # no command yet: still startup
     assert b.command() == 'released' and not b.engaged                 # the first command
     # the drive's watchdog: latched
     assert b.command_timeout() == 'engaged' and b.reason == br.COMMAND_TIMEOUT
-    assert b.command(holds=True) is None                               # commands resume: not enough
-    assert not b.wants_hold_check()
+    assert b.command(takes=True) is None                               # commands resume: not enough
+    assert not b.wants_weight_check()
     b.drive_enable(True)                                               # the re-enable
-    assert b.wants_hold_check()
-    assert b.command(holds=False) is None and b.engaged                # zero / far command: still braked
-    assert b.command(holds=True) == 'released' and not b.engaged
+    assert b.wants_weight_check()
+    assert b.command(takes=False) is None and b.engaged                # zero voltage: still braked
+    assert b.command(takes=True) == 'released' and not b.engaged
     # the controller's stop; a true from before it does not count, one after does
     assert b.drive_enable(False) == 'engaged' and b.reason == br.DRIVE_DISABLED
     assert b.drive_enable(False) is None
-    assert b.command(holds=True) is None
+    assert b.command(takes=True) is None
     b.drive_enable(True)
     b.drive_enable(False)                                              # withdrawn again
-    assert b.command(holds=True) is None and b.engaged
+    assert b.command(takes=True) is None and b.engaged
     b.drive_enable(True)
-    assert b.command(holds=True) == 'released'
+    assert b.command(takes=True) == 'released'
     assert b.stops == 2                                                 # the timeout, the disable
     # a stray true while released changes nothing; coast mode never latches on timeout
     assert b.drive_enable(True) is None and not b.engaged
@@ -403,7 +406,6 @@ def test_hostile_setpoints_leave_the_lockstep_cycle_untouched(ff_node, model):
     year ahead, are refused (IMPLAUSIBLE, STAMP_AHEAD) before anything is
     computed or remembered; the genuine setpoint of that stamp is then
     computed as if they had never come."""
-    from hexapod_control.nodes.feedforward_node import FeedforwardNode  # noqa: F401
     node = ff_node
     _lockstep(node, model, 1_000_000)
     z = np.zeros(6)

@@ -378,13 +378,25 @@ def _plant_values(probe, pred, what, timeout=20.0):
     return cv.status_values(diag_where(probe, 'plant_node', pred, timeout, what))
 
 
+def _released_only_by_a_command_that_takes_the_weight(probe, send, volts, moved, since, then):
+    """Re-enabled: zero voltage (a stopped controller's output) leaves the
+    brakes on — nothing moved since ``since`` — then the command ``then``
+    releases them."""
+    volts[0] = [0.0] * 6
+    pump(probe, 0.5, send)
+    assert moved(since) == 0.0
+    assert cv.status_values(diagnostics_of(probe, 'plant_node'))['brakes'] == 'true'
+    volts[0] = list(then)
+    _pump_until(probe, send, lambda: cv.status_values(diagnostics_of(probe, 'plant_node'))[
+        'brakes'] == 'false', 'brakes released by a command that takes the weight')
+
+
 def test_plant_stands_on_its_brakes_while_the_drives_are_disabled(launcher, probe):
     """drive_enable false engages plant_node's holding brakes: the struts stop
-    and stay, whatever voltage comes.  A true alone releases nothing while the
-    commands would not hold the platform (here 30 V, far from holding: a
-    stray true never drops or throws the platform); the first command that
-    holds it where it stands releases them, and the voltages act again."""
-    model = load_model()
+    and stay, whatever voltage comes.  A true releases nothing while the
+    commands are the zero voltage of a stopped controller (a stray true never
+    drops the platform); the first command that takes the weight releases
+    them, and the voltages act again."""
     # commands at ~100 Hz from the probe: a generous watchdog keeps its stop out of this test
     fb, pub_v, pub_en, moved = _plant_rig(launcher, probe, command_timeout=2.0)
     volts = [[30.0] * 6]                               # far from holding: the struts run
@@ -402,16 +414,7 @@ def test_plant_stands_on_its_brakes_while_the_drives_are_disabled(launcher, prob
     assert cv.status_values(d)['stop'] == 'DRIVE_DISABLED' and 'category 0' in d.message
     pub_en.publish(Bool(data=True))
     _plant_values(probe, lambda v: v.get('enabled_since_stop') == 'true', 'the re-enable noted')
-    pump(probe, 0.5, send)                               # re-enabled, but 30 V does not hold
-    assert moved(t1) == 0.0
-    assert cv.status_values(diagnostics_of(probe, 'plant_node'))['brakes'] == 'true'
-    volts[0] = _holding_voltages(probe, model).tolist()
-    _pump_until(probe, send, lambda: cv.status_values(diagnostics_of(probe, 'plant_node'))[
-        'brakes'] == 'false', 'brakes released by a holding command')
-    t3 = time.monotonic()
-    pump(probe, 0.3, send)
-    assert moved(t3) < 1e-5                              # held where it stood
-    volts[0] = [30.0] * 6
+    _released_only_by_a_command_that_takes_the_weight(probe, send, volts, moved, t1, [30.0] * 6)
     t4 = time.monotonic()
     _pump_until(probe, send, lambda: moved(t4) > 1e-4, 'the struts to follow again')
 
@@ -422,11 +425,12 @@ def test_plant_brakes_on_command_timeout_latched_until_reenabled(launcher, probe
     COMMAND_TIMEOUT_STOP with its stop category on /diagnostics; commands
     alone (even holding ones) do not release, nor does a drive_enable true
     with zero voltage (the controller's stop output); a true after the stop
-    and a holding command do, and the platform is where it stopped."""
+    and a holding command do, and the platform stays where it stopped."""
     model = load_model()
     fb, pub_v, pub_en, moved = _plant_rig(launcher, probe, command_timeout=0.2)
     pub_en.publish(Bool(data=True))                     # enabled before the stop: does not count
-    volts = [_holding_voltages(probe, model).tolist()]
+    hold = _holding_voltages(probe, model).tolist()
+    volts = [hold]
     send = lambda: pub_v.publish(cv.float_array_to_msg(volts[0]))     # noqa: E731
     _send_until_taken(probe, send)
     v = _plant_values(probe, lambda v: v.get('stop') == 'COMMAND_TIMEOUT',
@@ -442,18 +446,15 @@ def test_plant_brakes_on_command_timeout_latched_until_reenabled(launcher, probe
     v = _plant_values(probe, lambda v: int(v['commands']) > 0 and v['stop'] == 'COMMAND_TIMEOUT',
                       'still latched')
     assert v['brakes'] == 'true' and v['enabled_since_stop'] == 'false', v
-    volts[0] = [0.0] * 6                                 # the controller's zero voltage ...
-    pub_en.publish(Bool(data=True))                     # ... and a (stray) true: nothing released
+    volts[0] = [0.0] * 6                                 # (zero voltage, as a stopped controller)
+    pub_en.publish(Bool(data=True))                     # the re-enable
     _pump_until(probe, send, lambda: cv.status_values(diagnostics_of(probe, 'plant_node')).get(
         'enabled_since_stop') == 'true', 'the re-enable noted')
-    pump(probe, 0.5, send)
-    assert moved(t1) == 0.0
-    assert cv.status_values(diagnostics_of(probe, 'plant_node'))['brakes'] == 'true'
-    volts[0] = _holding_voltages(probe, model).tolist()
-    _pump_until(probe, send, lambda: cv.status_values(diagnostics_of(probe, 'plant_node'))[
-        'brakes'] == 'false', 'released by a holding command')
+    _released_only_by_a_command_that_takes_the_weight(probe, send, volts, moved, t1,
+                                                      _holding_voltages(probe, model))
+    assert cv.status_level(diagnostics_of(probe, 'plant_node')) == 0
     t2 = time.monotonic()
-    pump(probe, 0.1, send)
+    pump(probe, 0.3, send)
     assert moved(t2) < 1e-5                              # held where it stopped
 
 

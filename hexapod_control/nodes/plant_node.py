@@ -28,8 +28,8 @@ Modes (``mode``):
   command for ``command_timeout`` s → the drive's watchdog stop
   (``on_command_timeout: brake``, the default): the holding brakes engage
   where the struts are, latched until the controller re-enables
-  (``drive_enable`` true after the stop) and a fresh command holds the
-  platform (``hexapod_control.brakes``), ERROR ``COMMAND_TIMEOUT_STOP`` on
+  (``drive_enable`` true after the stop) and a fresh command takes the
+  platform's weight (``hexapod_control.brakes``), ERROR ``COMMAND_TIMEOUT_STOP`` on
   /diagnostics (IEC 60204-1 stop category 1); ``coast``: zero voltage (the
   platform sinks under gravity, for studies) and a WARN.
 * ``lockstep`` — every valid ``motor_voltages`` message advances the plant by
@@ -44,12 +44,14 @@ Holding brakes: ``drive_enable`` false (feedforward_node stopped the drives:
 a following-error stop, or no feedback) engages them — the struts stop where
 they are, at rest, and stay (in lockstep, time still advances per command).
 They release only after a ``drive_enable`` true that came after the stop,
-at the first fresh command that holds the platform where it stands (a stray
-true, or zero voltage, releases nothing), with the currents that hold it
-there.  The rule and its stop categories: ``hexapod_control.brakes``.
+at the first fresh command that takes the platform's weight (a stray true,
+or the zero voltage of a stopped controller, releases nothing), starting
+from the currents that hold it where it stands.  The rule and its stop
+categories: ``hexapod_control.brakes``.
 
 Refused commands (non-finite, wrong length or layout, beyond the plausible
-range of ``hexapod_control.plausibility``) are counted, reported and ignored (realtime: the previous command stays until the watchdog
+range of ``hexapod_control.plausibility``) are counted, reported and
+ignored (realtime: the previous command stays until the watchdog
 expires); voltages beyond the rail are clamped by the plant (counted).
 """
 from __future__ import annotations
@@ -123,7 +125,7 @@ class PlantNode(HexapodNode):
                   range=(0.001, 60.0)),
         ParamSpec('on_command_timeout', 'brake', 'realtime, no valid command for command_timeout: '
                   'brake (the drive watchdog engages the holding brakes, latched until drive_enable '
-                  'true and a holding command; IEC 60204-1 stop category 1) or coast (zero voltage: '
+                  'true and a command that takes the weight; IEC 60204-1 stop category 1) or coast (zero voltage: '
                   'the platform sinks under gravity; for studies)', choices=('brake', 'coast'),
                   read_only=True),
         ParamSpec('hold_until_commanded', True, 'realtime: the machine stands still (its brakes '
@@ -214,14 +216,14 @@ class PlantNode(HexapodNode):
         self.watchdog.feed()
         self.coasting = False
         if self.brakes.engaged:
-            holds = (br.holding_command(self.model, self.state.i, v)[0]
-                     if self.brakes.wants_hold_check() else False)
+            takes = (br.takes_weight(self.model, self.state.i, v)[0]
+                     if self.brakes.wants_weight_check() else False)
             reason = self.brakes.reason
-            if self.brakes.command(holds) == 'released':
+            if self.brakes.command(takes) == 'released':
                 self.set_rest(self.state.q)
                 if reason != br.STARTUP:
-                    self.log.warn('brakes', f'{reason} cleared: drive_enable true and a holding '
-                                            'command; brakes released')
+                    self.log.warn('brakes', f'{reason} cleared: drive_enable true and a command '
+                                            'that takes the weight; brakes released')
                     self.diag.soon()
         if self.lockstep:
             if not self.brakes.engaged:
@@ -233,7 +235,7 @@ class PlantNode(HexapodNode):
     def on_drive_enable(self, msg):
         """drive_enable (the controller's): false engages the holding brakes —
         the struts stop where they are, at rest; true re-enables: the brakes
-        release at the next command that holds the platform there (the
+        release at the next command that takes the platform's weight (the
         drives take over from the holding currents; see hexapod_control.brakes)."""
         on = bool(msg.data)
         if self.brakes.drive_enable(on) == 'engaged':
@@ -243,8 +245,8 @@ class PlantNode(HexapodNode):
             self.diag.soon()
         elif on and self.brakes.latched:
             self.log.warn('brakes.enable', f'drive_enable true during {self.brakes.reason}: '
-                                           'the brakes release at the next command that holds the '
-                                           'platform where it stands')
+                                           'the brakes release at the next command that takes '
+                                           'the platform\'s weight')
             self.diag.soon()
 
     def set_rest(self, q):
@@ -268,7 +270,7 @@ class PlantNode(HexapodNode):
                 f'(command_timeout {self.p.command_timeout} s): the drive watchdog stopped the '
                 f'struts on the holding brakes (IEC 60204-1 stop category '
                 f'{br.STOP_CATEGORY[br.COMMAND_TIMEOUT]}); latched until drive_enable true and '
-                f'a command that holds the platform')
+                f'a command that takes the platform\'s weight')
             self.log.warn('command_timeout', self.stop_message)      # (ERROR on /diagnostics)
             self.diag.soon()
         if self.braked:
@@ -387,11 +389,11 @@ class PlantNode(HexapodNode):
         if self.brakes.reason == br.DRIVE_DISABLED:          # the controller's stop, either mode
             level, msg = WARN, ('drive_enable false: standing on the holding brakes (the '
                                 'controller\'s stop, IEC 60204-1 category 0)'
-                                + ('; re-enabled: releasing at the first holding command'
+                                + ('; re-enabled: releasing at the first command that takes the weight'
                                    if self.brakes.enabled_since_stop else ''))
         elif self.brakes.reason == br.COMMAND_TIMEOUT:       # the drive's own watchdog stop
             level, msg = ERROR, self.stop_message + (
-                '; re-enabled: releasing at the first holding command'
+                '; re-enabled: releasing at the first command that takes the weight'
                 if self.brakes.enabled_since_stop else '')
         return level, msg, vals
 
