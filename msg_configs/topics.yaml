@@ -95,9 +95,9 @@ topics:
     qos: stream
     joints: struts
     units: 'one point; positions l [m], velocities [m/s], accelerations [m/s^2]'
-    description: 'Strut setpoints from inverse kinematics (6)-(23).'
+    description: 'Strut setpoints from inverse kinematics (6)-(23), for viewers and recorders (feedforward_node takes the Cartesian setpoint and computes them itself).'
     publishers: [ik_node]
-    subscribers: [feedforward_node, monitor]
+    subscribers: [monitor]
 
   strut_feedback:
     name: strut_feedback
@@ -165,7 +165,7 @@ topics:
     type: std_msgs/msg/Bool
     qos: latched
     units: 'true: drives enabled, holding brakes released; false: drives disabled, brakes engaged'
-    description: 'Drive enable from feedforward_node: false while it has stopped the drives (following-error stop, no strut_feedback within feedback_timeout), when a machine must hold on its brakes instead of falling at zero voltage; true otherwise.  Published on every change, the last one kept for late joiners.'
+    description: 'Drive enable from feedforward_node: false while it has stopped the drives (following-error stop, no strut_feedback within feedback_timeout), when a machine must hold on its brakes instead of falling at zero voltage; true otherwise.  Published on every change, the last one kept for late joiners; reset_fault without a fault sends true again.  Only feedforward_node may publish it; plant_node releases its brakes only after a true that came after the stop and at a command that takes the platform weight (docs/safety.md).'
     publishers: [feedforward_node]
     subscribers: [plant_node, monitor]
 

@@ -28,9 +28,12 @@ subscriber (never lost to discovery).
 
 Default gains follow from the drive model (see :func:`default_gains`).
 Safety: refused inputs (non-finite, wrong names or lengths, wrong frame,
-stamps going back, a setpoint outside the stroke) are counted and reported
-and never reach the output; a setpoint that jumps beyond the step bound is
-counted and reported and the machine is held, under control, at the last
+values beyond the machine's plausible ranges (``hexapod_control.plausibility``),
+stamps going back or outside the stamp window, a setpoint outside the stroke)
+are counted and reported and never reach the output, nor advance any state;
+a cycle whose computation fails numerically still sends voltages for its
+stamp (the hold of the last regulated pose at rest, ``NUMERIC_FAILURE``);
+a setpoint that jumps beyond the step bound is counted and reported and the machine is held, under control, at the last
 accepted pose (at rest) — for it and for every later setpoint as far from
 that pose; no feedback for
 ``feedback_timeout`` s → zero voltage, integrator reset, ERROR on
