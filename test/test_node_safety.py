@@ -538,11 +538,13 @@ def test_path_through_a_singularity_is_refused(launcher, probe, tmp_path):
     probe.sub('motion_status')
     pub = probe.wait_matched('pose_target', timeout=20)
     t0 = time.monotonic()
-    pub.publish(cv.pose_stamped_to_msg(goal, 5_000_000_000, 'world'))
+    stamp = time.time_ns()               # real time: a stamp on the node's (system) clock
+    pub.publish(cv.pose_stamped_to_msg(goal, stamp, 'world'))
     st = probe.wait_message('motion_status', lambda m: cv.status_values(m)['state'] == 'rejected',
                             since=t0)
     v = cv.status_values(st)
-    assert v['reason'] == 'PATH_FORMULATION_SINGULARITY' and v['target_stamp'] == '5.000000000', v
+    assert v['reason'] == 'PATH_FORMULATION_SINGULARITY', v
+    assert v['target_stamp'] == f'{stamp * 1e-9:.9f}', v
     assert 'path leaves the workspace' in st.message
 
 
@@ -579,7 +581,9 @@ def test_bad_startup_parameters_are_refused_with_a_reason(launcher, tmp_path):
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_nodes_stop_cleanly_on_signals(launcher, probe, sig):
     require_install('fk_node', 'plant_node')
-    procs = [launcher.start('fk_node'), launcher.start('plant_node', params={'mode': 'lockstep'})]
+    # (fk_node on the lockstep plant's /clock: its stamps are sim time)
+    procs = [launcher.start('fk_node', params={'use_sim_time': True}),
+             launcher.start('plant_node', params={'mode': 'lockstep'})]
     probe.wait_message('pose_estimate', timeout=30)          # both up: plant -> fk -> estimate
     for p in procs:
         p.proc.send_signal(sig)
@@ -646,7 +650,8 @@ class _Rig:
         probe = self.probe
         probe.wait_for(lambda: self.send(self.q0, self.l0) or len(self.jf) > 5, 10,
                        'feedforward flowing')
-        d = self.diag(lambda v: 'fault' in v, 'diagnostics with the fault value')
+        d = self.diag(lambda v: 'fault' in v and int(v.get('cycles', 0)) > 0,
+                      'diagnostics of the flowing loop with the fault value')
         v = cv.status_values(d)
         assert v['fault'] == '' and v['following_error_trips'] == '0', v
         assert cv.status_level(d) == 0, d.message
