@@ -30,7 +30,7 @@ from .. import conversions as cv
 from .. import kinematics as kin
 from ..executive import (MOVING, QUEUED, REJECTED, RUNNING, Executive, TargetLimits,
                          program_config, program_id)
-from .common import OK, WARN, HexapodNode, LateTicks, ParameterError, ParamSpec, run
+from .common import OK, STAMP_PARAMS, WARN, HexapodNode, LateTicks, ParameterError, ParamSpec, run
 
 NODE_NAME = 'ik_node'
 
@@ -99,6 +99,7 @@ class IkNode(HexapodNode):
         ParamSpec('start_pose', lambda model: model.home_pose.tolist(),
                   'initial setpoint [X, Y, Z, phi, theta, psi] (default: the machine home pose)',
                   'm, rad', read_only=True, length=6),
+        *STAMP_PARAMS,
     )
 
     def __init__(self, **kwargs):
@@ -118,7 +119,7 @@ class IkNode(HexapodNode):
         self.last_msgs = None
         self.ticks = 0
         self.late = LateTicks(p.control_period)      # real-time timer ticks
-        self.target_guard = cv.StampGuard(allow_zero=True)
+        self.target_guard = self.stamp_guard(allow_zero=True)
 
         frame = p.world_frame
         self.w_cart = cdr.TrajectoryWriter(self.pose_names, frame)      # serialized once per tick
@@ -166,10 +167,9 @@ class IkNode(HexapodNode):
     # ------------------------------------------------------------ requests --
     def on_target(self, msg):
         goal = cv.pose_from_msg(msg, self.p.world_frame, reference=self.exec.queue_start(),
-                                tolerance=self.p.quaternion_tolerance)
+                                tolerance=self.p.quaternion_tolerance, bounds=self.bounds.pose)
         stamp = cv.header_stamp_ns(msg)
-        self.target_guard.check(stamp)
-        self.target_guard.accept(stamp)
+        self.target_guard.take(stamp, self.now_ns())
         self.report(self.exec.submit_target(goal, stamp), 'pose_target')
 
     def on_program(self, msg):
