@@ -125,14 +125,16 @@ def test_readme_is_short_and_keeps_the_two_commands():
 
 def test_nothing_cites_files_users_do_not_have():
     """The shipped text cites docs/equations.md, not the model file of the
-    development machine, which a user's clone does not have."""
-    gone = ('../' + 'shared', 'EQUATIONS' + '.md')
+    development machine, which a user's clone does not have.  Only the
+    optional developer tools (``../shared/tools``: the real ros2 CLI, which
+    tests use when present and skip without) may be named."""
+    gone = re.compile(r'\.\./' + 'shared(?!/tools)|EQUATIONS' + r'\.md')
     found = []
     for sub in ('hexapod_control', 'config', 'msg_configs', 'docs', 'test', 'bench'):
         for p in (ROOT / sub).rglob('*'):
             if p.suffix in ('.py', '.md', '.yaml') and p.is_file():
-                found += [f'{p.relative_to(ROOT)}: {g}' for g in gone if g in p.read_text()]
-    found += [f'README.md: {g}' for g in gone if g in README.read_text()]
+                found += [f'{p.relative_to(ROOT)}: {m}' for m in gone.findall(p.read_text())]
+    found += [f'README.md: {m}' for m in gone.findall(README.read_text())]
     assert not found, found
 
 
