@@ -1,6 +1,6 @@
 """ament_python build script for hexapod_control.
 
-Data files under config/ and msg_configs/ are globbed when setup.py runs, so a
+Data files under config/, msg_configs/ and launch/ are globbed when setup.py runs, so a
 new file there is installed by the next ``colcon build`` without editing this
 file (scripts/setup.sh rebuilds whenever one of them changes).
 """
@@ -39,6 +39,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         *tree_data_files('config'),
         *tree_data_files('msg_configs'),
+        *tree_data_files('launch'),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -58,6 +59,7 @@ setup(
             'record = hexapod_control.tools.record:main',
             'demo = hexapod_control.tools.demo:main',
             'studies = hexapod_control.tools.studies:main',
+            'bringup = hexapod_control.tools.bringup:main',
         ],
     },
 )

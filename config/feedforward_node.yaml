@@ -17,7 +17,8 @@
     enable_coriolis: true
     enable_damping: true
     enable_gravity: true
-    enable_friction: true          # effective only when the machine file has friction.coefficient > 0
+    enable_friction: false         # compensate the joint friction (machine file friction.coefficient > 0):
+                                   # as plant_node's friction (the machine's); both: friction:=true (launch, bringup)
     integral_limit: 2000.0         # N, anti-windup bound of |ki * integral|
     inductance_compensation: true  # add L di/dt
     feedback_timeout: 0.5          # s, watchdog -> zero voltage

@@ -9,7 +9,8 @@
     control_period: 0.001          # s per control cycle
     timer_phase: 0.0               # fraction of a period where the realtime timer ticks
     integration_step: 0.001        # s, plant step (control_period must be a multiple)
-    friction: false                # simulate joint friction (~10x the cost of a step)
+    friction: false                # simulate joint friction (~10x the cost of a step); feedforward_node's
+                                   # enable_friction must agree: both with friction:=true (launch, bringup)
     effort: actuator               # actuator (82) | motor (K_t i / K_a)
     integrator: frozen             # frozen (fast, coefficients per 4 ms window) | rk4 (reference)
     encoder_resolution: 1.0e-8     # m

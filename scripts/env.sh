@@ -27,6 +27,22 @@ else
     echo "env.sh: $_hc_root/install/setup.bash missing; run scripts/setup.sh" >&2
 fi
 
+# ros2 launch (when ../shared/tools/install-ros2-tools.sh --launch installed it:
+# scripts/test.sh does) imports composition_interfaces, built into the venv.
+if [ -f "$VIRTUAL_ENV/opt/composition_interfaces/setup.bash" ]; then
+    # shellcheck disable=SC1091
+    . "$VIRTUAL_ENV/opt/composition_interfaces/setup.bash"
+fi
+
+# The package's console scripts (bringup, target, monitor, ...; what `ros2 run
+# hexapod_control <exe>` runs) by name.
+_hc_lib="$_hc_root/install/hexapod_control/lib/hexapod_control"
+case ":$PATH:" in
+    *":$_hc_lib:"*) ;;
+    *) export PATH="$_hc_lib:$PATH" ;;
+esac
+unset _hc_lib
+
 # The venv is itself an ament prefix (message packages, rmw, ...), but nothing
 # puts it on AMENT_PREFIX_PATH, so ament_index lookups of wheel packages fail.
 case ":${AMENT_PREFIX_PATH:-}:" in

@@ -10,6 +10,36 @@ cd "$ROOT"
 # shellcheck disable=SC1091
 source scripts/env.sh
 
+# The real ros2 CLI and ros2 launch for test/test_cli.py, from ../shared/tools
+# where it exists (without it those tests skip, saying so).  Installed once per
+# venv: a stamp of the installer and its sources skips it afterwards.
+ros2_tools() {
+    local tools="$ROOT/../shared/tools" stamp="$VIRTUAL_ENV/.hexapod_ros2_tools.sha256" sum
+    [ -x "$tools/install-ros2-tools.sh" ] || return 0
+    sum="$(cat "$tools/install-ros2-tools.sh" "$tools"/*.tar.gz | sha256sum | cut -d' ' -f1)"
+    installed() {
+        [ -x "$VIRTUAL_ENV/bin/ros2" ] && [ -f "$VIRTUAL_ENV/opt/composition_interfaces/setup.bash" ] \
+            && [ "$(cat "$stamp" 2>/dev/null)" = "$sum" ]
+    }
+    installed && return 0
+    (   # one installer at a time per venv (parallel test runs share it)
+        flock 9
+        installed && exit 0
+        echo "test: installing the ros2 CLI and ros2 launch into $VIRTUAL_ENV (once)"
+        if [ -f "$VIRTUAL_ENV/opt/composition_interfaces/setup.bash" ]; then
+            set +u   # its launch_ros check imports composition_interfaces
+            # shellcheck disable=SC1091
+            . "$VIRTUAL_ENV/opt/composition_interfaces/setup.bash"
+            set -u
+        fi
+        bash "$tools/install-ros2-tools.sh" --launch
+        echo "$sum" >"$stamp"
+    ) 9>"$VIRTUAL_ENV/.hexapod_ros2_tools.lock"
+}
+ros2_tools
+# shellcheck disable=SC1091
+source scripts/env.sh        # again: composition_interfaces on the paths
+
 # A fresh DDS domain per run (1..101; 0 is everyone's default), or the one
 # HEXAPOD_TEST_DOMAIN_ID names (parallel runs on one machine pick distinct ones).
 ROS_DOMAIN_ID=${HEXAPOD_TEST_DOMAIN_ID:-$(( (RANDOM ^ $$) % 101 + 1 ))}
@@ -31,7 +61,8 @@ trap cleanup EXIT
 echo "test: ROS_DOMAIN_ID=$ROS_DOMAIN_ID ROS_LOG_DIR=$ROS_LOG_DIR"
 
 set +e
-python -m pytest test/ -q --timeout="${PYTEST_TIMEOUT:-600}" "$@"
+# no path here: pytest.ini's testpaths (test/) unless the arguments name files
+python -m pytest -q --timeout="${PYTEST_TIMEOUT:-600}" "$@"
 rc=$?
 set -e
 

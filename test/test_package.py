@@ -19,7 +19,7 @@ REQUIRED_EXEC_DEPENDS = {
 }
 EXPECTED_SCRIPTS = {
     'ik_node', 'fk_node', 'feedforward_node', 'plant_node',
-    'target', 'monitor', 'record', 'demo', 'studies',
+    'target', 'monitor', 'record', 'demo', 'studies', 'bringup',
 }
 # Top-level modules that may legitimately import ROS (message conversions,
 # the ROS interface contract); nodes/ and tools/ are subpackages, not globbed.
@@ -95,7 +95,7 @@ def test_ament_index_marker_installed():
                        shallow=False)
 
 
-@pytest.mark.parametrize('subdir', ['config', 'msg_configs'])
+@pytest.mark.parametrize('subdir', ['config', 'msg_configs', 'launch'])
 def test_data_files_installed(subdir):
     _require_install()
     files = _data_files(subdir)

@@ -262,6 +262,23 @@ def machine_file_spec() -> ParamSpec:
                      read_only=True)
 
 
+def friction_report(model, used: bool, param: str, verb: str) -> tuple[str, dict]:
+    """Which joint friction a node uses: a start-up log phrase and /diagnostics
+    values (``friction``: used; ``friction_coefficient``: μ [-] in use, 0 when
+    off; ``machine_friction_coefficient``: the machine file's μ [-]).
+    ``param``: the node's switch (its name in the log), ``verb``: simulated /
+    compensated."""
+    mu = float(model.friction.coefficient)
+    if used:
+        text = f'joint friction {verb} (μ = {mu:g}, {param}: true)'
+    elif mu > 0:
+        text = f'joint friction not {verb} ({param}: false; the machine file has μ = {mu:g})'
+    else:
+        text = f'no joint friction (the machine file has μ = 0)'
+    return text, {'friction': bool(used), 'friction_coefficient': mu if used else 0.0,
+                  'machine_friction_coefficient': mu}
+
+
 def parse_cpu_list(text: str) -> set[int]:
     """CPUs of a Linux cpu list ('1', '0-1', '0,2-3'; '' = none) as a set;
     ValueError with the reason when malformed."""

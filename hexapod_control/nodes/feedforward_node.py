@@ -62,7 +62,7 @@ from .. import dynamics as dyn
 from .. import kinematics as kin
 from .. import plant
 from .common import (ERROR, OK, WARN, HexapodNode, ParamSpec, RawInput, Watchdog, WindowSamples,
-                     WindowStats, run)
+                     WindowStats, friction_report, run)
 
 NODE_NAME = 'feedforward_node'
 
@@ -194,9 +194,11 @@ class FeedforwardNode(HexapodNode):
                   read_only=True),
         ParamSpec('control_period', 0.001, 'control period: integrator step and the di/dt '
                   'difference', 's', range=(1e-4, 0.1), read_only=True),
-        *(ParamSpec(f'enable_{t}', True, f'include the {t.replace("_", " ")} term in the '
-                    'feedforward' + (' (only when the machine file has friction.coefficient > 0)'
-                                     if t == 'friction' else ''))
+        *(ParamSpec(f'enable_{t}', t != 'friction', f'include the {t.replace("_", " ")} term in '
+                    'the feedforward' + (' (only when the machine file has friction.coefficient > '
+                                         '0): compensate the friction the machine has, as '
+                                         'plant_node\'s friction (both: friction:=true of '
+                                         'sim.launch.py / bringup)' if t == 'friction' else ''))
           for t in dyn.TERM_KEYS),
         # the gains' defaults follow the drive model and control_period (declared above)
         ParamSpec('kp', lambda model, period=DESIGN_PERIOD: default_gains(model, period)['kp'],
@@ -297,8 +299,8 @@ class FeedforwardNode(HexapodNode):
             f'ready: sync={"stamp" if self.stamp_sync else "latest"}, kp={self.p.kp:.4g} N/m, '
             f'kd={self.p.kd:.4g} N*s/m, ki={self.p.ki:.4g} N/(m*s) (defaults for '
             f'{g["bandwidth_hz"]:g} Hz at {1e3 * self.p.control_period:g} ms; strut mass '
-            f'{g["mass"]:.0f} kg, back-emf damping {g["back_emf_damping"]:.3g} N*s/m), friction '
-            f'{"on" if self.friction_on else "off"}')
+            f'{g["mass"]:.0f} kg, back-emf damping {g["back_emf_damping"]:.3g} N*s/m), '
+            f'{self.friction_used()[0]}')
 
     def params_changed(self, params, names):
         p = params
@@ -311,6 +313,10 @@ class FeedforwardNode(HexapodNode):
         self.watchdog.timeout = p.feedback_timeout
         self.servo.set_gains(p.kp, p.kd, p.ki, p.integral_limit)
         self.servo.inductance_compensation = bool(p.inductance_compensation)
+
+    def friction_used(self):
+        """(log phrase, /diagnostics values) of the joint friction compensated now."""
+        return friction_report(self.model, self.friction_on, 'enable_friction', 'compensated')
 
     # -------------------------------------------------------------- inputs --
     def on_setpoint(self, raw):
@@ -598,7 +604,7 @@ class FeedforwardNode(HexapodNode):
     def diagnostic_status(self):
         vals = {'sync': 'stamp' if self.stamp_sync else 'latest', 'cycles': self.cycles,
                 'zero_outputs': self.zero_outputs, 'clamped_cycles': self.clamped,
-                'friction': self.friction_on,
+                **self.friction_used()[1],
                 'feedback_age_s': self.watchdog.age(),
                 'last_voltages_V': np.round(self.last_v, 6).tolist(),
                 'integral_force_N': [round(x, 6) for x in self.servo.integral_force()],

@@ -55,7 +55,7 @@ from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import plant
-from .common import OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog, run
+from .common import OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog, friction_report, run
 
 NODE_NAME = 'plant_node'
 
@@ -91,7 +91,9 @@ class PlantNode(HexapodNode):
                   'pose at start [X, Y, Z, phi, theta, psi], at rest with the currents that hold it '
                   '(default: the machine home pose)', 'm, rad', length=6, read_only=True),
         ParamSpec('friction', False, 'simulate the joint friction of the machine file (when '
-                  'friction.coefficient > 0); ~10x the cost of a step', read_only=True),
+                  'friction.coefficient > 0); ~10x the cost of a step; feedforward_node\'s '
+                  'enable_friction should agree (both: friction:=true of sim.launch.py / bringup)',
+                  read_only=True),
         ParamSpec('effort', 'actuator', 'JointState effort: actuator (force of the screw on the nut '
                   '(82), one more forward-dynamics call) or motor (K_t i / K_a, free)',
                   choices=('actuator', 'motor'), read_only=True),
@@ -138,6 +140,8 @@ class PlantNode(HexapodNode):
         self.period_ns = int(round(p.control_period * 1e9))
         self.friction = bool(p.friction and self.model.friction.enabled)
         q0 = np.array(p.initial_pose, dtype=float)
+        self.friction_text, self.friction_values = friction_report(
+            self.model, self.friction, 'friction', 'simulated')
         self.integrator = 'rk4' if self.friction else p.integrator
         self.set_rest(q0)                       # self.state, and self.fast (frozen) or None
         self.Ka_inv = 1.0 / self.model.drive.K_a
@@ -180,8 +184,7 @@ class PlantNode(HexapodNode):
             f'ready: {p.mode}, {p.control_period * 1e3:g} ms per cycle in {self.substeps} '
             f'{self.integrator} step(s)'
             + (' (rk4: friction on)' if self.integrator != p.integrator else '')
-            + f', friction {"on" if self.friction else "off"}, start '
-            f'{np.round(q0, 6).tolist()}')
+            + f', {self.friction_text}, start {np.round(q0, 6).tolist()}')
 
     # ------------------------------------------------------------ commands --
     def on_voltages(self, raw):
@@ -322,7 +325,7 @@ class PlantNode(HexapodNode):
                 'step_time_mean_ms': 1e3 * self.step_time_sum / max(1, self.steps),
                 'step_time_max_ms': 1e3 * self.step_time_max,
                 'pose': np.round(s.q, 9).tolist(), 'currents_A': np.round(s.i, 6).tolist(),
-                'friction': self.friction, 'integrator': self.integrator,
+                **self.friction_values, 'integrator': self.integrator,
                 'brakes': self.braked}
         level, msg = OK, 'running'
         if self.lockstep:

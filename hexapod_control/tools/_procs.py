@@ -7,7 +7,8 @@ stderr in ``<log_dir>/<name>.log``.  ``stop_all()`` stops them in reverse
 order: SIGINT (rclpy's normal shutdown), then SIGTERM, then SIGKILL of the
 child's whole process group after timeouts.  It is idempotent and is also
 registered with ``atexit``, so an exception or Ctrl-C in the demo never
-leaves a node running.
+leaves a node running.  With ``echo`` (a text stream, e.g. sys.stdout) every
+line of every child also goes there, prefixed ``[<name>] `` (bringup).
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import atexit
 import os
 import signal
 import subprocess
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +54,7 @@ class Child:
     proc: subprocess.Popen
     log: object = field(repr=False, default=None)
     returncode: Optional[int] = None
+    copier: Optional[threading.Thread] = field(repr=False, default=None)
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -67,12 +70,17 @@ class Child:
 class ProcessGroup:
     """The demo's children; stop_all() on exit, whatever happens."""
 
-    def __init__(self, log_dir: Path, prefix: Optional[Path] = None, env: Optional[dict] = None):
+    def __init__(self, log_dir: Path, prefix: Optional[Path] = None, env: Optional[dict] = None,
+                 echo=None):
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.prefix = Path(prefix) if prefix else package_prefix()
         self.env = dict(os.environ if env is None else env)
         self.children: List[Child] = []
+        self.echo = echo
+        self._echo_lock = threading.Lock()
+        if echo is not None:
+            self.env.setdefault('PYTHONUNBUFFERED', '1')      # print() lines as they come
         atexit.register(self.stop_all)
 
     def start(self, exe: str, ros_args: Sequence[str] = (), args: Sequence[str] = (),
@@ -85,11 +93,39 @@ class ProcessGroup:
         argv = [str(path), *args] + (['--ros-args', *ros_args] if ros_args else [])
         log_path = self.log_dir / f'{name}.log'
         log = open(log_path, 'wb')
-        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        out = log if self.echo is None else subprocess.PIPE
+        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 env=self.env, start_new_session=True)
         child = Child(name, argv, log_path, proc, log)
+        if self.echo is not None:
+            child.copier = threading.Thread(target=self._copy, args=(child,), daemon=True,
+                                            name=f'echo-{name}')
+            child.copier.start()
         self.children.append(child)
         return child
+
+    def _copy(self, child: Child) -> None:
+        """echo: each line of the child to its log file and, prefixed, to self.echo."""
+        prefix = f'[{child.name}] '
+        for line in iter(child.proc.stdout.readline, b''):
+            try:
+                child.log.write(line)
+                child.log.flush()
+            except ValueError:                     # closed after a stop that timed out
+                pass
+            with self._echo_lock:
+                try:
+                    self.echo.write(prefix + line.decode(errors='replace').rstrip('\n') + '\n')
+                    self.echo.flush()
+                except (OSError, ValueError):      # the stream went away: keep the log
+                    pass
+        child.proc.stdout.close()
+
+    def _close_log(self, child: Child) -> None:
+        if child.copier is not None:
+            child.copier.join(5.0)                 # the pipe ends with the process
+        if child.log is not None and not child.log.closed:
+            child.log.close()
 
     def check(self) -> None:
         """Raise ChildDied if a child ended."""
@@ -116,8 +152,7 @@ class ProcessGroup:
             except subprocess.TimeoutExpired:
                 continue
         child.returncode = child.proc.poll()
-        if child.log is not None and not child.log.closed:
-            child.log.close()
+        self._close_log(child)
         return child.returncode
 
     def stop_all(self, timeout: float = 5.0) -> dict:
@@ -138,6 +173,5 @@ class ProcessGroup:
         for c in reversed(self.children):
             out[c.name] = self.stop(c, timeout=0.1) if c.proc.poll() is None else c.proc.poll()
             c.returncode = out[c.name]
-            if c.log is not None and not c.log.closed:
-                c.log.close()
+            self._close_log(c)
         return out

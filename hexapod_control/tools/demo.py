@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _ros
+from .graph import format_param as _fmt_param
 from .. import cdr
 from ..model import share_file
 
@@ -306,8 +307,9 @@ class Sequencer:
     """Runs the phases in the main thread, spinning the demo node meanwhile."""
 
     def __init__(self, tool: _ros.ToolContext, dn: DemoNode, procs, circle, timeouts: dict,
-                 progress: bool = True):
+                 progress: bool = True, friction: bool = False):
         self.t = tool
+        self.friction = friction            # the plant simulates it: the feedforward compensates it
         self.dn = dn
         self.procs = procs
         self.circle = circle
@@ -516,7 +518,8 @@ class Sequencer:
         return end_q
 
     def set_feedforward(self, enabled: bool):
-        """All enable_<term> parameters of feedforward_node (its parameter service)."""
+        """All enable_<term> parameters of feedforward_node (its parameter service);
+        enable_friction on only with the plant's friction."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
         from ..dynamics import TERM_KEYS
@@ -525,8 +528,9 @@ class Sequencer:
         try:
             self.wait(cli.service_is_ready, 'the feedforward_node parameter service', 30.0)
             req = SetParameters.Request()
-            req.parameters = [Parameter(f'enable_{t}', Parameter.Type.BOOL, enabled).to_parameter_msg()
-                              for t in TERM_KEYS]
+            req.parameters = [Parameter(f'enable_{t}', Parameter.Type.BOOL,
+                                        enabled and (t != 'friction' or self.friction)
+                                        ).to_parameter_msg() for t in TERM_KEYS]
             fut = cli.call_async(req)
             self.wait(fut.done, 'feedforward_node to set its parameters', 30.0)
             bad = [r.reason for r in fut.result().results if not r.successful]
@@ -553,18 +557,6 @@ def _ensure_installed(no_setup: bool) -> None:
     missing = [e for e in exes if not executable(e).is_file()]
     if missing:
         raise DemoError(f'still not installed after setup: {missing}')
-
-
-def _fmt_param(v) -> str:
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, (list, tuple)):
-        return '[' + ','.join(_fmt_param(float(x) if isinstance(x, int) else x) for x in v) + ']'
-    return str(v)
 
 
 def _node_args(exe, sim, extra: dict, ns=None, remaps=None):
@@ -718,7 +710,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
                 refused = set_realtime_priority(args.priority)
                 if refused:
                     print(f'[demo] {refused}', file=sys.stderr, flush=True)
-            seq = Sequencer(t, dn, procs, circle, timeouts, progress=not args.quiet)
+            seq = Sequencer(t, dn, procs, circle, timeouts, progress=not args.quiet,
+                            friction=friction)
             _wait_graph(seq, dn, contract, timeouts['startup'])
             seq.wait(ready_path.exists, 'the recorder to match every publisher', timeouts['startup'])
             # the recorder sees its readers matched; each writer in the other

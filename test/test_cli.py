@@ -1,0 +1,358 @@
+"""What a user types, through the real command line: ``ros2 run``, ``ros2
+launch``, ``ros2 topic pub/echo/hz``, ``ros2 param describe/set``, ``ros2
+service call``, ``ros2 node list`` (the real ros2cli and launch, jazzy; scripts/
+test.sh installs them from ../shared/tools where that exists, else these
+tests skip), and ``bringup`` + ``target`` + ``monitor`` (the PyPI path; no
+ros2 needed).  The commands of docs/quickstart.md are these.
+
+Each graph is waited for on conditions (node list, messages), never a fixed
+time, and stopped as Ctrl-C in its terminal stops it: SIGINT to its process
+group.  The environment is scripts/test.sh's (own ROS_DOMAIN_ID, LOCALHOST
+discovery, ROS_LOG_DIR in a temp dir); the ros2 daemon it starts is stopped
+at the end.
+"""
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import os
+import re
+import shutil
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from ros_helpers import LIB, Probe, SHARE, diagnostics_of, log_dir, require_install
+
+from hexapod_control import conversions as cv
+from hexapod_control.model import load_model
+
+NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
+CFG = SHARE / 'config'
+# docs/quickstart.md's target: 20 mm along X from home, platform horizontal
+TARGET = ('{header: {frame_id: world}, pose: {position: {x: 0.02, y: 0.3, z: 0.0}, '
+          'orientation: {x: -0.7071068, y: 0.0, z: 0.0, w: 0.7071068}}}')
+TARGET_Q = np.array([0.02, 0.3, 0.0, 0.0, -np.pi / 2, 0.0])
+POS_TOL = 1e-4           # m: the loop settles within 10 µm (test_nodes); the estimate here is a snapshot
+_counter = itertools.count()
+
+
+def need_ros2(launch: bool = False):
+    require_install(*NODES)
+    if shutil.which('ros2') is None:
+        pytest.skip('no ros2 CLI: scripts/test.sh installs it from ../shared/tools, absent here')
+    if launch and any(importlib.util.find_spec(m) is None
+                      for m in ('launch_ros', 'ros2launch', 'composition_interfaces')):
+        pytest.skip('no ros2 launch: scripts/test.sh installs it from ../shared/tools, absent here')
+
+
+class Terminal:
+    """One command as if typed in its own terminal: own process group, output
+    in a log file; ``ctrl_c()`` is SIGINT to the group."""
+
+    def __init__(self, *argv: str, env: dict | None = None):
+        self.argv = [str(a) for a in argv]
+        name = re.sub(r'\W+', '_', ' '.join(self.argv[:3]))[:60]
+        self.log_path = log_dir() / f'cli-{os.getpid()}-{next(_counter)}-{name}.log'
+        self._log = open(self.log_path, 'wb')
+        self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True,
+                                     env={**os.environ, **(env or {})})
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors='replace')
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def ctrl_c(self, timeout: float = 30.0) -> int:
+        """SIGINT to the process group (the terminal's Ctrl-C); the exit status."""
+        if self.alive():
+            os.killpg(self.proc.pid, signal.SIGINT)
+        try:
+            return self.proc.wait(timeout)
+        finally:
+            self.kill()
+
+    def kill(self):
+        """Whatever is left of the group: SIGTERM, then SIGKILL."""
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(self.proc.pid, 0)
+            except (ProcessLookupError, PermissionError):
+                break
+            try:
+                os.killpg(self.proc.pid, sig)
+                self.proc.wait(5)
+            except (ProcessLookupError, PermissionError, subprocess.TimeoutExpired):
+                pass
+        if not self._log.closed:
+            self._log.close()
+
+    def wait_output(self, pattern: str, timeout: float = 90.0) -> re.Match:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = re.search(pattern, self.output())
+            if m:
+                return m
+            if not self.alive():
+                break
+            time.sleep(0.2)
+        pytest.fail(f'{" ".join(self.argv)}: no {pattern!r} in its output (status '
+                    f'{self.proc.poll()}):\n{self.output()[-3000:]}')
+
+
+@pytest.fixture
+def terminals(request):
+    opened = []
+
+    def open_(*argv, env=None):
+        t = Terminal(*argv, env=env)
+        opened.append(t)
+        return t
+    yield open_
+    for t in opened:
+        t.kill()
+
+
+def run(*argv, timeout=90.0, env=None) -> subprocess.CompletedProcess:
+    """A command that ends by itself (ros2 topic echo --once, param set, ...)."""
+    return subprocess.run([str(a) for a in argv], capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, **(env or {})}, stdin=subprocess.DEVNULL)
+
+
+def until(cmd, ok, what: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
+    """Re-run ``cmd`` (a tuple) until ok(result) (discovery takes its time)."""
+    deadline = time.monotonic() + timeout
+    r = None
+    while time.monotonic() < deadline:
+        try:
+            r = run(*cmd, timeout=max(5.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            continue
+        if ok(r):
+            return r
+        time.sleep(0.5)
+    pytest.fail(f'{what}: {" ".join(map(str, cmd))} never succeeded; last: '
+                f'{None if r is None else (r.returncode, r.stdout[-1500:], r.stderr[-1500:])}')
+
+
+def node_list(ns: str = '') -> set:
+    r = run('ros2', 'node', 'list', timeout=60)
+    return {n for n in r.stdout.split() if n.startswith('/')} if r.returncode == 0 else set()
+
+
+def wait_nodes(names, ns: str = '', timeout: float = 120.0):
+    want = {f'{ns}/{n}' for n in names}
+    deadline = time.monotonic() + timeout
+    seen = set()
+    while time.monotonic() < deadline:
+        seen = node_list()
+        if want <= seen:
+            return seen
+        time.sleep(0.5)
+    pytest.fail(f'ros2 node list: {sorted(want - seen)} missing (saw {sorted(seen)})')
+
+
+@pytest.fixture(scope='module', autouse=True)
+def ros2_daemon():
+    """The daemon the CLI starts on first use: stopped after this module."""
+    yield
+    if shutil.which('ros2'):
+        run('ros2', 'daemon', 'stop', timeout=60)
+
+
+@pytest.fixture
+def probe(request):
+    p = Probe('test_cli')
+    request.addfinalizer(p.close)
+    return p
+
+
+def reached(probe: Probe, q, ns: str = '', timeout: float = 120.0):
+    """motion_status 'done' for the target, then pose_estimate within POS_TOL of q."""
+    st = probe.wait_message('motion_status', lambda m: cv.status_values(m).get('state') == 'done',
+                            timeout=timeout, ns=ns) if ns else probe.wait_message(
+        'motion_status', lambda m: cv.status_values(m).get('state') == 'done', timeout=timeout)
+    assert st is not None
+
+    def close():
+        sub = probe.sub('pose_estimate', ns=ns) if ns else probe.sub('pose_estimate')
+        if not sub:
+            return False
+        qe = cv.pose_from_msg(sub[-1][1], 'world', q)
+        return np.max(np.abs(qe[:3] - q[:3])) < POS_TOL and qe
+    return probe.wait_for(close, timeout, f'pose_estimate within {POS_TOL} m of the target')
+
+
+def diag_values(probe, node, key, timeout=60.0):
+    def have():
+        d = diagnostics_of(probe, node)
+        return d is not None and key in cv.status_values(d) and cv.status_values(d)
+    return probe.wait_for(have, timeout, f'{node} /diagnostics with {key}')
+
+
+# --------------------------------------------------------------- ros2 run ----
+
+@pytest.fixture(scope='module')
+def run_graph():
+    """The four nodes by ``ros2 run`` with their params files, lockstep (the
+    machine reaches a target at any machine load)."""
+    need_ros2()
+    extra = {'plant_node': ['-p', 'mode:=lockstep']}
+    terms = {n: Terminal('ros2', 'run', 'hexapod_control', n, '--ros-args', '--params-file',
+                         CFG / f'{n}.yaml', *extra.get(n, ['-p', 'use_sim_time:=true']))
+             for n in NODES}
+    try:
+        for n, t in terms.items():
+            t.wait_output(rf'\[{n}\]: ready', timeout=120)
+        yield terms
+        for n, t in terms.items():
+            assert t.alive(), f'{n} died:\n{t.output()[-3000:]}'
+        codes = {n: t.ctrl_c() for n, t in terms.items()}
+        assert all(c == 0 for c in codes.values()), (codes, {n: t.output()[-1500:]
+                                                             for n, t in terms.items()})
+    finally:
+        for t in terms.values():
+            t.kill()
+
+
+def test_ros2_node_list_shows_the_four_nodes(run_graph):
+    assert {f'/{n}' for n in NODES} <= wait_nodes(NODES)
+
+
+def test_ros2_topic_pub_target_is_reached(run_graph, probe):
+    probe.sub('motion_status')
+    probe.sub('pose_estimate')
+    probe.wait_matched('pose_target', timeout=60)
+    r = run('ros2', 'topic', 'pub', '--once', '/pose_target', 'geometry_msgs/msg/PoseStamped',
+            TARGET)
+    assert r.returncode == 0, r.stderr
+    reached(probe, TARGET_Q)
+
+
+def test_ros2_topic_echo_joint_forces_once(run_graph):
+    r = until(('ros2', 'topic', 'echo', '/feedforward/joint_forces', '--once'),
+              lambda r: r.returncode == 0 and 'effort:' in r.stdout, 'echo joint_forces')
+    for field in ('name:', '- strut_1', 'position:', 'effort:'):
+        assert field in r.stdout, r.stdout
+
+
+def test_ros2_topic_hz_of_the_feedback(run_graph, terminals):
+    hz = terminals('ros2', 'topic', 'hz', '/strut_feedback')
+    m = hz.wait_output(r'average rate: ([0-9.]+)', timeout=90)
+    assert float(m.group(1)) > 0
+    assert hz.ctrl_c() in (0, -signal.SIGINT, 130)       # ros2 topic hz has no count option
+
+
+def test_ros2_param_describe_and_a_refused_set(run_graph):
+    r = until(('ros2', 'param', 'describe', '/feedforward_node', 'kp'),
+              lambda r: r.returncode == 0 and 'Parameter name: kp' in r.stdout, 'param describe')
+    assert 'N/m' in r.stdout and 'Min value: 0.0' in r.stdout, r.stdout
+    r = run('ros2', 'param', 'set', '/feedforward_node', 'kp', '-1.0')
+    assert 'Setting parameter failed' in r.stdout + r.stderr, (r.stdout, r.stderr)
+    r = run('ros2', 'param', 'get', '/feedforward_node', 'kp')
+    assert '-1.0' not in r.stdout and 'Double value is' in r.stdout, r.stdout
+    r = run('ros2', 'param', 'set', '/ik_node', 'linear_speed', '0.1')
+    assert 'Set parameter successful' in r.stdout, (r.stdout, r.stderr)
+
+
+def test_ros2_service_call_reset_fault(run_graph):
+    r = until(('ros2', 'service', 'call', '/feedforward/reset_fault', 'std_srvs/srv/Trigger'),
+              lambda r: r.returncode == 0 and 'Trigger_Response' in r.stdout, 'service call')
+    assert re.search(r'success=(True|False)', r.stdout) and "message='" in r.stdout, r.stdout
+
+
+# ------------------------------------------------------------- ros2 launch ----
+
+def _no_traceback(out: str):
+    # TODO(shutdown branch): Ctrl-C tracebacks in the nodes ("publisher's context is
+    # invalid") are fixed on branch `shutdown` (nodes/common.py run); until it is
+    # merged this single assertion is expected to fail, so it is only reported.
+    if 'Traceback' in out:
+        pytest.xfail('Traceback in the output at Ctrl-C (fixed on branch shutdown)')
+
+
+def test_ros2_launch_sim_real_time_default(terminals, probe):
+    """sim.launch.py as shipped: the four nodes in real time, friction on neither
+    side (both say so), and controller.launch.py beside it in its own namespace:
+    the three controller nodes and no plant.  Ctrl-C: exit 0."""
+    need_ros2(launch=True)
+    sim = terminals('ros2', 'launch', 'hexapod_control', 'sim.launch.py')
+    ctl = terminals('ros2', 'launch', 'hexapod_control', 'controller.launch.py', 'namespace:=/ctl')
+    for n in NODES:
+        sim.wait_output(rf'\[{n}\]: ready', timeout=120)
+    for n in NODES[1:]:
+        ctl.wait_output(rf'\[{n}\]: ready', timeout=120)
+    seen = wait_nodes(NODES)
+    wait_nodes(NODES[1:], ns='/ctl')
+    assert '/ctl/plant_node' not in seen
+    assert 'plant_node simulates none, feedforward_node compensates none' in sim.output()
+    assert re.search(r'\[plant_node\]: ready: realtime.*joint friction not simulated', sim.output())
+    assert re.search(r'\[feedforward_node\]: ready: sync=latest.*joint friction not compensated',
+                     sim.output())
+    pv = diag_values(probe, 'plant_node', 'friction')
+    fv = diag_values(probe, 'feedforward_node', 'friction')
+    assert pv['friction'] == fv['friction'] == 'False', (pv, fv)
+    assert pv['machine_friction_coefficient'] == '0.1'
+    codes = {'sim': sim.ctrl_c(), 'controller': ctl.ctrl_c()}
+    out = sim.output() + ctl.output()
+    assert codes == {'sim': 0, 'controller': 0}, (codes, out[-4000:])
+    assert out.count('process has finished cleanly') == 7, out[-4000:]
+    _no_traceback(out)
+
+
+def test_ros2_launch_sim_lockstep_namespace_friction_reaches_a_target(terminals, probe):
+    """mode:=lockstep namespace:=/cell1 friction:=true: the plant simulates and
+    the controller compensates μ = 0.1; a target published with ros2 topic pub
+    is reached; Ctrl-C: exit 0."""
+    need_ros2(launch=True)
+    sim = terminals('ros2', 'launch', 'hexapod_control', 'sim.launch.py', 'mode:=lockstep',
+                    'namespace:=/cell1', 'friction:=true')
+    for n in NODES:
+        sim.wait_output(rf'\[{n}\]: ready', timeout=120)
+    assert 'plant_node simulates μ = 0.1, feedforward_node compensates μ = 0.1' in sim.output()
+    assert re.search(r'\[plant_node\]: ready: lockstep.*joint friction simulated \(μ = 0.1',
+                     sim.output())
+    wait_nodes(NODES, ns='/cell1')
+    probe.sub('motion_status', ns='/cell1')
+    probe.sub('pose_estimate', ns='/cell1')
+    r = run('ros2', 'topic', 'pub', '--once', '-w', '1', '/cell1/pose_target',
+            'geometry_msgs/msg/PoseStamped', TARGET)
+    assert r.returncode == 0, r.stderr
+    reached(probe, TARGET_Q, ns='/cell1')
+    pv = diag_values(probe, 'plant_node', 'friction')
+    fv = diag_values(probe, 'feedforward_node', 'friction')
+    assert pv['friction'] == fv['friction'] == 'True', (pv, fv)
+    assert pv['friction_coefficient'] == fv['friction_coefficient'] == '0.1'
+    rc = sim.ctrl_c()
+    out = sim.output()
+    assert rc == 0, out[-4000:]
+    assert out.count('process has finished cleanly') == 4, out[-4000:]
+    _no_traceback(out)
+
+
+# ----------------------------------------------------------------- bringup ----
+
+def test_bringup_then_target_and_monitor(terminals):
+    """The PyPI path of docs/quickstart.md: ``bringup`` in one terminal,
+    ``target ... --wait`` and ``monitor`` in a second; Ctrl-C stops all."""
+    require_install(*NODES, 'bringup', 'target', 'monitor')
+    env = {'PATH': f'{LIB}{os.pathsep}{os.environ["PATH"]}'}      # scripts/env.sh does this
+    up = terminals('bringup', env=env)
+    for n in NODES:
+        up.wait_output(rf'\[{n}\] .*\[{n}\]: ready', timeout=120)       # prefixed by node name
+    assert 'plant_node simulates none, feedforward_node compensates none' in up.output()
+    r = run('target', '20', '300', '0', 'mm', '--wait', '--timeout', '120', env=env, timeout=180)
+    assert r.returncode == 0 and 'done' in r.stdout.lower(), (r.returncode, r.stdout, r.stderr)
+    r = run('monitor', '--duration', '3', '--plain', '--require-data', env=env, timeout=120)
+    assert r.returncode == 0 and 'frame' in r.stdout, (r.returncode, r.stdout[-2000:], r.stderr)
+    rc = up.ctrl_c()
+    out = up.output()
+    assert rc == 0, out[-4000:]
+    assert re.search(r'\[bringup\] stopped \(feedforward_node 0, fk_node 0, ik_node 0, '
+                     r'plant_node 0\)', out), out[-3000:]

@@ -1,0 +1,179 @@
+"""The graph of sim.launch.py / controller.launch.py / bringup (tools/graph.py),
+without processes: nodes, params files, per-mode parameters, friction on both
+sides or neither, argument checks, and the launch files built from it."""
+import importlib.util
+import itertools
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hexapod_control.tools import bringup, graph
+
+ROOT = Path(__file__).resolve().parents[1]
+MACHINE = str(ROOT / 'config' / 'hexapod.yaml')
+
+
+def _by_exe(specs):
+    return {s.executable: s for s in specs}
+
+
+def test_default_graph_is_the_four_nodes_in_real_time_with_their_params_files():
+    specs = graph.nodes()
+    assert [s.executable for s in specs] == ['plant_node', 'ik_node', 'fk_node', 'feedforward_node']
+    for s in specs:
+        assert Path(s.params_file).is_file() and Path(s.params_file).name == f'{s.executable}.yaml'
+        assert s.parameters['use_sim_time'] is False
+        assert s.namespace == '' and '-r' not in s.ros_args()
+        assert 'control_period' not in s.parameters and 'machine_file' not in s.parameters
+    assert _by_exe(specs)['plant_node'].parameters['mode'] == 'realtime'
+
+
+@pytest.mark.parametrize('mode, friction, plant', list(itertools.product(
+    graph.MODES, ['true', 'false', 'True', True, False], [True, False])))
+def test_every_combination_compensates_what_the_plant_simulates(mode, friction, plant):
+    specs = _by_exe(graph.nodes(mode=mode, friction=friction, plant=plant))
+    want = str(friction).lower() == 'true'
+    assert specs['feedforward_node'].parameters['enable_friction'] is want
+    if plant:
+        assert specs['plant_node'].parameters['friction'] is want
+        assert specs['plant_node'].parameters['mode'] == mode
+        assert specs['plant_node'].parameters['use_sim_time'] is False     # it makes /clock
+    else:
+        assert 'plant_node' not in specs and len(specs) == 3
+    for exe in ('ik_node', 'fk_node', 'feedforward_node'):
+        assert specs[exe].parameters['use_sim_time'] is (mode == 'lockstep')
+
+
+def test_shipped_params_files_and_node_defaults_agree_on_friction():
+    """ros2 run of the nodes with or without their params files: the controller
+    compensates exactly the friction the plant simulates."""
+    from hexapod_control.nodes.feedforward_node import FeedforwardNode
+    from hexapod_control.nodes.plant_node import PlantNode
+
+    def from_file(exe, key):
+        with open(ROOT / 'config' / f'{exe}.yaml') as f:
+            return yaml.safe_load(f)['/**']['ros__parameters'][key]
+
+    def default(cls, key):
+        return next(p.default for p in cls.PARAMS if p.name == key)
+    assert from_file('plant_node', 'friction') == from_file('feedforward_node', 'enable_friction')
+    assert default(PlantNode, 'friction') == default(FeedforwardNode, 'enable_friction')
+
+
+def test_rate_sets_the_control_period_of_the_servo_nodes():
+    specs = _by_exe(graph.nodes(rate='500'))
+    for exe in ('plant_node', 'ik_node', 'feedforward_node'):
+        assert specs[exe].parameters['control_period'] == pytest.approx(0.002, rel=1e-12)
+        assert f'control_period:={0.002!r}' in specs[exe].ros_args()
+    assert 'control_period' not in specs['fk_node'].parameters
+    assert _by_exe(graph.nodes(rate=250))['ik_node'].parameters['control_period'] == pytest.approx(0.004)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'rate': '300'}, 'divided by a whole number'),
+    ({'rate': '2000'}, 'divided by a whole number'),
+    ({'rate': 'fast'}, 'number in Hz'),
+    ({'rate': '-1000'}, 'positive'),
+    ({'rate': 'nan'}, 'positive'),
+    ({'mode': 'turbo'}, 'mode must be one of'),
+    ({'friction': 'maybe'}, 'true or false'),
+    ({'machine_file': '/nonexistent/hexapod.yaml'}, 'does not exist'),
+])
+def test_bad_arguments_are_refused_with_a_reason(kwargs, match):
+    with pytest.raises(graph.GraphError, match=match):
+        graph.nodes(**kwargs)
+
+
+def test_namespace_and_machine_file_reach_every_node():
+    for s in graph.nodes(namespace='cell1', machine_file=MACHINE):
+        assert s.namespace == '/cell1'
+        args = s.ros_args()
+        assert args[args.index('-r') + 1] == '__ns:=/cell1'
+        assert s.parameters['machine_file'] == MACHINE
+    assert all(s.namespace == '' for s in graph.nodes(namespace='/'))
+
+
+def test_friction_summary_names_both_sides():
+    off = graph.friction_summary(graph.nodes())
+    assert 'plant_node simulates none' in off and 'feedforward_node compensates none' in off
+    assert 'μ = 0.1' in off                                   # the machine file's
+    on = graph.friction_summary(graph.nodes(friction='true'))
+    assert 'plant_node simulates μ = 0.1' in on and 'feedforward_node compensates μ = 0.1' in on
+    ctl = graph.friction_summary(graph.nodes(friction='true', plant=False))
+    assert 'plant_node' not in ctl and 'compensates μ = 0.1' in ctl
+
+
+def test_friction_report_of_the_nodes():
+    from conftest import make_model
+    from hexapod_control.nodes.common import friction_report
+    from hexapod_control.model import load_model
+    model = load_model()
+    text, vals = friction_report(model, True, 'friction', 'simulated')
+    assert text == 'joint friction simulated (μ = 0.1, friction: true)'
+    assert vals == {'friction': True, 'friction_coefficient': 0.1, 'machine_friction_coefficient': 0.1}
+    text, vals = friction_report(model, False, 'enable_friction', 'compensated')
+    assert 'not compensated' in text and 'enable_friction: false' in text and 'μ = 0.1' in text
+    assert vals['friction'] is False and vals['friction_coefficient'] == 0.0
+    text, vals = friction_report(make_model(friction={'coefficient': 0.0}), False, 'friction',
+                                 'simulated')
+    assert 'no joint friction' in text and vals['machine_friction_coefficient'] == 0.0
+
+
+def test_graph_module_imports_neither_rclpy_nor_launch():
+    code = ('import sys, hexapod_control.tools.graph; '
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('rclpy', 'launch', 'launch_ros')); assert not bad, bad")
+    r = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
+def test_bringup_options_are_the_launch_arguments():
+    parser = bringup.make_parser()
+    a = parser.parse_args([])
+    assert {k: getattr(a, k) for k in graph.DEFAULTS} == graph.DEFAULTS
+    a = parser.parse_args(['--mode', 'lockstep', '--namespace', '/c', '--machine-file', MACHINE,
+                           '--rate', '500', '--friction'])
+    assert (a.mode, a.namespace, a.machine_file, a.rate, a.friction) == (
+        'lockstep', '/c', MACHINE, '500', 'true')
+    assert parser.parse_args(['--friction', 'False']).friction == 'false'
+    with pytest.raises(SystemExit):
+        parser.parse_args(['--mode', 'turbo'])
+
+
+def test_bringup_refuses_a_bad_rate(capsys):
+    assert bringup.main(['--rate', '300']) == 2
+    assert 'divided by a whole number' in capsys.readouterr().err
+
+
+def _load_launch_file(name):
+    for mod in ('launch', 'launch_ros'):
+        if importlib.util.find_spec(mod) is None:
+            pytest.skip(f'{mod} not installed (scripts/test.sh installs it from ../shared/tools '
+                        'where that exists)')
+    spec = importlib.util.spec_from_file_location(name.replace('.', '_'), ROOT / 'launch' / name)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.generate_launch_description()
+
+
+@pytest.mark.parametrize('name, plant', [('sim.launch.py', True), ('controller.launch.py', False)])
+def test_launch_files_start_the_graph_of_graph_py(name, plant):
+    from launch import LaunchContext
+    from launch.actions import DeclareLaunchArgument, OpaqueFunction
+    from launch_ros.actions import Node
+    ld = _load_launch_file(name)
+    declared = [e for e in ld.entities if isinstance(e, DeclareLaunchArgument)]
+    assert [(d.name, d.default_value[0].perform(LaunchContext())) for d in declared] == [
+        (a.name, a.default) for a in graph.ARGUMENTS]
+    context = LaunchContext()
+    context.launch_configurations.update({'mode': 'lockstep', 'namespace': 'c1', 'machine_file': '',
+                                          'rate': '500', 'friction': 'true'})
+    opaque = next(e for e in ld.entities if isinstance(e, OpaqueFunction))
+    nodes = [a for a in opaque.execute(context) if isinstance(a, Node)]
+    want = graph.nodes('lockstep', 'c1', '', '500', 'true', plant=plant)
+    assert [n.node_executable for n in nodes] == [s.executable for s in want]
+    assert all(n.node_package == 'hexapod_control' for n in nodes)
