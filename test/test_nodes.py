@@ -222,7 +222,7 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
     assert len(moving) > 100, len(moving)
     q, qd, qdd = (np.array([getattr(sp[s].points[0], f) for s in moving])
                   for f in ('positions', 'velocities', 'accelerations'))
-    res = dyn.inverse_dynamics(model, q, qd, qdd)                   # friction as the machine file
+    res = dyn.inverse_dynamics(model, q, qd, qdd, friction=False)   # the shipped params: off, as the plant
     f = np.array([ff[s].effort for s in moving])
     np.testing.assert_allclose(f, res.strut_forces, rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose([ff[s].position for s in moving], kin.strut_lengths(model, q),

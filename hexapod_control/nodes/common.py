@@ -274,7 +274,7 @@ def friction_report(model, used: bool, param: str, verb: str) -> tuple[str, dict
     elif mu > 0:
         text = f'joint friction not {verb} ({param}: false; the machine file has μ = {mu:g})'
     else:
-        text = f'no joint friction (the machine file has μ = 0)'
+        text = 'no joint friction (the machine file has μ = 0)'
     return text, {'friction': bool(used), 'friction_coefficient': mu if used else 0.0,
                   'machine_friction_coefficient': mu}
 

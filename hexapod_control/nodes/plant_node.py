@@ -55,7 +55,8 @@ from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import plant
-from .common import OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog, friction_report, run
+from .common import (OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog, friction_report,
+                     run)
 
 NODE_NAME = 'plant_node'
 
