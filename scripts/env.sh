@@ -29,9 +29,11 @@ fi
 
 # ros2 launch (when ../shared/tools/install-ros2-tools.sh --launch installed it:
 # scripts/test.sh does) imports composition_interfaces, built into the venv.
-if [ -f "$VIRTUAL_ENV/opt/composition_interfaces/setup.bash" ]; then
+# Its local_setup.bash: that prefix alone (setup.bash would also source the
+# workspaces that were sourced when it was built).
+if [ -f "$VIRTUAL_ENV/opt/composition_interfaces/local_setup.bash" ]; then
     # shellcheck disable=SC1091
-    . "$VIRTUAL_ENV/opt/composition_interfaces/setup.bash"
+    . "$VIRTUAL_ENV/opt/composition_interfaces/local_setup.bash"
 fi
 
 # The package's console scripts (bringup, target, monitor, ...; what `ros2 run

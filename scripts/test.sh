@@ -26,13 +26,15 @@ ros2_tools() {
         flock 9
         installed && exit 0
         echo "test: installing the ros2 CLI and ros2 launch into $VIRTUAL_ENV (once)"
-        if [ -f "$VIRTUAL_ENV/opt/composition_interfaces/setup.bash" ]; then
+        if [ -f "$VIRTUAL_ENV/opt/composition_interfaces/local_setup.bash" ]; then
             set +u   # its launch_ros check imports composition_interfaces
             # shellcheck disable=SC1091
-            . "$VIRTUAL_ENV/opt/composition_interfaces/setup.bash"
+            . "$VIRTUAL_ENV/opt/composition_interfaces/local_setup.bash"
             set -u
         fi
-        bash "$tools/install-ros2-tools.sh" --launch
+        # built with no workspace sourced: the venv's files must not name this checkout
+        env -u COLCON_PREFIX_PATH AMENT_PREFIX_PATH="$VIRTUAL_ENV" \
+            bash "$tools/install-ros2-tools.sh" --launch
         echo "$sum" >"$stamp"
     ) 9>"$VIRTUAL_ENV/.hexapod_ros2_tools.lock"
 }
