@@ -38,7 +38,7 @@ ros2_tools() {
         echo "$sum" >"$stamp"
     ) 9>"$VIRTUAL_ENV/.hexapod_ros2_tools.lock"
 }
-ros2_tools
+ros2_tools || echo "test: WARNING: the ros2 CLI install failed (see above): its tests skip" >&2
 # shellcheck disable=SC1091
 source scripts/env.sh        # again: composition_interfaces on the paths
 

@@ -317,7 +317,6 @@ def test_ros2_launch_sim_real_time_default(terminals, probe):
     pv = diag_values(probe, '/plant_node', 'friction')
     fv = diag_values(probe, '/feedforward_node', 'friction')
     assert pv['friction'].lower() == fv['friction'].lower() == 'false', (pv, fv)
-    assert pv['machine_friction_coefficient'] == '0.1'
     codes = {'sim': sim.ctrl_c(), 'controller': ctl.ctrl_c()}
     out = sim.output() + ctl.output()
     assert codes == {'sim': 0, 'controller': 0}, (codes, out[-4000:])

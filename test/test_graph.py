@@ -111,15 +111,12 @@ def test_friction_report_of_the_nodes():
     from hexapod_control.nodes.common import friction_report
     from hexapod_control.model import load_model
     model = load_model()
-    text, vals = friction_report(model, True, 'friction', 'simulated')
-    assert text == 'joint friction simulated (μ = 0.1, friction: true)'
-    assert vals == {'friction': True, 'friction_coefficient': 0.1, 'machine_friction_coefficient': 0.1}
-    text, vals = friction_report(model, False, 'enable_friction', 'compensated')
+    assert friction_report(model, True, 'friction', 'simulated') == \
+        'joint friction simulated (μ = 0.1, friction: true)'
+    text = friction_report(model, False, 'enable_friction', 'compensated')
     assert 'not compensated' in text and 'enable_friction: false' in text and 'μ = 0.1' in text
-    assert vals['friction'] is False and vals['friction_coefficient'] == 0.0
-    text, vals = friction_report(make_model(friction={'coefficient': 0.0}), False, 'friction',
-                                 'simulated')
-    assert 'no joint friction' in text and vals['machine_friction_coefficient'] == 0.0
+    assert 'no joint friction' in friction_report(make_model(friction={'coefficient': 0.0}), False,
+                                                  'friction', 'simulated')
 
 
 def test_graph_module_imports_neither_rclpy_nor_launch():

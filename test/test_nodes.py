@@ -104,6 +104,10 @@ def loop(request):
     procs = {}
     for n in NODES:
         params = {'mode': 'lockstep'} if n == 'plant_node' else {'use_sim_time': True}
+        if n == 'feedforward_node':
+            # its friction path checked too (against inverse_dynamics with friction);
+            # the shipped params leave it off, as the plant's
+            params['enable_friction'] = True
         procs[n] = la.start(n, params_files=[SHARE / 'config' / f'{n}.yaml'], params=params)
     probe = Probe('test_nodes')
     request.addfinalizer(probe.close)
@@ -157,6 +161,8 @@ def test_shipped_params_files_are_loaded(loop):
             expected = yaml.safe_load(f)['/**']['ros__parameters']
         if n == 'plant_node':
             expected['mode'] = 'lockstep'                 # the -p override wins over the file
+        if n == 'feedforward_node':
+            expected['enable_friction'] = True
         got = loop.probe.get_parameters(n, *expected)
         for k, v in expected.items():
             assert got[k] == pytest.approx(v), (n, k, got[k], v)
@@ -222,7 +228,7 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
     assert len(moving) > 100, len(moving)
     q, qd, qdd = (np.array([getattr(sp[s].points[0], f) for s in moving])
                   for f in ('positions', 'velocities', 'accelerations'))
-    res = dyn.inverse_dynamics(model, q, qd, qdd, friction=False)   # the shipped params: off, as the plant
+    res = dyn.inverse_dynamics(model, q, qd, qdd)                   # friction as the machine file
     f = np.array([ff[s].effort for s in moving])
     np.testing.assert_allclose(f, res.strut_forces, rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose([ff[s].position for s in moving], kin.strut_lengths(model, q),

@@ -262,21 +262,16 @@ def machine_file_spec() -> ParamSpec:
                      read_only=True)
 
 
-def friction_report(model, used: bool, param: str, verb: str) -> tuple[str, dict]:
-    """Which joint friction a node uses: a start-up log phrase and /diagnostics
-    values (``friction``: used; ``friction_coefficient``: μ [-] in use, 0 when
-    off; ``machine_friction_coefficient``: the machine file's μ [-]).
-    ``param``: the node's switch (its name in the log), ``verb``: simulated /
-    compensated."""
+def friction_report(model, used: bool, param: str, verb: str) -> str:
+    """Which joint friction a node uses, for its start-up log (/diagnostics
+    carries ``friction``: used).  ``param``: the node's switch, ``verb``:
+    simulated / compensated."""
     mu = float(model.friction.coefficient)
     if used:
-        text = f'joint friction {verb} (μ = {mu:g}, {param}: true)'
-    elif mu > 0:
-        text = f'joint friction not {verb} ({param}: false; the machine file has μ = {mu:g})'
-    else:
-        text = 'no joint friction (the machine file has μ = 0)'
-    return text, {'friction': bool(used), 'friction_coefficient': mu if used else 0.0,
-                  'machine_friction_coefficient': mu}
+        return f'joint friction {verb} (μ = {mu:g}, {param}: true)'
+    if mu > 0:
+        return f'joint friction not {verb} ({param}: false; the machine file has μ = {mu:g})'
+    return 'no joint friction (the machine file has μ = 0)'
 
 
 def parse_cpu_list(text: str) -> set[int]:

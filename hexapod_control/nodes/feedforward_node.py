@@ -300,7 +300,7 @@ class FeedforwardNode(HexapodNode):
             f'kd={self.p.kd:.4g} N*s/m, ki={self.p.ki:.4g} N/(m*s) (defaults for '
             f'{g["bandwidth_hz"]:g} Hz at {1e3 * self.p.control_period:g} ms; strut mass '
             f'{g["mass"]:.0f} kg, back-emf damping {g["back_emf_damping"]:.3g} N*s/m), '
-            f'{self.friction_used()[0]}')
+            f'{friction_report(self.model, self.friction_on, "enable_friction", "compensated")}')
 
     def params_changed(self, params, names):
         p = params
@@ -313,10 +313,6 @@ class FeedforwardNode(HexapodNode):
         self.watchdog.timeout = p.feedback_timeout
         self.servo.set_gains(p.kp, p.kd, p.ki, p.integral_limit)
         self.servo.inductance_compensation = bool(p.inductance_compensation)
-
-    def friction_used(self):
-        """(log phrase, /diagnostics values) of the joint friction compensated now."""
-        return friction_report(self.model, self.friction_on, 'enable_friction', 'compensated')
 
     # -------------------------------------------------------------- inputs --
     def on_setpoint(self, raw):
@@ -604,7 +600,7 @@ class FeedforwardNode(HexapodNode):
     def diagnostic_status(self):
         vals = {'sync': 'stamp' if self.stamp_sync else 'latest', 'cycles': self.cycles,
                 'zero_outputs': self.zero_outputs, 'clamped_cycles': self.clamped,
-                **self.friction_used()[1],
+                'friction': self.friction_on,
                 'feedback_age_s': self.watchdog.age(),
                 'last_voltages_V': np.round(self.last_v, 6).tolist(),
                 'integral_force_N': [round(x, 6) for x in self.servo.integral_force()],

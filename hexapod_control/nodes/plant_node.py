@@ -141,8 +141,7 @@ class PlantNode(HexapodNode):
         self.period_ns = int(round(p.control_period * 1e9))
         self.friction = bool(p.friction and self.model.friction.enabled)
         q0 = np.array(p.initial_pose, dtype=float)
-        self.friction_text, self.friction_values = friction_report(
-            self.model, self.friction, 'friction', 'simulated')
+        self.friction_text = friction_report(self.model, self.friction, 'friction', 'simulated')
         self.integrator = 'rk4' if self.friction else p.integrator
         self.set_rest(q0)                       # self.state, and self.fast (frozen) or None
         self.Ka_inv = 1.0 / self.model.drive.K_a
@@ -326,7 +325,7 @@ class PlantNode(HexapodNode):
                 'step_time_mean_ms': 1e3 * self.step_time_sum / max(1, self.steps),
                 'step_time_max_ms': 1e3 * self.step_time_max,
                 'pose': np.round(s.q, 9).tolist(), 'currents_A': np.round(s.i, 6).tolist(),
-                **self.friction_values, 'integrator': self.integrator,
+                'friction': self.friction, 'integrator': self.integrator,
                 'brakes': self.braked}
         level, msg = OK, 'running'
         if self.lockstep:
