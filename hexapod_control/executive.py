@@ -357,7 +357,7 @@ class Executive:
                                        self.period, drive_check=self.drive_check)
         except motion.PlanError as e:
             src = e.source
-            return self._reject(e.code, str(e), stamp_ns, line=getattr(src, 'line', 0),
+            return self._reject(str(e.code).upper(), str(e), stamp_ns, line=getattr(src, 'line', 0),
                                 col=getattr(src, 'col', 0), **kw)
         bad = self._check_plan(plan)
         if bad is not None:

@@ -106,6 +106,10 @@ def loop(request):
     procs = {}
     for n in NODES:
         params = {'mode': 'lockstep'} if n == 'plant_node' else {'use_sim_time': True}
+        if n == 'feedforward_node':
+            # its friction path checked too (against inverse_dynamics with friction);
+            # the shipped params leave it off, as the plant's
+            params['enable_friction'] = True
         procs[n] = la.start(n, params_files=[SHARE / 'config' / f'{n}.yaml'], params=params)
     probe = Probe('test_nodes')
     request.addfinalizer(probe.close)
@@ -159,6 +163,8 @@ def test_shipped_params_files_are_loaded(loop):
             expected = yaml.safe_load(f)['/**']['ros__parameters']
         if n == 'plant_node':
             expected['mode'] = 'lockstep'                 # the -p override wins over the file
+        if n == 'feedforward_node':
+            expected['enable_friction'] = True
         got = loop.probe.get_parameters(n, *expected)
         for k, v in expected.items():
             assert got[k] == pytest.approx(v), (n, k, got[k], v)

@@ -195,7 +195,7 @@ def test_a_second_program_during_a_run_is_refused(graph):
 
 
 @pytest.mark.parametrize('text, line, code', [
-    (PREAMBLE + 'G1 X0 Y0 Z0 F3000\nG1 X2000\nM2\n', 5, 'PATH_'),     # leaves the workspace
+    (PREAMBLE + 'G1 X0 Y0 Z0 F3000\nG1 X2000\nM2\n', 5, 'UNREACHABLE'),   # leaves the workspace
     (PREAMBLE + 'G1 X10 F3000\nG1 X5 Q7\nM2\n', 5, None),             # a word not supported
 ])
 def test_infeasible_and_malformed_programs_are_rejected_with_their_line(graph, text, line, code):

@@ -266,6 +266,18 @@ def machine_file_spec() -> ParamSpec:
                      read_only=True)
 
 
+def friction_report(model, used: bool, param: str, verb: str) -> str:
+    """Which joint friction a node uses, for its start-up log (/diagnostics
+    carries ``friction``: used).  ``param``: the node's switch, ``verb``:
+    simulated / compensated."""
+    mu = float(model.friction.coefficient)
+    if used:
+        return f'joint friction {verb} (μ = {mu:g}, {param}: true)'
+    if mu > 0:
+        return f'joint friction not {verb} ({param}: false; the machine file has μ = {mu:g})'
+    return 'no joint friction (the machine file has μ = 0)'
+
+
 def parse_cpu_list(text: str) -> set[int]:
     """CPUs of a Linux cpu list ('1', '0-1', '0,2-3'; '' = none) as a set;
     ValueError with the reason when malformed."""

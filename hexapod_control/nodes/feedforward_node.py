@@ -65,7 +65,7 @@ from .. import dynamics as dyn
 from .. import kinematics as kin
 from .. import plant
 from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, ParamSpec, RawInput, Watchdog,
-                     WindowSamples, WindowStats, run)
+                     WindowSamples, WindowStats, friction_report, run)
 
 NODE_NAME = 'feedforward_node'
 
@@ -198,9 +198,11 @@ class FeedforwardNode(HexapodNode):
                   read_only=True),
         ParamSpec('control_period', 0.001, 'control period: integrator step and the di/dt '
                   'difference', 's', range=(1e-4, 0.1), read_only=True),
-        *(ParamSpec(f'enable_{t}', True, f'include the {t.replace("_", " ")} term in the '
-                    'feedforward' + (' (only when the machine file has friction.coefficient > 0)'
-                                     if t == 'friction' else ''))
+        *(ParamSpec(f'enable_{t}', t != 'friction', f'include the {t.replace("_", " ")} term in '
+                    'the feedforward' + (' (only when the machine file has friction.coefficient > '
+                                         '0): compensate the friction the machine has, as '
+                                         'plant_node\'s friction (both: friction:=true of '
+                                         'sim.launch.py / bringup)' if t == 'friction' else ''))
           for t in dyn.TERM_KEYS),
         # the gains' defaults follow the drive model and control_period (declared above)
         ParamSpec('kp', lambda model, period=DESIGN_PERIOD: default_gains(model, period)['kp'],
@@ -302,8 +304,8 @@ class FeedforwardNode(HexapodNode):
             f'ready: sync={"stamp" if self.stamp_sync else "latest"}, kp={self.p.kp:.4g} N/m, '
             f'kd={self.p.kd:.4g} N*s/m, ki={self.p.ki:.4g} N/(m*s) (defaults for '
             f'{g["bandwidth_hz"]:g} Hz at {1e3 * self.p.control_period:g} ms; strut mass '
-            f'{g["mass"]:.0f} kg, back-emf damping {g["back_emf_damping"]:.3g} N*s/m), friction '
-            f'{"on" if self.friction_on else "off"}')
+            f'{g["mass"]:.0f} kg, back-emf damping {g["back_emf_damping"]:.3g} N*s/m), '
+            f'{friction_report(self.model, self.friction_on, "enable_friction", "compensated")}')
 
     def params_changed(self, params, names):
         p = params

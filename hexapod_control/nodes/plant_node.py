@@ -66,7 +66,8 @@ from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import plant
-from .common import ERROR, OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog, run
+from .common import (ERROR, OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog,
+                     friction_report, run)
 
 NODE_NAME = 'plant_node'
 COMMAND_TIMEOUT_STOP = 'COMMAND_TIMEOUT_STOP'     # the diagnostics' code of the watchdog stop
@@ -103,7 +104,9 @@ class PlantNode(HexapodNode):
                   'pose at start [X, Y, Z, phi, theta, psi], at rest with the currents that hold it '
                   '(default: the machine home pose)', 'm, rad', length=6, read_only=True),
         ParamSpec('friction', False, 'simulate the joint friction of the machine file (when '
-                  'friction.coefficient > 0); a much costlier step', read_only=True),
+                  'friction.coefficient > 0); a much costlier step; feedforward_node\'s '
+                  'enable_friction should agree (both: friction:=true of sim.launch.py / bringup)',
+                  read_only=True),
         ParamSpec('effort', 'actuator', 'JointState effort: actuator (force of the screw on the nut '
                   '(82), one more forward-dynamics call) or motor (K_t i / K_a, free)',
                   choices=('actuator', 'motor'), read_only=True),
@@ -155,6 +158,7 @@ class PlantNode(HexapodNode):
         self.period_ns = int(round(p.control_period * 1e9))
         self.friction = bool(p.friction and self.model.friction.enabled)
         q0 = np.array(p.initial_pose, dtype=float)
+        self.friction_text = friction_report(self.model, self.friction, 'friction', 'simulated')
         self.integrator = 'rk4' if self.friction else p.integrator
         self.set_rest(q0)                       # self.state, and self.fast (frozen) or None
         self.Ka_inv = 1.0 / self.model.drive.K_a
@@ -198,8 +202,7 @@ class PlantNode(HexapodNode):
             f'ready: {p.mode}, {p.control_period * 1e3:g} ms per cycle in {self.substeps} '
             f'{self.integrator} step(s)'
             + (' (rk4: friction on)' if self.integrator != p.integrator else '')
-            + f', friction {"on" if self.friction else "off"}, start '
-            f'{np.round(q0, 6).tolist()}')
+            + f', {self.friction_text}, start {np.round(q0, 6).tolist()}')
 
     # ------------------------------------------------------------ commands --
     def on_voltages(self, raw):

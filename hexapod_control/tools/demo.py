@@ -59,6 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _ros
+from .graph import format_param as _fmt_param
 from .. import cdr
 from ..model import share_file
 
@@ -328,8 +329,9 @@ class Sequencer:
     """Runs the phases in the main thread, spinning the demo node meanwhile."""
 
     def __init__(self, tool: _ros.ToolContext, dn: DemoNode, procs, circle, timeouts: dict,
-                 progress: bool = True, circle_line: int | None = None):
+                 progress: bool = True, circle_line: int | None = None, friction: bool = False):
         self.t = tool
+        self.friction = friction            # the plant simulates it: the feedforward compensates it
         self.dn = dn
         self.procs = procs
         self.circle = circle
@@ -538,9 +540,11 @@ class Sequencer:
             node.destroy_client(cli)
 
     def set_run(self, feedforward: bool, jerk_limited: bool):
-        """All enable_<term> of feedforward_node and ik_node's jerk_limited."""
+        """All enable_<term> of feedforward_node (enable_friction on only with the
+        plant's friction) and ik_node's jerk_limited."""
         from ..dynamics import TERM_KEYS
-        self.set_parameters('feedforward_node', {f'enable_{t}': feedforward for t in TERM_KEYS})
+        self.set_parameters('feedforward_node', {
+            f'enable_{t}': feedforward and (t != 'friction' or self.friction) for t in TERM_KEYS})
         self.set_parameters('ik_node', {'jerk_limited': jerk_limited})
 
 
@@ -561,18 +565,6 @@ def _ensure_installed(no_setup: bool) -> None:
     missing = [e for e in exes if not executable(e).is_file()]
     if missing:
         raise DemoError(f'still not installed after setup: {missing}')
-
-
-def _fmt_param(v) -> str:
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, (list, tuple)):
-        return '[' + ','.join(_fmt_param(float(x) if isinstance(x, int) else x) for x in v) + ']'
-    return str(v)
 
 
 def _node_args(exe, sim, extra: dict, ns=None, remaps=None):
@@ -775,7 +767,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
                 if refused:
                     print(f'[demo] {refused}', file=sys.stderr, flush=True)
             seq = Sequencer(t, dn, procs, circle, timeouts, progress=not args.quiet,
-                            circle_line=circle_line_no)
+                            circle_line=circle_line_no, friction=friction)
             _wait_graph(seq, dn, contract, timeouts['startup'])
             seq.wait(ready_path.exists, 'the recorder to match every publisher', timeouts['startup'])
             # the recorder sees its readers matched; each writer in the other
