@@ -282,13 +282,8 @@ class TestRos2Run:
 
 def _clean_stop_output(out: str, n: int):
     """Every node of the launch finished cleanly, and no traceback."""
-    # TODO(shutdown branch): at Ctrl-C the nodes still print tracebacks ("publisher's
-    # context is invalid") and some end "process has died"; branch `shutdown` fixes that
-    # (nodes/common.py run).  Until it is merged this one check only marks the test xfail
-    # (every assertion before it, exit status 0 included, has passed).
-    if 'Traceback' in out or out.count('process has finished cleanly') != n:
-        pytest.xfail('Ctrl-C: a traceback or a node not "finished cleanly" (fixed on branch '
-                     'shutdown)')
+    assert 'Traceback' not in out, out[-3000:]
+    assert out.count('process has finished cleanly') == n, out[-3000:]
 
 
 def test_ros2_launch_sim_real_time_default(terminals, probe):
@@ -354,10 +349,14 @@ def test_ros2_launch_sim_lockstep_in_a_namespace_reaches_a_target(terminals):
 
 def test_bringup_then_target_and_monitor(terminals):
     """The PyPI path of docs/quickstart.md: ``bringup`` in one terminal,
-    ``target ... --wait`` and ``monitor`` in a second; Ctrl-C stops all."""
+    ``target ... --wait`` and ``monitor`` in a second; Ctrl-C stops all.  In
+    lockstep (``--mode lockstep``): the target is reached whatever the load of
+    the host (in real time a loaded host's stall trips the drive watchdog, as
+    it should; test_ros2_launch_sim_real_time_default starts and stops that
+    graph)."""
     require_install(*NODES, 'bringup', 'target', 'monitor')
     env = {'PATH': f'{LIB}{os.pathsep}{os.environ["PATH"]}'}      # scripts/env.sh does this
-    up = terminals('bringup', env=env)
+    up = terminals('bringup', '--mode', 'lockstep', env=env)
     for n in NODES:
         up.wait_output(rf'\[{n}\] .*\[{n}\]: ready', timeout=120)       # prefixed by node name
     assert 'plant_node simulates none, feedforward_node compensates none' in up.output()
