@@ -202,6 +202,7 @@ class Executive:
         self.active: _TargetMotion | None = None
         self.queued: _TargetMotion | None = None
         self.program: _ProgramRun | None = None
+        self.pending = None               # a program being planned (begin_program)
         self.seq = 0
         self.override = 1.0
         self.status = Status()
@@ -212,8 +213,9 @@ class Executive:
     # ------------------------------------------------------------ state --
     @property
     def busy(self) -> bool:
-        """Whether a target move or a program is under way (held programs too)."""
-        return self.active is not None or self.program is not None
+        """Whether a target move or a program is under way (held programs and
+        one being planned too)."""
+        return self.active is not None or self.program is not None or self.pending is not None
 
     def goal(self) -> np.ndarray:
         """(6,) where the machine is going (the running target's goal, else the hold)."""
@@ -250,7 +252,7 @@ class Executive:
         """A pose target (6,) [X, Y, Z, φ, θ, ψ] in W: accepted (moving), queued
         behind the running target, or rejected with a code."""
         self.seq += 1
-        if self.program is not None:
+        if self.program is not None or self.pending is not None:
             return self._reject(PROGRAM_ACTIVE, 'a program is loaded (running or held): abort it '
                                 'or let it finish before sending targets', stamp_ns)
         start = self.queue_start()
@@ -335,7 +337,18 @@ class Executive:
 
     def submit_program(self, text: str, stamp_ns: int = 0) -> Status:
         """A part program (G-code text): parsed, planned and checked whole; then
-        running, or rejected naming line, column and reason."""
+        running, or rejected naming line, column and reason.  The same as
+        :meth:`begin_program`, :meth:`prepare_program` and :meth:`finish_program`
+        in a row (a caller with a servo loop to keep runs the middle one, which
+        changes no state, in another thread)."""
+        refused = self.begin_program(text, stamp_ns)
+        if refused is not None:
+            return refused
+        return self.finish_program(self.prepare_program(text))
+
+    def begin_program(self, text: str, stamp_ns: int = 0) -> Status | None:
+        """Accept a program for planning (None) or refuse it (its status): not
+        configured, or anything under way (targets are refused while it plans)."""
         self.seq += 1
         pid = program_id(text)
         kw = dict(kind='program', program=pid)
@@ -343,31 +356,52 @@ class Executive:
             return self._reject(PLAN_FAILED, 'programs are not configured on this node',
                                 stamp_ns, **kw)
         if self.busy:
-            what = 'a program' if self.program is not None else 'a target move'
+            what = ('a program' if self.program is not None or self.pending is not None
+                    else 'a target move')
             return self._reject(BUSY, f'{what} is under way: a program is accepted only at rest',
                                 stamp_ns, **kw)
+        self.pending = (pid, self.seq, stamp_ns, self.start_tip(), self.setup,
+                        self.motion_limits, self.drive_check)
+        return None
+
+    def prepare_program(self, text: str):
+        """Parse, plan and check the program of :meth:`begin_program` (no state
+        changes: safe in another thread): ('ok', lines, plan) or ('rejected',
+        code, reason, line, col)."""
         from . import gcode, motion
-        p_tip, R_tip = self.start_tip()
+        _pid, _seq, _stamp, (p_tip, R_tip), setup, limits, check = self.pending
         try:
-            prog = gcode.parse(text, self.setup, p_tip, R_tip, 0)
+            prog = gcode.parse(text, setup, p_tip, R_tip, 0)
         except gcode.GCodeError as e:
-            return self._reject(e.code, str(e), stamp_ns, line=e.line, col=e.col, **kw)
+            return ('rejected', e.code, str(e), e.line, e.col)
         try:
-            plan = motion.plan_program(self.model, prog.setup, prog.blocks, self.motion_limits,
-                                       self.period, drive_check=self.drive_check)
+            plan = motion.plan_program(self.model, prog.setup, prog.blocks, limits, self.period,
+                                       drive_check=check)
         except motion.PlanError as e:
             src = e.source
-            return self._reject(str(e.code).upper(), str(e), stamp_ns, line=getattr(src, 'line', 0),
-                                col=getattr(src, 'col', 0), **kw)
+            return ('rejected', str(e.code).upper(), str(e), getattr(src, 'line', 0),
+                    getattr(src, 'col', 0))
         bad = self._check_plan(plan)
         if bad is not None:
-            code, text_, line = bad
-            return self._reject(code, text_, stamp_ns, line=line, **kw)
+            code, reason, line = bad
+            return ('rejected', code, reason, line, 0)
+        return ('ok', prog.lines, plan)
+
+    def finish_program(self, result) -> Status:
+        """Start the prepared program (running) or report its rejection."""
+        from . import motion
+        pid, seq, stamp_ns = self.pending[:3]
+        self.pending = None
+        kw = dict(kind='program', program=pid)
+        if result[0] != 'ok':
+            _, code, reason, line, col = result
+            return self._reject(code, reason, stamp_ns, line=line, col=col, **kw)
+        _, lines, plan = result
         ex = motion.Execution(plan, self.period)
         ex.set_override(self.override)
-        self.program = _ProgramRun(ex, plan, pid, self.seq, stamp_ns, prog.lines)
+        self.program = _ProgramRun(ex, plan, pid, seq, stamp_ns, lines)
         return self._emit(self._program_status(RUNNING, f'running program {pid} '
-                                               f'({prog.lines} lines, {plan.duration:.3f} s)'))
+                                               f'({lines} lines, {plan.duration:.3f} s)'))
 
     def _check_plan(self, plan):
         """Reachability of the whole planned trajectory, one batched call at the

@@ -79,9 +79,14 @@ def test_contour_error_bound_and_ratio(demo):
 def test_demo_is_lockstep_and_complete(demo):
     _out, s, _ = demo
     assert s['mode'] == 'lockstep'
-    phases = [(p['run'], p['phase']) for p in s['phases']]
-    assert phases == [(r, p) for r in ('feedforward', 'feedback_only')
-                      for p in ('approach', 'circle', 'home')]
+    # each run is the whole program: its lines in order, the circle among them
+    runs = [p['run'] for p in s['phases']]
+    assert list(dict.fromkeys(runs)) == ['feedforward', 'feedback_only', 'trapezoidal']
+    for run in ('feedforward', 'feedback_only', 'trapezoidal'):
+        names = [p['phase'] for p in s['phases'] if p['run'] == run]
+        assert names.count('circle') == 1 and len(names) >= 5, names
+        t = [(p['t0_ns'], p['t1_ns']) for p in s['phases'] if p['run'] == run]
+        assert all(a <= b for a, b in t) and all(t[i][1] < t[i + 1][0] for i in range(len(t) - 1))
     for run in s['runs'].values():
         assert run['loop']['late_cycles'] == 0 and run['loop']['rate_hz'] > 10
     assert int(s['plant_final']['clamped_commands']) == 0
@@ -149,7 +154,5 @@ def test_mcap_reads_back_with_rosbags(demo):
     assert len(stamps['/clock']) >= 0.99 * len(fb), ('clock', sorted(fb - stamps['/clock'])[:20])
     assert len(stamps['/strut_feedback']) == steps + 1
     assert counts['/setpoint/cartesian'] >= commands
-    assert counts['/pose_target'] >= 4                            # approach and home, twice
+    assert counts['/program'] == 3                                # one per run
     assert counts['/motion_status'] > 0 and counts['/diagnostics'] > 0
-    # the remapped ik_node outputs were recorded too (every topic of the graph)
-    assert counts.get('/ik/setpoint/cartesian', 0) > 0

@@ -22,6 +22,7 @@ Publishes per tick ``setpoint/cartesian`` (q, q̇, q̈), ``setpoint/struts``
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
@@ -36,6 +37,10 @@ NODE_NAME = 'ik_node'
 
 MAX_PROGRAM_BYTES = 4_000_000       # a String larger than this is refused unparsed
 PROGRAM_TOO_LARGE = 'PROGRAM_TOO_LARGE'
+INTERNAL_PLANNING_ERROR = 'INTERNAL_PLANNING_ERROR'
+# while a program is planned beside the servo timer, the interpreter hands the
+# GIL over this often (s) instead of every 5 ms, so a tick waits at most that long
+PLANNING_SWITCH_INTERVAL = 0.0005
 
 
 class IkNode(HexapodNode):
@@ -120,6 +125,9 @@ class IkNode(HexapodNode):
         self.ticks = 0
         self.late = LateTicks(p.control_period)      # real-time timer ticks
         self.target_guard = self.stamp_guard(allow_zero=True)
+        self.planner = None                   # real time: the thread that plans programs
+        self.planning = None                  # its future
+        self.switch_interval = sys.getswitchinterval()
 
         frame = p.world_frame
         self.w_cart = cdr.TrajectoryWriter(self.pose_names, frame)      # serialized once per tick
@@ -181,7 +189,33 @@ class IkNode(HexapodNode):
                                           program=program_id(text)), 'program')
             return
         self.get_logger().info(f'program {program_id(text)} received ({text.count(chr(10)) + 1} lines)')
-        self.report(self.exec.submit_program(text), 'program')
+        refused = self.exec.begin_program(text)
+        if refused is not None:
+            self.report(refused, 'program')
+        elif self.sim_time:                   # lockstep: the loop waits, deterministic
+            self.report(self.exec.finish_program(self.exec.prepare_program(text)), 'program')
+        else:
+            # real time: the servo ticks go on (holding) while another thread
+            # plans; the tick that finds the plan ready starts it
+            if self.planner is None:
+                from concurrent.futures import ThreadPoolExecutor
+                self.planner = ThreadPoolExecutor(1, thread_name_prefix='ik_planner')
+            sys.setswitchinterval(PLANNING_SWITCH_INTERVAL)
+            self.planning = self.planner.submit(self.exec.prepare_program, text)
+
+    def poll_planning(self):
+        """Real time, after a tick: start (or reject) a program whose plan is ready."""
+        fut = self.planning
+        if fut is None or not fut.done():
+            return
+        self.planning = None
+        sys.setswitchinterval(self.switch_interval)
+        try:
+            result = fut.result()
+        except Exception as e:  # noqa: BLE001 - a planner bug must not kill the node
+            self.fault('program', e)
+            result = ('rejected', INTERNAL_PLANNING_ERROR, f'{type(e).__name__}: {e}', 0, 0)
+        self.report(self.exec.finish_program(result), 'program')
 
     def on_override(self, msg):
         refused = self.exec.set_override(msg.data)
@@ -221,7 +255,14 @@ class IkNode(HexapodNode):
         self.late.tick()
         self.exec.prefetch()
         self.tick(self.get_clock().now().nanoseconds)
+        if self.planning is not None:
+            self.poll_planning()
         self.diag.after_cycle()
+
+    def destroy_node(self):
+        if self.planner is not None:
+            self.planner.shutdown(wait=False, cancel_futures=True)
+        return super().destroy_node()
 
     def tick(self, t_ns: int):
         """One servo tick at time t_ns: the motion advances by the clock's increment."""
