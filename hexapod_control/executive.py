@@ -366,8 +366,8 @@ class Executive:
 
     def prepare_program(self, text: str):
         """Parse, plan and check the program of :meth:`begin_program` (no state
-        changes: safe in another thread): ('ok', lines, plan) or ('rejected',
-        code, reason, line, col)."""
+        changes: safe in another thread): ('ok', lines, motion.Execution) or
+        ('rejected', code, reason, line, col)."""
         from . import gcode, motion
         _pid, _seq, _stamp, (p_tip, R_tip), setup, limits, check = self.pending
         try:
@@ -385,19 +385,19 @@ class Executive:
         if bad is not None:
             code, reason, line = bad
             return ('rejected', code, reason, line, 0)
-        return ('ok', prog.lines, plan)
+        # its tables are built here too, not in the servo tick that starts it
+        return ('ok', prog.lines, motion.Execution(plan, self.period))
 
     def finish_program(self, result) -> Status:
         """Start the prepared program (running) or report its rejection."""
-        from . import motion
         pid, seq, stamp_ns = self.pending[:3]
         self.pending = None
         kw = dict(kind='program', program=pid)
         if result[0] != 'ok':
             _, code, reason, line, col = result
             return self._reject(code, reason, stamp_ns, line=line, col=col, **kw)
-        _, lines, plan = result
-        ex = motion.Execution(plan, self.period)
+        _, lines, ex = result
+        plan = ex.plan
         ex.set_override(self.override)
         self.program = _ProgramRun(ex, plan, pid, seq, stamp_ns, lines)
         return self._emit(self._program_status(RUNNING, f'running program {pid} '
