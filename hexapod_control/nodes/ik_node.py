@@ -144,6 +144,8 @@ class IkNode(HexapodNode):
         self.service('program_resume', self.on_resume)
         self.service('program_abort', self.on_abort)
         self.sim_time = self.get_parameter('use_sim_time').value
+        if not self.sim_time:
+            self.warm_up()
         if self.sim_time:
             self.subscription('clock', self.on_clock)
         else:
@@ -202,6 +204,15 @@ class IkNode(HexapodNode):
                 self.planner = ThreadPoolExecutor(1, thread_name_prefix='ik_planner')
             sys.setswitchinterval(PLANNING_SWITCH_INTERVAL)
             self.planning = self.planner.submit(self.exec.prepare_program, text)
+
+    def warm_up(self):
+        """Real time: parse and plan a one-line program before the servo loop
+        starts, so the imports and first calls of the planner are paid here and
+        not beside the servo timer when the first program comes."""
+        from ..executive import Executive as _E
+        e = _E(self.model, self.exec.hold, self.p.control_period, self.exec.limits, 1,
+               self.exec.setup, self.exec.motion_limits, self.exec.drive_check)
+        e.submit_program('G91 G1 X0.01 F600\nG1 X-0.01\nM2\n')
 
     def poll_planning(self):
         """Real time, after a tick: start (or reject) a program whose plan is ready."""
