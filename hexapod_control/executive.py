@@ -346,6 +346,11 @@ class Executive:
             return refused
         return self.finish_program(self.prepare_program(text))
 
+    def refuse_program(self, text: str, code: str, reason: str) -> Status:
+        """Refuse a program before it is read (e.g. too large): counted like any request."""
+        self.seq += 1
+        return self._reject(code, reason, kind='program', program=program_id(text))
+
     def begin_program(self, text: str, stamp_ns: int = 0) -> Status | None:
         """Accept a program for planning (None) or refuse it (its status): not
         configured, or anything under way (targets are refused while it plans)."""

@@ -55,6 +55,12 @@ class Graph:
             and cv.status_values(m).get('state') in states, timeout=timeout, since=since)
         return cv.status_values(m)
 
+    def wait_fraction(self, pid, since, fraction, timeout=60.0):
+        """Wait until program ``pid`` reports more than ``fraction`` of its path done."""
+        self.probe.wait_message(
+            'motion_status', lambda m: cv.status_values(m).get('program') == pid
+            and float(cv.status_values(m).get('fraction', 0)) > fraction, timeout=timeout, since=since)
+
     def trigger(self, key):
         from std_srvs.srv import Trigger
         c = self.probe.contract
@@ -126,9 +132,7 @@ def test_a_program_runs_to_done_on_the_programmed_path(graph):
 def test_feed_hold_stops_on_the_path_and_resume_finishes(graph):
     pid, since = graph.send(long_program(150, 'hold'))
     assert graph.status(pid, ('running', 'rejected'), since)['state'] == 'running'
-    graph.probe.wait_message('motion_status', lambda m: cv.status_values(m).get('program') == pid
-                             and float(cv.status_values(m).get('fraction', 0)) > 0.15,
-                             timeout=60, since=since)
+    graph.wait_fraction(pid, since, 0.15)
     r = graph.trigger('program_hold')
     assert r.success, r.message
     held = graph.status(pid, ('held',), since, timeout=60)
@@ -168,9 +172,7 @@ def test_override_half_halves_the_feed(graph):
 def test_abort_stops_on_the_path_then_idle(graph):
     pid, since = graph.send(long_program(150, 'abort'))
     assert graph.status(pid, ('running', 'rejected'), since)['state'] == 'running'
-    graph.probe.wait_message('motion_status', lambda m: cv.status_values(m).get('program') == pid
-                             and float(cv.status_values(m).get('fraction', 0)) > 0.1,
-                             timeout=60, since=since)
+    graph.wait_fraction(pid, since, 0.1)
     r = graph.trigger('program_abort')
     assert r.success, r.message
     st = graph.status(pid, ('aborted', 'done'), since)

@@ -185,10 +185,8 @@ class IkNode(HexapodNode):
     def on_program(self, msg):
         text = msg.data
         if len(text) > MAX_PROGRAM_BYTES:
-            self.exec.seq += 1
-            self.report(self.exec._reject(PROGRAM_TOO_LARGE, f'{len(text)} characters (at most '
-                                          f'{MAX_PROGRAM_BYTES})', kind='program',
-                                          program=program_id(text)), 'program')
+            self.report(self.exec.refuse_program(text, PROGRAM_TOO_LARGE, f'{len(text)} characters '
+                                                 f'(at most {MAX_PROGRAM_BYTES})'), 'program')
             return
         self.get_logger().info(f'program {program_id(text)} received ({text.count(chr(10)) + 1} lines)')
         refused = self.exec.begin_program(text)
