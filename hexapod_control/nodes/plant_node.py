@@ -20,9 +20,12 @@ noise ``encoder_noise``; velocity plus ``velocity_noise`` (seeded).
 
 Modes (``mode``):
 
-* ``realtime`` — a timer at ``control_period`` advances the plant by one
-  period with the newest voltage command; feedback is stamped with the node
-  clock.  Until the first valid command the machine stands still, as a real
+* ``realtime`` — a timer at ``control_period`` advances the plant with the
+  newest voltage command by the whole periods since its last step (one when
+  on time; a late tick steps the ones it missed on the held voltage, as a
+  drive holds its last command, up to ``command_timeout``:
+  ``hexapod_control.timing.PeriodClock``); feedback is stamped with that
+  simulated time, which keeps the node clock's pace.  Until the first valid command the machine stands still, as a real
   one does on its brakes at power-up (``hold_until_commanded``; otherwise it
   would sag under gravity while the graph comes up).  Watchdog: no valid
   command for ``command_timeout`` s → the drive's watchdog stop
@@ -66,6 +69,7 @@ from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import plant
+from ..timing import PeriodClock
 from .common import (ERROR, OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog,
                      friction_report, run)
 
@@ -175,6 +179,10 @@ class PlantNode(HexapodNode):
         self.step_time_max = 0.0
         self.step_time_sum = 0.0
         self.late = LateTicks(p.control_period)     # realtime timer ticks
+        # realtime: simulated time on the wall clock; a late tick steps the
+        # periods it missed on the held voltage (up to the drive watchdog's time)
+        self.sim_clock = PeriodClock(self.period_ns, self.t_ns, max(
+            1, int(p.command_timeout / p.control_period)))
         self.last_pub = -np.inf
         self.matched = (0, 0)
         self.last_fb_msg = None                 # serialized JointState of the current state
@@ -276,8 +284,10 @@ class PlantNode(HexapodNode):
                 f'a command that takes the platform\'s weight')
             self.log.warn('command_timeout', self.stop_message)      # (ERROR on /diagnostics)
             self.diag.soon()
+        now = self.get_clock().now().nanoseconds
         if self.braked:
-            self.t_ns = self.get_clock().now().nanoseconds        # braked: time only
+            self.sim_clock.resync(now)                            # braked: time only
+            self.t_ns = now
             self.publish_state()
             return
         if self.watchdog.expired:
@@ -290,8 +300,9 @@ class PlantNode(HexapodNode):
         elif not self.fresh_command:
             self.repeated += 1                  # the new voltages missed this step
         self.fresh_command = False
-        self.advance(self.v)
-        self.t_ns = self.get_clock().now().nanoseconds
+        for _ in range(self.sim_clock.advance(now)):
+            self.advance(self.v)
+        self.t_ns = self.sim_clock.t_ns
         self.publish_state()
         self.diag.after_cycle()
 
@@ -380,6 +391,8 @@ class PlantNode(HexapodNode):
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: time stopped'
         else:
             vals['late_cycles'] = self.late.count
+            vals['caught_up_periods'] = self.sim_clock.caught_up
+            vals['unsimulated_s'] = self.sim_clock.lost_ns * 1e-9
             # steps taken on the command of the step before (none arrived in the
             # period): the setpoint -> voltage chain missed the step, one period
             # more of delay in the loop

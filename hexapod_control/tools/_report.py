@@ -311,10 +311,11 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                                                    'counts the ticks that took longer than 1 ms '
                                                    'of wall time')
         elif not sim:
-            # real time: the plant's own ticks (feedback stamps, wall clock) in
-            # the run: achieved rate and late cycles (an interval > 1.5
-            # periods, plant_node's definition; each costs the simulation one
-            # period of time: the plant steps one period per tick)
+            # real time: the plant's own ticks (feedback stamps, on its
+            # simulated clock, which keeps the wall clock's pace: a late tick
+            # steps the periods it missed on the held voltage, and they have
+            # no feedback): achieved feedback rate and late cycles (an
+            # interval > 1.5 periods, plant_node's definition)
             tk = uf[(uf >= r0) & (uf <= r1)]
             if len(tk) > 2:
                 span = float(tk[-1] - tk[0]) * 1e-9
@@ -322,14 +323,16 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                 run_out['loop'].update({
                     'ticks': int(len(tk)), 'wall_s': span,
                     'rate_hz': (len(tk) - 1) / span if span > 0 else None,
-                    'real_time_factor': (len(tk) - 1) * period / span if span > 0 else None,
+                    'real_time_factor': 1.0,
+                    'periods_without_feedback': int(round(span / period)) - (len(tk) - 1),
                     'late_cycles': int(np.sum(gaps > 1.5 * P)),
                     'tick_interval_ms': {'median': float(np.median(gaps) * 1e-6),
                                          'p99': float(np.percentile(gaps, 99) * 1e-6),
                                          'max': float(gaps.max() * 1e-6)},
                     'late_cycles_note': 'plant ticks (feedback stamps) more than 1.5 periods '
-                                        'apart within the run; plant_final.late_cycles counts '
-                                        'the whole recording'})
+                                        'apart within the run (the plant stepped the missed '
+                                        'periods on the held voltage); plant_final.late_cycles '
+                                        'counts the whole recording'})
             else:
                 run_out['loop']['late_cycles'] = None
         else:

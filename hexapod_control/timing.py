@@ -1,0 +1,65 @@
+"""Servo timing rules that need no ROS: how a real-time simulation keeps
+its simulated time on the wall clock.
+
+A real machine does not pause when its computer is late: between two
+controller cycles the drives hold the last voltage and the physics goes on.
+A simulated plant ticked by a timer must do the same, or every late tick
+loses the machine one period against the setpoints (which are stamped with
+the wall clock) and the loss shows up as following error that no real
+machine would have.
+"""
+from __future__ import annotations
+
+__all__ = ['PeriodClock']
+
+
+class PeriodClock:
+    """Simulated time on a grid of whole periods that follows a wall clock.
+
+    ``advance(now_ns)`` at each timer tick returns how many periods the
+    simulation steps (the voltage held over all of them, a zero-order hold)
+    so that the simulated time ``t_ns`` stays within half a period of
+    ``now_ns``: 1 for a tick on time, n for a tick n − 1 periods late, at
+    least 1 (a tick always steps, so a timer firing early never stalls the
+    feedback), at most ``max_periods``.  A gap beyond that (the process was
+    stopped, or the host stalled longer than the drive watchdog allows) is
+    not simulated: the clock steps ``max_periods`` and then jumps to
+    ``now_ns``, and ``lost_ns`` adds up the time skipped so.
+
+    period_ns: servo period [ns], > 0.  t0_ns: the simulated time at start
+    [ns] (the grid's origin).  max_periods: >= 1.
+    """
+
+    __slots__ = ('period_ns', 't_ns', 'max_periods', 'caught_up', 'lost_ns')
+
+    def __init__(self, period_ns: int, t0_ns: int, max_periods: int):
+        if period_ns <= 0 or max_periods < 1:
+            raise ValueError(f'period_ns ({period_ns}) must be > 0 and max_periods '
+                             f'({max_periods}) >= 1')
+        self.period_ns = int(period_ns)
+        self.t_ns = int(t0_ns)
+        self.max_periods = int(max_periods)
+        self.caught_up = 0          # periods stepped beyond one per tick
+        self.lost_ns = 0            # wall time not simulated (gaps beyond max_periods)
+
+    def advance(self, now_ns: int) -> int:
+        """Periods to step at a tick at ``now_ns`` [ns]; ``t_ns`` moves on by
+        them (and to ``now_ns`` after a gap beyond ``max_periods``)."""
+        P = self.period_ns
+        n = (now_ns - self.t_ns + P // 2) // P
+        if n < 1:
+            n = 1
+        elif n > self.max_periods:
+            self.t_ns += self.max_periods * P
+            self.lost_ns += now_ns - self.t_ns
+            self.t_ns = now_ns
+            self.caught_up += self.max_periods - 1
+            return self.max_periods
+        self.t_ns += n * P
+        self.caught_up += n - 1
+        return int(n)
+
+    def resync(self, now_ns: int) -> None:
+        """Put the simulated time at ``now_ns`` without stepping (the machine
+        stands still: on its brakes)."""
+        self.t_ns = int(now_ns)
