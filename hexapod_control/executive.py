@@ -203,6 +203,9 @@ class Executive:
         self.queued: _TargetMotion | None = None
         self.program: _ProgramRun | None = None
         self.pending = None               # a program being planned (begin_program)
+        self.inbox = None                 # real time: the newest target not yet planned
+        self.planning_job = None          # real time: the target being planned (target_job)
+        self._replaced_during = None      # seq of the running move a queued target was replanned in
         self.seq = 0
         self.override = 1.0
         self.status = Status()
@@ -215,7 +218,8 @@ class Executive:
     def busy(self) -> bool:
         """Whether a target move or a program is under way (held programs and
         one being planned too)."""
-        return self.active is not None or self.program is not None or self.pending is not None
+        return (self.active is not None or self.program is not None or self.pending is not None
+                or self.inbox is not None or self.planning_job is not None)
 
     def goal(self) -> np.ndarray:
         """(6,) where the machine is going (the running target's goal, else the hold)."""
@@ -242,23 +246,94 @@ class Executive:
         ev, self.events = self.events, []
         return ev
 
-    def _reject(self, code: str, text: str, stamp_ns: int = 0, kind: str = 'target', **kw) -> Status:
+    def _reject(self, code: str, text: str, stamp_ns: int = 0, kind: str = 'target',
+                seq: int | None = None, **kw) -> Status:
         self.rejected += 1
-        return self._emit(Status(REJECTED, code, stamp_ns, self.seq, text, kind=kind,
-                                 override=self.override, **kw))
+        return self._emit(Status(REJECTED, code, stamp_ns, self.seq if seq is None else seq, text,
+                                 kind=kind, override=self.override, **kw))
 
     # ---------------------------------------------------------- targets --
     def submit_target(self, goal, stamp_ns: int) -> Status:
-        """A pose target (6,) [X, Y, Z, φ, θ, ψ] in W: accepted (moving), queued
-        behind the running target, or rejected with a code."""
+        """A pose target (6,) [X, Y, Z, φ, θ, ψ] in W, planned now: accepted
+        (moving), queued behind the running target, or rejected with a code."""
         self.seq += 1
         if self.program is not None or self.pending is not None:
-            return self._reject(PROGRAM_ACTIVE, 'a program is loaded (running or held): abort it '
-                                'or let it finish before sending targets', stamp_ns)
-        start = self.queue_start()
-        motion, code, text = self._plan_target(start, goal, stamp_ns)
+            return self._refuse_target_for_program(stamp_ns)
+        job = (self.queue_start(), np.asarray(goal, dtype=float), stamp_ns, self.seq)
+        return self._install_target(job, self.plan_target(job))
+
+    def _refuse_target_for_program(self, stamp_ns: int, seq: int | None = None) -> Status:
+        return self._reject(PROGRAM_ACTIVE, 'a program is loaded (running or held): abort it '
+                            'or let it finish before sending targets', stamp_ns, seq=seq)
+
+    # Real time: targets planned outside the servo tick, coalesced.  A target
+    # costs a plan (the path's reachability and its first block of setpoints,
+    # milliseconds); a client sending them faster than the machine moves must
+    # not make the controller plan each one, nor plan in the servo tick.  So
+    # offer_target only takes the newest target (newest wins, as the queue
+    # slot does); target_job hands the caller one plan to run elsewhere when
+    # one is due — at once when idle or nothing is queued, otherwise only as
+    # the running move nears its end (a newer target would replace the queued
+    # one anyway), and then once only — and install_target puts the result
+    # in place.
+
+    #: a target offered while one is queued is planned this long [s] before the running move ends
+    PLAN_LEAD = 0.25
+
+    def offer_target(self, goal, stamp_ns: int) -> Status:
+        """Real time: take a pose target (6,) [X, Y, Z, φ, θ, ψ] in W for
+        planning by :meth:`target_job` (newest wins): QUEUED, or rejected
+        (a program is loaded)."""
+        self.seq += 1
+        if self.program is not None or self.pending is not None:
+            return self._refuse_target_for_program(stamp_ns)
+        self.inbox = (np.asarray(goal, dtype=float), stamp_ns, self.seq)
+        return self._emit(Status(QUEUED, '', stamp_ns, self.seq, 'target received, planning',
+                                 override=self.override, remaining=self.remaining()))
+
+    def target_job(self):
+        """The plan to run now for the offered target, or None (none offered,
+        one being planned, or not due yet): a job for :meth:`plan_target`
+        (thread-safe) and then :meth:`install_target`."""
+        if self.inbox is None or self.planning_job is not None:
+            return None
+        m = self.active
+        if m is not None and self.queued is not None:
+            # a newer target replaces the queued one: planned once per running
+            # move, as it nears its end (targets still coming would replace it)
+            if m.move.duration - m.elapsed_ns * 1e-9 > self.PLAN_LEAD or (
+                    self._replaced_during == m.seq):
+                return None
+            self._replaced_during = m.seq
+        goal, stamp_ns, seq = self.inbox
+        self.inbox = None
+        self.planning_job = (self.queue_start(), goal, stamp_ns, seq)
+        return self.planning_job
+
+    def plan_target(self, job):
+        """Plan a target job (start, goal, stamp_ns, seq): (motion, '', '') or
+        (None, code, reason).  Changes no state: safe in another thread."""
+        start, goal, stamp_ns, seq = job
+        return self._plan_target(start, goal, stamp_ns, seq)
+
+    def install_target(self, job, result) -> Status | None:
+        """Put a planned target job in place: its status (moving, queued or
+        rejected), or None when the machine's queue moved on while it was
+        planned (it is offered again, unless a newer target is waiting)."""
+        self.planning_job = None
+        if np.max(np.abs(job[0] - self.queue_start())) > 0.0:
+            if self.inbox is None:
+                self.inbox = job[1:]
+            return None
+        return self._install_target(job, result)
+
+    def _install_target(self, job, result) -> Status:
+        motion, code, text = result
+        _start, _goal, stamp_ns, seq = job
         if motion is None:
-            return self._reject(code, text, stamp_ns)
+            return self._reject(code, text, stamp_ns, seq=seq)
+        if self.program is not None or self.pending is not None:
+            return self._refuse_target_for_program(stamp_ns, seq)
         if self.active is None:
             self.active = motion
             return self._emit(self._moving_status(motion))
@@ -276,7 +351,7 @@ class Executive:
         """Where a new target move starts: the end of the running move, else the hold pose."""
         return self.active.move.q_end if self.active is not None else self.hold
 
-    def _plan_target(self, start, goal, stamp_ns):
+    def _plan_target(self, start, goal, stamp_ns, seq):
         """(motion, '', '') or (None, code, reason): step bound, end pose, whole path."""
         p = self.limits
         try:
@@ -301,7 +376,7 @@ class Executive:
             return None, PATH_PREFIX + code, (
                 f'path leaves the workspace at t = {t[k]:.3f} s of {move.duration:.3f} s: '
                 + '; '.join(x.message for x in v[:3]))
-        motion = _TargetMotion(move, stamp_ns, self.seq, goal)
+        motion = _TargetMotion(move, stamp_ns, seq, goal)
         self._sample(motion, 0)          # the first block now, not in a servo tick
         return motion, '', ''
 

@@ -68,6 +68,89 @@ def test_a_second_target_queues_and_the_newest_wins(model):
     assert [e.seq for e in done] == [1, 3]
 
 
+def _serve_offers(ex, ticks, plans, offers=()):
+    """Real-time use of the executive as ik_node makes it: per tick, the
+    offers due at that tick, the tick, then the plan the executive asks for
+    (run at once here, as if the planner thread were instantaneous); the
+    number of plans is appended to ``plans``."""
+    offers = dict(offers)
+    for k in range(ticks):
+        if k in offers:
+            goal, stamp = offers[k]
+            assert ex.offer_target(goal, stamp).state in (exe.QUEUED, exe.REJECTED)
+        ex.advance(NS)
+        job = ex.target_job()
+        if job is not None:
+            plans.append(job)
+            ex.install_target(job, ex.plan_target(job))
+        if not ex.busy and k > max(offers, default=0):
+            return k
+    raise AssertionError('the motion did not end')
+
+
+def test_rapid_fire_targets_are_coalesced_and_the_last_one_is_reached(model):
+    """100 targets a second (one per 10 ticks) for a second: the executive
+    plans a handful, never one per target, and ends at the last target."""
+    home = model.home_pose
+    ex = exe.Executive(model, home, T)
+    rng = np.random.default_rng(3)
+    goals = [home + rng.uniform(-1, 1, 6) * 0.02 for _ in range(100)]
+    plans = []
+    _serve_offers(ex, 200000, plans, {10 * i: (g, i + 1) for i, g in enumerate(goals)})
+    np.testing.assert_allclose(ex.hold, goals[-1], atol=1e-12)
+    assert len(plans) < 20, len(plans)
+    done = [e.seq for e in ex.take_events() if e.state == exe.DONE]
+    assert done[-1] == 100 and len(done) == len(set(done))
+
+
+def test_an_offered_target_is_planned_from_where_the_queue_then_ends(model):
+    """A plan made while the queue moved on (the queued move became the
+    running one) is not used: the target is offered again and planned from
+    the new end, so no move starts away from the previous one's end."""
+    home = model.home_pose
+    ex = exe.Executive(model, home, T)
+    a = home + np.array([0.01, 0, 0, 0, 0, 0])
+    b = home + np.array([0.0, 0.01, 0, 0, 0, 0])
+    ex.offer_target(a, 1)
+    job = ex.target_job()
+    ex.install_target(job, ex.plan_target(job))              # a runs
+    ex.offer_target(b, 2)
+    job = ex.target_job()                                    # planned from a's end
+    assert np.allclose(job[0], a)
+    stale = (home, *job[1:])                                 # as if planned from elsewhere
+    ex.planning_job = stale
+    assert ex.install_target(stale, ex.plan_target(stale)) is None
+    job = ex.target_job()
+    assert job is not None and np.allclose(job[0], a)        # offered again, from a's end
+    ex.install_target(job, ex.plan_target(job))
+    _serve_offers(ex, 100000, [])
+    np.testing.assert_allclose(ex.hold, b, atol=1e-12)
+
+
+def test_offers_block_programs_and_a_program_blocks_offers(model):
+    from hexapod_control.executive import program_config
+    home = model.home_pose
+    ex = exe.Executive(model, home, T)
+    ex.offer_target(home + np.array([0.01, 0, 0, 0, 0, 0]), 1)
+    assert ex.busy
+    unplanned = exe.Executive(model, home, T)
+    assert not unplanned.busy
+    # an unplanned offer makes the executive busy for a program (refused BUSY)
+    st = ex.begin_program('G1 X1 F100\nM2\n')
+    assert st is not None and st.state == exe.REJECTED
+
+
+def test_an_unreachable_offered_target_is_rejected_with_its_own_seq(model):
+    home = model.home_pose
+    ex = exe.Executive(model, home, T)
+    st = ex.offer_target(home + np.array([0.8, 0, 0, 0, 0, 0]), 5)
+    assert st.state == exe.QUEUED
+    job = ex.target_job()
+    st = ex.install_target(job, ex.plan_target(job))
+    assert (st.state, st.reason, st.seq) == (exe.REJECTED, exe.TARGET_STEP_TOO_LARGE, 1)
+    assert not ex.busy and np.allclose(ex.hold, home)
+
+
 @pytest.mark.parametrize('offset, code', [
     ([0.8, 0, 0, 0, 0, 0], exe.TARGET_STEP_TOO_LARGE),     # beyond max_target_distance
     ([0, 0, 0, 0, 0, 1.2], exe.TARGET_STEP_TOO_LARGE),     # beyond max_target_rotation

@@ -127,6 +127,7 @@ class IkNode(HexapodNode):
         self.target_guard = self.stamp_guard(allow_zero=True)
         self.planner = None                   # real time: the thread that plans programs
         self.planning = None                  # its future
+        self.target_planning = None           # real time: (job, future) of a target's plan
         self.switch_interval = sys.getswitchinterval()
 
         frame = p.world_frame
@@ -180,7 +181,10 @@ class IkNode(HexapodNode):
                                 tolerance=self.p.quaternion_tolerance, bounds=self.bounds.pose)
         stamp = cv.header_stamp_ns(msg)
         self.target_guard.take(stamp, self.now_ns())
-        self.report(self.exec.submit_target(goal, stamp), 'pose_target')
+        if self.sim_time:                     # lockstep: planned now, deterministic
+            self.report(self.exec.submit_target(goal, stamp), 'pose_target')
+        else:                                 # real time: planned by the planner thread
+            self.report(self.exec.offer_target(goal, stamp), 'pose_target')
 
     def on_program(self, msg):
         text = msg.data
@@ -197,11 +201,8 @@ class IkNode(HexapodNode):
         else:
             # real time: the servo ticks go on (holding) while another thread
             # plans; the tick that finds the plan ready starts it
-            if self.planner is None:
-                from concurrent.futures import ThreadPoolExecutor
-                self.planner = ThreadPoolExecutor(1, thread_name_prefix='ik_planner')
             sys.setswitchinterval(PLANNING_SWITCH_INTERVAL)
-            self.planning = self.planner.submit(self.exec.prepare_program, text)
+            self.planning = self.planner_pool().submit(self.exec.prepare_program, text)
 
     def warm_up(self):
         """Real time: parse and plan a one-line program before the servo loop
@@ -225,6 +226,37 @@ class IkNode(HexapodNode):
             self.fault('program', e)
             result = ('rejected', INTERNAL_PLANNING_ERROR, f'{type(e).__name__}: {e}', 0, 0)
         self.report(self.exec.finish_program(result), 'program')
+
+    def poll_target_planning(self):
+        """Real time, after a tick: install a target plan that is ready, and
+        start the one the executive says is due (never in the tick itself)."""
+        tp = self.target_planning
+        if tp is not None:
+            job, fut = tp
+            if not fut.done():
+                return
+            self.target_planning = None
+            if self.planning is None:
+                sys.setswitchinterval(self.switch_interval)
+            try:
+                result = fut.result()
+            except Exception as e:  # noqa: BLE001 - a planner bug must not kill the node
+                self.fault('pose_target', e)
+                result = (None, INTERNAL_PLANNING_ERROR, f'{type(e).__name__}: {e}')
+            st = self.exec.install_target(job, result)
+            if st is not None:
+                self.report(st, 'pose_target')
+        job = self.exec.target_job()
+        if job is not None:
+            sys.setswitchinterval(PLANNING_SWITCH_INTERVAL)
+            self.target_planning = (job, self.planner_pool().submit(self.exec.plan_target, job))
+
+    def planner_pool(self):
+        """The one planner thread (programs and targets; never both at once)."""
+        if self.planner is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self.planner = ThreadPoolExecutor(1, thread_name_prefix='ik_planner')
+        return self.planner
 
     def on_override(self, msg):
         refused = self.exec.set_override(msg.data)
@@ -266,6 +298,7 @@ class IkNode(HexapodNode):
         self.tick(self.get_clock().now().nanoseconds)
         if self.planning is not None:
             self.poll_planning()
+        self.poll_target_planning()
         self.diag.after_cycle()
 
     def destroy_node(self):
