@@ -108,8 +108,9 @@ def ns_to_sec(ns: int) -> float:
 
 
 class StampGuard:
-    """The stamps of one input: refuses a stamp before the last accepted one
-    (equal stamps pass: a re-published message) and one outside the window
+    """The stamps of one input: refuses a negative stamp (not a time), one
+    before the last accepted one (equal stamps pass: a re-published
+    message) and one outside the window
     of the node's clock ``now_ns``: more than ``lead`` [s] ahead
     (``STAMP_AHEAD``) or more than ``age`` [s] behind (``STAMP_STALE``).
     :meth:`check` never changes the guard; only :meth:`accept` does, so a
@@ -140,6 +141,8 @@ class StampGuard:
         outside the window."""
         if self.allow_zero and ns == 0:
             return
+        if ns < 0:
+            raise InputError(STAMP_STALE, f'stamp {ns * 1e-9:.9f} s is before the epoch: not a time')
         if self.last is not None and ns < self.last:
             raise InputError(STAMP_BACKWARDS, f'stamp {ns * 1e-9:.9f} s is before the last '
                                               f'accepted {self.last * 1e-9:.9f} s')

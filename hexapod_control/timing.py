@@ -10,7 +10,7 @@ machine would have.
 """
 from __future__ import annotations
 
-__all__ = ['PeriodClock']
+__all__ = ['PeriodClock', 'ClockGuard']
 
 
 class PeriodClock:
@@ -63,3 +63,65 @@ class PeriodClock:
         """Put the simulated time at ``now_ns`` without stepping (the machine
         stands still: on its brakes)."""
         self.t_ns = int(now_ns)
+
+
+class ClockGuard:
+    """The ticks of a servo clock that anyone on the network can publish
+    (ROS /clock): a tick moves time on only by a plausible increment.
+
+    ``step(t_ns)`` returns the increment [ns] to advance by, or None for a
+    refused tick (nothing advances, nothing is published for it): a tick
+    before the last accepted one, or more than ``max_step_ns`` after it.  A
+    clock that genuinely restarted or jumped (a simulation started again)
+    is adopted once ``adopt_after`` refused ticks in a row agree with each
+    other (each within (0, max_step_ns] of the one before): one stray
+    message never moves the time, a new timeline does within a few ticks.
+    The first tick is accepted with increment 0.  ``reason`` says why the
+    last tick was refused.
+
+    max_step_ns: > 0; adopt_after: >= 2.
+    """
+
+    __slots__ = ('max_step_ns', 'adopt_after', 'last_ns', 'reason', 'refused', 'adopted',
+                 '_run_last', '_run_len')
+
+    def __init__(self, max_step_ns: int, adopt_after: int = 5):
+        if max_step_ns <= 0 or adopt_after < 2:
+            raise ValueError(f'max_step_ns ({max_step_ns}) must be > 0 and adopt_after '
+                             f'({adopt_after}) >= 2')
+        self.max_step_ns = int(max_step_ns)
+        self.adopt_after = int(adopt_after)
+        self.last_ns: int | None = None
+        self.reason = ''
+        self.refused = 0            # ticks refused so far
+        self.adopted = 0            # new timelines adopted so far
+        self._run_last: int | None = None     # the refused ticks that agree with each other
+        self._run_len = 0
+
+    def step(self, t_ns: int) -> int | None:
+        t_ns = int(t_ns)
+        if self.last_ns is None:
+            self.last_ns = t_ns
+            return 0
+        dt = t_ns - self.last_ns
+        if 0 <= dt <= self.max_step_ns:
+            self.last_ns = t_ns
+            self._run_last, self._run_len = None, 0
+            return dt
+        self.refused += 1
+        self.reason = (f'clock went back {-dt * 1e-9:.9f} s' if dt < 0 else
+                       f'clock jumped {dt * 1e-9:.9f} s ahead (at most '
+                       f'{self.max_step_ns * 1e-9:g} s per tick)')
+        r = self._run_last
+        if r is not None and 0 < t_ns - r <= self.max_step_ns:
+            self._run_len += 1
+        else:
+            self._run_len = 1
+        self._run_last = t_ns
+        if self._run_len >= self.adopt_after:
+            self.last_ns = t_ns                 # a new timeline: from here, no motion for the jump
+            self._run_last, self._run_len = None, 0
+            self.adopted += 1
+            self.reason = f'clock restarted at {t_ns * 1e-9:.9f} s: adopted'
+            return 0
+        return None

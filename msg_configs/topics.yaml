@@ -46,7 +46,10 @@ qos_profiles:
   # a stream of state changes: none lost to a live subscriber, the last ones kept for late joiners
   events: {reliability: reliable, durability: transient_local, history: keep_last, depth: 10}
   diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 20}
-  clock: {reliability: best_effort, durability: volatile, history: keep_last, depth: 1}
+  # /clock: best effort as rclpy's own time source reads it; depth 10 so that
+  # a stray /clock arriving just after the plant's does not displace it in
+  # ik_node's reader (its servo ticks): the refused one is dropped, the tick kept
+  clock: {reliability: best_effort, durability: volatile, history: keep_last, depth: 10}
 
 topics:
   pose_target:

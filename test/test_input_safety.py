@@ -236,6 +236,18 @@ def test_stamp_window_refuses_without_advancing():
     f.take(now, now)
 
 
+def test_a_negative_stamp_is_never_a_time():
+    """On sim time the clock starts near 0, so a stamp of -5 s lies within the
+    age of the window: refused all the same, before it is compared."""
+    g = cv.StampGuard(allow_zero=True, lead=1.0, age=10.0)
+    for bad in (-5 * S, -1):
+        with pytest.raises(cv.InputError) as e:
+            g.take(bad, S)
+        assert e.value.code == cv.STAMP_STALE and g.last is None
+    g.take(0, S)                                     # unstamped: still fine
+    g.take(S // 2, S)
+
+
 def test_stamp_window_poisoning_by_one_future_message():
     """The attack of issue 15: one message stamped a year ahead, then the
     genuine stream. Without the window the stream is 'backwards' for a year;

@@ -6,6 +6,7 @@ import pytest
 from hexapod_control.timing import PeriodClock
 
 P = 4_000_000
+S = 1_000_000_000
 
 
 def test_on_time_ticks_step_one_period_each():
@@ -59,3 +60,51 @@ def test_resync_moves_the_grid_without_stepping():
 def test_bad_arguments_are_refused(args):
     with pytest.raises(ValueError):
         PeriodClock(*args)
+
+
+# ----------------------------------------------------------- ClockGuard ----
+
+from hexapod_control.timing import ClockGuard  # noqa: E402
+
+
+def test_clock_guard_passes_a_regular_clock_and_repeats():
+    g = ClockGuard(10 * P)
+    assert g.step(5 * P) == 0
+    assert [g.step(5 * P + k * P) for k in (1, 2, 2, 3)] == [P, P, 0, P]
+    assert g.refused == 0
+
+
+def test_one_stray_tick_ahead_or_behind_moves_nothing():
+    g = ClockGuard(10 * P)
+    g.step(100 * P)
+    for bogus in (100 * P + 3600 * S, 100 * P - 3600 * S, -S, 0):
+        assert g.step(bogus) is None
+        assert g.last_ns == 100 * P
+    assert g.step(101 * P) == P                    # the genuine clock goes on
+    assert g.refused == 4 and g.adopted == 0
+
+
+def test_a_restarted_clock_is_adopted_after_a_few_consistent_ticks():
+    g = ClockGuard(10 * P, adopt_after=5)
+    g.step(1000 * P)
+    out = [g.step(k * P) for k in range(1, 8)]       # a simulation started again at 0
+    assert out[:4] == [None] * 4 and out[4] == 0 and out[5:] == [P, P]
+    assert g.adopted == 1
+
+
+def test_alternating_bogus_ticks_never_form_a_timeline():
+    """Stray ticks at random far times, interleaved with the genuine clock,
+    never get adopted, and the genuine clock advances by its own steps only."""
+    rng = np.random.default_rng(11)
+    g = ClockGuard(10 * P, adopt_after=5)
+    t = 10 * S
+    g.step(t)
+    total = 0
+    for _ in range(2000):
+        if rng.random() < 0.5:
+            assert g.step(int(rng.integers(-10 * S, 10 ** 6 * S))) is None
+        t += P
+        dt = g.step(t)
+        assert dt is not None
+        total += dt
+    assert g.adopted == 0 and total == t - 10 * S

@@ -47,6 +47,7 @@ from .. import conversions as cv
 from ..contract import ContractError, load_contract
 from ..model import ModelError, default_machine_file, load_model
 from ..plausibility import InputBounds
+from ..timing import ClockGuard
 
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
@@ -62,6 +63,7 @@ ERROR = int.from_bytes(DiagnosticStatus.ERROR, 'little')
 STALE = int.from_bytes(DiagnosticStatus.STALE, 'little')
 INTERNAL_ERROR = 'INTERNAL_ERROR'
 BAD_CLOCK = 'BAD_CLOCK'         # a /clock message that is not a time (negative, nanosec >= 1e9)
+CLOCK_MAX_STEP = 1.0            # s: a /clock further ahead of the node clock is refused
 
 _TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER, float: Parameter.Type.DOUBLE,
           str: Parameter.Type.STRING}
@@ -912,17 +914,29 @@ class HexapodNode(Node):
 
     def _clock_guard(self, set_clock):
         """The /clock callback of rclpy's TimeSource (``set_clock(msg)`` sets
-        the node clock) behind a check: a Clock that is not a time (sec < 0 or
+        the node clock) behind checks: a Clock that is not a time (sec < 0 or
         nanosec >= 1e9; rclpy raises ValueError on a negative one) is refused
-        as BAD_CLOCK on /diagnostics and changes nothing — the node clock
-        stays where it was; any other exception is an INTERNAL_ERROR of
-        ``clock``.  Installed while the node is being built (before
-        ``self.diag`` exists); a message can only come once it spins."""
+        as BAD_CLOCK on /diagnostics, and one that jumps back or more than
+        CLOCK_MAX_STEP ahead (anyone on the domain can publish /clock: one
+        stray message would move every stamp window with it) as
+        STAMP_BACKWARDS / STAMP_AHEAD — the node clock stays where it was
+        (a clock that restarted is adopted after a few consistent ticks:
+        ``hexapod_control.timing.ClockGuard``); any other exception is an
+        INTERNAL_ERROR of ``clock``.  Installed while the node is being built
+        (before ``self.diag`` exists); a message can only come once it spins."""
+        guard = ClockGuard(int(CLOCK_MAX_STEP * 1e9))
+
         def on_clock(msg):
             reason = clock_refusal(msg)
+            code = BAD_CLOCK
+            if reason is None:
+                t = cv.clock_from_msg(msg)
+                if guard.step(t) is None:
+                    reason = guard.reason
+                    code = cv.STAMP_BACKWARDS if t < guard.last_ns else cv.STAMP_AHEAD
             if reason is not None:
                 if hasattr(self, 'diag'):
-                    self.reject('clock', BAD_CLOCK, f'{reason}; the node clock stays at '
+                    self.reject('clock', code, f'{reason}; the node clock stays at '
                                 f'{self.get_clock().now().nanoseconds * 1e-9:.9f} s')
                 return
             try:

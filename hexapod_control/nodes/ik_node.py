@@ -31,6 +31,7 @@ from .. import conversions as cv
 from .. import kinematics as kin
 from ..executive import (MOVING, QUEUED, REJECTED, RUNNING, Executive, TargetLimits,
                          program_config, program_id)
+from ..timing import ClockGuard
 from .common import OK, STAMP_PARAMS, WARN, HexapodNode, LateTicks, ParameterError, ParamSpec, run
 
 NODE_NAME = 'ik_node'
@@ -122,6 +123,12 @@ class IkNode(HexapodNode):
                               p.sample_block, *self.program_config(p))
         self.last_tick_ns = None
         self.last_msgs = None
+        # a tick moves the motion on by at most this: lockstep, a few periods
+        # (each /clock is one period; anyone on the domain can publish /clock);
+        # real time, a stalled timer's catch-up up to a second
+        self.clock_guard = ClockGuard(int(round(
+            (1.0 if not self.get_parameter('use_sim_time').value else 10 * p.control_period)
+            * 1e9)))
         self.ticks = 0
         self.late = LateTicks(p.control_period)      # real-time timer ticks
         self.target_guard = self.stamp_guard(allow_zero=True)
@@ -308,17 +315,14 @@ class IkNode(HexapodNode):
 
     def tick(self, t_ns: int):
         """One servo tick at time t_ns: the motion advances by the clock's increment."""
-        if self.last_tick_ns is not None:
-            dt = t_ns - self.last_tick_ns
-            if dt < 0:
-                self.reject('clock', cv.STAMP_BACKWARDS,
-                            f'clock went back {-dt * 1e-9:.6f} s; motion time held')
-                dt = 0
-            elif dt == 0 and self.last_msgs is not None:
-                self.publish(self.last_msgs)          # same tick again: same setpoint
-                return
-        else:
-            dt = 0
+        dt = self.clock_guard.step(t_ns)
+        if dt is None:                      # a stray or bogus tick: nothing moves, nothing sent
+            self.reject('clock', cv.STAMP_BACKWARDS if t_ns < self.clock_guard.last_ns
+                        else cv.STAMP_AHEAD, f'{self.clock_guard.reason}; motion time held')
+            return
+        if dt == 0 and self.last_msgs is not None and t_ns == self.last_tick_ns:
+            self.publish(self.last_msgs)          # same tick again: same setpoint
+            return
         self.last_tick_ns = t_ns
         self.ticks += 1
         q, qd, qdd, l, ld, ldd = self.exec.advance(dt)
