@@ -33,8 +33,13 @@ def rotation_error(q, r):
 class Loop:
     """Handles to the running loop: the probe, the processes, helpers."""
 
-    def __init__(self, probe, procs, model):
+    def __init__(self, probe, procs, model, operator=None):
         self.probe = probe
+        # the operator's client (ros2 param, ros2 service call): a node of its
+        # own that subscribes to nothing, as the CLI is; the probe records seven
+        # streams at the loop's full speed, and a response queued behind that
+        # backlog in its executor measured the probe, not the nodes
+        self.operator = operator or probe
         self.procs = procs
         self.model = model
         self._stamp = 0
@@ -136,7 +141,9 @@ def loop(request):
         pytest.fail(f'the lockstep loop did not run: messages {counts}, last stamps {stamps}, '
                     f'diagnostics {diags}, probe executor errors {probe.executor_errors}, '
                     f'logs {logs}')
-    lp = Loop(probe, procs, model)
+    operator = Probe('test_nodes_operator')
+    request.addfinalizer(operator.close)
+    lp = Loop(probe, procs, model, operator)
     yield lp
     for n, p in procs.items():
         assert p.alive(), f'{n} died:\n{p.output()[-3000:]}'
@@ -165,7 +172,7 @@ def test_shipped_params_files_are_loaded(loop):
             expected['mode'] = 'lockstep'                 # the -p override wins over the file
         if n == 'feedforward_node':
             expected['enable_friction'] = True
-        got = loop.probe.get_parameters(n, *expected)
+        got = loop.operator.get_parameters(n, *expected)
         for k, v in expected.items():
             assert got[k] == pytest.approx(v), (n, k, got[k], v)
 
@@ -525,8 +532,31 @@ def test_bad_input_is_refused_reported_and_harmless(loop, case):
 ])
 def test_bad_parameter_value_is_refused(loop, node, values, pattern):
     import re
-    before = loop.probe.get_parameters(node, *values)
-    res = loop.probe.set_parameters(node, **values)
+    before = loop.operator.get_parameters(node, *values)
+    res = loop.operator.set_parameters(node, **values)
     assert len(res) == 1 and not res[0].successful
     assert re.search(pattern, res[0].reason), res[0].reason
-    assert loop.probe.get_parameters(node, *values) == before
+    assert loop.operator.get_parameters(node, *values) == before
+
+
+def test_services_answer_while_the_lockstep_loop_runs_flat_out(loop):
+    """An operator's parameter get and Trigger call are answered by every
+    node while the lockstep loop runs as fast as the host lets it (a move in
+    progress).  The deadline is the operator's (1 s, issue 15 §6) times a
+    margin for a shared host; the figures are printed (-s)."""
+    from std_srvs.srv import Trigger
+    goal = loop.hold + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
+    t_sent = time.monotonic()
+    stamp = loop.send_target(goal)
+    waits = {}
+    for n in NODES:
+        t0 = time.monotonic()
+        loop.operator.get_parameters(n, 'use_sim_time')
+        waits[n] = time.monotonic() - t0
+    t0 = time.monotonic()
+    loop.operator.call(Trigger, loop.probe.contract.service_name('reset_fault'), Trigger.Request())
+    waits['reset_fault'] = time.monotonic() - t0
+    print('\n[services under load] ' + ', '.join(f'{k} {v * 1e3:.0f} ms' for k, v in waits.items()))
+    assert max(waits.values()) < 5.0, waits
+    assert loop.status_for(stamp, since=t_sent)['state'] == 'done'
+    loop.hold = goal
