@@ -679,16 +679,19 @@ def _run_corners(run, limits):
 
 # ------------------------------------------------------------ sections ----
 
-def _build(blocks, limits, feed_max):
+def _build(blocks, limits, feed_max, setup):
     """Parse blocks into moves and waits: returns (path, timeline) where the
     timeline is a list of ('sec', s0, s1, src) / ('dwell', seconds, src) /
     ('pause', optional, src) / ('end', src)."""
     items = []
+    mvs = []
     for blk in blocks:
         if isinstance(blk, (Line, Arc)):
             mv = _Move(blk, feed_max)
             if mv.L <= 0:
                 continue                                      # no motion at all
+            mv.k = len(mvs)
+            mvs.append(mv)
             items.append(mv)
         elif isinstance(blk, Dwell):
             if not (math.isfinite(blk.seconds) and blk.seconds >= 0):
@@ -701,23 +704,27 @@ def _build(blocks, limits, feed_max):
         else:
             raise PlanError('bad_block', getattr(blk, 'source', None),
                             f'unknown block {type(blk).__name__}')
-    # continuity of the tool tip, orientation and tool between consecutive moves
-    mvs = [it for it in items if isinstance(it, _Move)]
+    # continuity of the PLATFORM pose between consecutive moves, each move's tip
+    # taken with its own tool: a tool change (G43 H / G49) moves the programmed
+    # point, not the platform, so the tip may jump there and the platform may not
+    tool_change = [False] * len(mvs)          # [k]: the tool changes after move k
     if len(mvs) > 1:
-        st = np.array([m.blk.start for m in mvs[1:]], float)
-        en = np.array([m.blk.end for m in mvs[:-1]], float)
-        gap = _norm(st - en)
+        tl = np.array([m.tool for m in mvs])
         R0 = np.array([m.R0 for m in mvs[1:]])
         R1 = np.array([m.R1 for m in mvs[:-1]])
+        po0 = setup.tip_to_platform(np.array([m.blk.start for m in mvs[1:]], float), R0, tl[1:])[0]
+        po1 = setup.tip_to_platform(np.array([m.blk.end for m in mvs[:-1]], float), R1, tl[:-1])[0]
+        gap = _norm(po0 - po1)
         rgap = np.abs(R0 - R1).max((1, 2))
-        tg = np.array([m.tool for m in mvs[1:]]) - np.array([m.tool for m in mvs[:-1]])
-        tgap = _norm(tg)
-        bad = np.flatnonzero((gap > 1e-6) | (rgap > 1e-6) | (tgap > 1e-9))
+        tgap = _norm(tl[1:] - tl[:-1])
+        tool_change = (tgap > 0).tolist()
+        bad = np.flatnonzero((gap > 1e-6) | (rgap > 1e-6))
         if bad.size:
             k = int(bad[0])
+            change = f', after a tool change of {tgap[k] * 1e3:.4g} mm' if tgap[k] > 0 else ''
             raise PlanError('discontinuous', mvs[k + 1].src,
-                            f'move does not start where the previous one ended ({gap[k] * 1e3:.4g} mm, '
-                            f'orientation {rgap[k]:.3g}, tool {tgap[k] * 1e3:.4g} mm)')
+                            f'move does not start where the previous one ended ({gap[k] * 1e3:.4g} mm '
+                            f'of the platform, orientation {rgap[k]:.3g}{change})')
     path = _Path()
     timeline = []
     i = 0
@@ -737,8 +744,8 @@ def _build(blocks, limits, feed_max):
         run = [it]
         while i + 1 < n and isinstance(items[i + 1], _Move):
             a, b = run[-1], items[i + 1]
-            if a.blk.blend.exact or a.pure_rot or b.pure_rot:
-                break
+            if a.blk.blend.exact or a.pure_rot or b.pure_rot or tool_change[a.k]:
+                break                   # an exact stop; at a tool change the tip jumps
             t1 = a.ends()[0]
             t2 = b.ends()[2]
             if _corner_tangent_angle(t1 / np.linalg.norm(t1), t2 / np.linalg.norm(t2)) > MAX_BLEND_TURN:
@@ -1081,7 +1088,7 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
     if not (math.isfinite(period) and period > 0):
         raise ValueError(f'period must be > 0 (got {period})')
     mach = _Machine(model, setup, limits)
-    path, timeline = _build(list(blocks), limits, limits.feed_max)
+    path, timeline = _build(list(blocks), limits, limits.feed_max, setup)
     h = period
     if path.n == 0:
         src = next((e[-1] for e in timeline if isinstance(e[-1], Source)), None)

@@ -267,15 +267,17 @@ class Setup:
 
     def tip_to_platform(self, p_tip_M, R_M_T, tool):
         """Platform position pₒ (..., 3) in W [m] and W_R_P (..., 3, 3) of a tool-tip
-        pose in M: p_tip_M (..., 3) [m], R_M_T (..., 3, 3), tool (3,) tip in P [m]."""
+        pose in M: p_tip_M (..., 3) [m], R_M_T (..., 3, 3), tool (3,) or (..., 3)
+        tip in P [m]."""
         R_W_P = W_R_M @ np.asarray(R_M_T, float)
         p_tip_W = self.machine_origin + np.einsum('ij,...j->...i', W_R_M, np.asarray(p_tip_M, float))
-        return p_tip_W - np.einsum('...ij,j->...i', R_W_P, np.asarray(tool, float)), R_W_P
+        return p_tip_W - np.einsum('...ij,...j->...i', R_W_P, np.asarray(tool, float)), R_W_P
 
     def platform_to_tip(self, p_o_W, R_W_P, tool):
-        """Inverse of :meth:`tip_to_platform`: (p_tip_M (..., 3), R_M_T (..., 3, 3))."""
+        """Inverse of :meth:`tip_to_platform`: (p_tip_M (..., 3), R_M_T (..., 3, 3));
+        tool (3,) or (..., 3) tip in P [m]."""
         R_W_P = np.asarray(R_W_P, float)
-        p_tip_W = np.asarray(p_o_W, float) + np.einsum('...ij,j->...i', R_W_P, np.asarray(tool, float))
+        p_tip_W = np.asarray(p_o_W, float) + np.einsum('...ij,...j->...i', R_W_P, np.asarray(tool, float))
         p_tip_M = np.einsum('ji,...j->...i', W_R_M, p_tip_W - self.machine_origin)
         return p_tip_M, W_R_M.T @ R_W_P
 

@@ -504,3 +504,133 @@ def test_pause_and_dwell(model, setup):
         ex.step(DT)
     assert ex.state == 'done'
     assert 2 in lines and 3 in lines
+
+
+# ---------------------------------------------------------- tool changes --
+# G43 H / G49 between moves: the programmed point changes, the platform does not
+# move; the next move's coordinates are the new tool's tip (LinuxCNC).
+
+TOOL_CHANGES = """G21 G90 G94 G17 G61
+G10 L2 P2 X0 Y0 Z0 A0 B0 C0
+G55
+G43 H1
+G1 X10 Y0 Z-350 F3000
+G1 X10 Y10 Z-345 A5
+G43 H2
+G1 X20 Y10 Z-440
+G1 X20 Y20 Z-440 A0 B-5
+G49
+G1 X0 Y20 Z5
+G1 X0 Y0 Z0 A0 B0 C0
+M2
+"""
+#: the programmed ends: (X Y Z [mm], A B C [deg], tool) in G55 = M, and the lines each tool runs
+TOOL_CHANGE_POINTS = [((10, 0, -350), (0, 0, 0), 1), ((10, 10, -345), (5, 0, 0), 1),
+                      ((20, 10, -440), (5, 0, 0), 2), ((20, 20, -440), (0, -5, 0), 2),
+                      ((0, 20, 5), (0, -5, 0), 0), ((0, 0, 0), (0, 0, 0), 0)]
+TOOL_OF_LINE = {5: 1, 6: 1, 8: 2, 9: 2, 11: 0, 12: 0}
+
+
+def parse_at_home(model, setup, text):
+    """A program parsed from the home pose with no tool (as the executive does)."""
+    from hexapod_control import gcode
+    home = model.home_pose
+    tip, R = setup.platform_to_tip(home[:3], kin.rotation_zxz(home[3:]), setup.tool_tip(0))
+    return gcode.parse(text, setup, tip, R, 0)
+
+
+@pytest.fixture(scope='module')
+def tool_plan(model, setup):
+    prog = parse_at_home(model, setup, TOOL_CHANGES)
+    return prog, mo.plan_program(model, prog.setup, prog.blocks, LIM, DT)
+
+
+def test_tool_changes_plan_with_a_continuous_platform(tool_plan, model, setup):
+    prog, plan = tool_plan
+    t, (x, R), (q, qd, qdd) = sampled(plan)
+    info = plan.sample_info(t)
+    assert set(info['line']) >= set(TOOL_OF_LINE)
+    tools = np.array([setup.tool_tip(TOOL_OF_LINE.get(int(n), 0)) for n in info['line']])
+    # the platform is continuous at every tick, the changes included: its finite-
+    # difference speed is at most what the tip feed and the turning allow with the
+    # longest tool (|ṗₒ| ≤ |v_tip| + |ω| |tool|), the struts' within their limits
+    po = q[:, :3]
+    lmax = max(np.linalg.norm(setup.tool_tip(n)) for n in (1, 2))
+    v_po = np.linalg.norm(np.diff(po, axis=0), axis=1) / DT
+    assert v_po.max() <= SLACK * (0.05 + LIM.angular_speed * lmax)
+    ln = kin.strut_lengths(model, q)
+    assert np.abs(np.diff(ln, axis=0)).max() / DT <= SLACK * model.limits.strut_speed
+    assert np.abs(np.diff(ln, 2, axis=0)).max() / DT ** 2 <= SLACK * model.limits.strut_acceleration
+    assert np.abs(kin.strut_rates(model, q, qd)).max() <= SLACK * model.limits.strut_speed
+    assert np.abs(kin.strut_accelerations(model, q, qd, qdd)).max() <= SLACK * model.limits.strut_acceleration
+    assert np.all(np.abs(np.diff(q[:, 3:], axis=0)) < 1e-2)               # one Euler branch, no jump
+    # at each change the platform stands still: the ticks around it move it < 1 µm
+    for k in np.flatnonzero(np.diff(info['line']) != 0):
+        a, b = int(info['line'][k]), int(info['line'][k + 1])
+        if TOOL_OF_LINE[a] != TOOL_OF_LINE.get(b, TOOL_OF_LINE[a]):
+            assert np.linalg.norm(po[k + 3] - po[k - 2]) < 1e-6
+            assert info['feed'][k - 2:k + 3].max() < 1e-3
+    # Plan.tip (and its feed) is the tip of the tool in use at each time
+    p_chk, R_chk = setup.platform_to_tip(po, kin.rotation_zxz(q[:, 3:]), tools)
+    assert np.abs(x - p_chk).max() < 1e-9 and np.abs(R - R_chk).max() < 1e-9
+    # per tool, the tip's finite differences keep the feed, acceleration and jerk
+    for n in (1, 2, 0):
+        m = np.isin(info['line'], [k for k, v in TOOL_OF_LINE.items() if v == n])
+        i0, i1 = np.flatnonzero(m)[[0, -1]]
+        xs = setup.platform_to_tip(po[i0:i1 + 1], kin.rotation_zxz(q[i0:i1 + 1, 3:]), setup.tool_tip(n))[0]
+        v, a, j = tip_fd(xs)
+        assert v.max() <= SLACK * 0.05 and a.max() <= SLACK * LIM.acceleration and j.max() <= SLACK * LIM.jerk
+        assert v.max() > 0.9 * 0.05                                        # and F is reached
+
+
+def test_tool_changes_land_each_tip_on_its_programmed_points(tool_plan, setup):
+    """Each programmed end (G61: reached at rest) is reached by the platform pose that
+    puts THAT move's tool tip there, computed here by Setup.tip_to_platform."""
+    prog, plan = tool_plan
+    t, _, (q, _, _) = sampled(plan)
+    RW = kin.rotation_zxz(q[:, 3:])
+    for p, abc, n in TOOL_CHANGE_POINTS:
+        po, Rw = setup.tip_to_platform(np.array(p, float) * 1e-3, rotation_abc(np.radians(abc)),
+                                       setup.tool_tip(n))
+        d = np.linalg.norm(q[:, :3] - po, axis=1) + np.abs(RW - Rw).max((1, 2))
+        assert d.min() <= 1e-9, (p, n)
+    np.testing.assert_allclose(q[-1], q[0], atol=1e-9)                    # back home, no tool
+
+
+def test_tool_change_stops_a_blended_run(model, setup):
+    """Collinear G64 moves run through without slowing; a G43 H between two of them
+    is an exact stop (the tip jumps there): the feed is ~0 at the change."""
+    def junction_feed(text, line_before):
+        prog = parse_at_home(model, setup, text)
+        plan = mo.plan_program(model, prog.setup, prog.blocks, LIM, DT)
+        t = np.arange(0.0, plan.duration, DT)
+        info = plan.sample_info(t)
+        k = int(np.flatnonzero(info['line'] == line_before)[-1])
+        return info['feed'][k - 3:k + 4].min(), plan, t
+
+    head = 'G21 G90 G94 G64 P0.1\nG10 L2 P2 X0 Y0 Z0\nG55\nG43 H1\n'
+    f_run, _, _ = junction_feed(head + 'G1 X10 Y0 Z-350 F3000\nG1 X20\nG1 X30\nM2\n', 6)
+    assert f_run > 0.95 * 0.05                                             # blended: full feed
+    f_chg, plan, t = junction_feed(head + 'G1 X10 Y0 Z-350 F3000\nG1 X20\nG43 H2\nG1 X30\nM2\n', 6)
+    assert f_chg < 1e-3 * 0.05
+    # tool 1's tip came to rest on X20 (1e-9 m), then the platform went on with tool 2
+    q = plan.sample(t)[0]
+    x1 = setup.platform_to_tip(q[:, :3], kin.rotation_zxz(q[:, 3:]), setup.tool_tip(1))[0]
+    assert np.linalg.norm(x1 - [0.02, 0.0, -0.35], axis=1).min() <= 1e-9
+    x2 = setup.platform_to_tip(q[-1:, :3], kin.rotation_zxz(q[-1:, 3:]), setup.tool_tip(2))[0]
+    np.testing.assert_allclose(x2[0], [0.03, 0.0, -0.45], atol=1e-9)
+
+
+def test_a_tool_change_that_moves_the_platform_is_refused(model, setup):
+    """The tip continuous across a change of tool means a platform jump of the tool
+    difference: refused as discontinuous, with the line."""
+    t1, t2 = setup.tool_tip(1), setup.tool_tip(2)
+    b = [line([0, 0, -0.35], [0.01, 0, -0.35], n=4, tool=t1),
+         line([0.01, 0, -0.35], [0.02, 0, -0.35], n=6, tool=t2)]
+    with pytest.raises(mo.PlanError) as e:
+        mo.plan_program(model, setup, b, LIM, DT)
+    assert e.value.code == 'discontinuous' and e.value.source.line == 6
+    assert 'tool change' in e.value.reason and '100 mm' in e.value.reason
+    # the same change with the next move starting at the new tool's tip plans
+    b[1] = line([0.01, 0, -0.45], [0.02, 0, -0.45], n=6, tool=t2)
+    assert mo.plan_program(model, setup, b, LIM, DT).duration > 0
