@@ -225,3 +225,20 @@ def test_a_program_runs_at_the_override_set_before_it(model):
     assert float(v.max()) == pytest.approx(0.05, rel=0.01)        # 6000 mm/min × 0.5
     assert ex.status.state == exe.DONE
     np.testing.assert_allclose(ex.hold, model.home_pose, atol=1e-9)
+
+
+def test_a_program_with_tool_changes_runs_to_done_without_a_jump(model):
+    """G43 H1 / G43 H2 / G49 between moves: the program is accepted and runs; the
+    setpoints never jump (strut lengths move within the strut speed per tick)."""
+    from hexapod_control import motion
+    from hexapod_control.toolpath import load_setup
+    ex = exe.Executive(model, model.home_pose, T, setup=load_setup(), motion_limits=motion.MotionLimits())
+    text = ('G21 G90 G94 G61\nG10 L2 P2 X0 Y0 Z0 A0 B0 C0\nG55\nG43 H1\nG1 X20 Y0 Z-350 F6000\n'
+            'G43 H2\nG1 X20 Y20 Z-450\nG49\nG1 X0 Y0 Z0\nM2\n')
+    st = ex.submit_program(text)
+    assert st.state == exe.RUNNING, st
+    sp = run_until_idle(ex)
+    assert ex.status.state == exe.DONE
+    ln = np.array([s[3] for s in sp])
+    assert np.abs(np.diff(ln, axis=0)).max() <= T * model.limits.strut_speed * 1.01
+    np.testing.assert_allclose(ex.hold, model.home_pose, atol=1e-9)

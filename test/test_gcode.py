@@ -413,6 +413,31 @@ def test_tool_change_moves_the_tip_not_the_platform():
                                    SETUP.tip_to_platform(after.start, after.R_start, after.tool)[0], atol=1e-15)
 
 
+_C30, _S30 = math.cos(math.radians(30)), math.sin(math.radians(30))
+
+
+@pytest.mark.parametrize('text, R, start, end', [
+    # G43 on the motion's line takes effect before the motion (LinuxCNC's order)
+    ('G43 H1 G1 F100 X10', np.eye(3), (0, 0, -0.35), (0.01, 0, -0.35)),
+    # the tool tilted 30° about X: tool 2's tip (0.01, 0, -0.4) in P is
+    # (0.01, 0.4 sin30, -0.4 cos30) from pₒ in M; Y and Z omitted keep the NEW tip's
+    ('G1 F100 X10\nG43 H2\nX30', Rx(math.radians(30)), (0.02, 0.4 * _S30, -0.4 * _C30),
+     (0.03, 0.4 * _S30, -0.4 * _C30)),
+    # one tool to another, no G49 between: the tip moves by the difference (0.01, 0, -0.05)
+    ('G43 H1\nG1 F100 X10\nG43 H2\nY10', np.eye(3), (0.02, 0, -0.4), (0.02, 0.01, -0.4)),
+    # incremental: the next move counts from the new tool's tip
+    ('G91 G1 F100 X10\nG43 H1\nX10', np.eye(3), (0.01, 0, -0.35), (0.02, 0, -0.35)),
+])
+def test_mid_program_tool_change_starts_the_next_move_at_the_new_tip(text, R, start, end):
+    m = moves(text, R=R)
+    np.testing.assert_allclose(m[-1].start, start, atol=1e-15)
+    np.testing.assert_allclose(m[-1].end, end, atol=1e-15)
+    np.testing.assert_array_equal(m[-1].R_start, R)
+    for before, after in zip(m, m[1:]):                # the platform stands where it stood
+        np.testing.assert_allclose(SETUP.tip_to_platform(before.end, before.R_end, before.tool)[0],
+                                   SETUP.tip_to_platform(after.start, after.R_start, after.tool)[0], atol=1e-15)
+
+
 def test_start_tool():
     (m,) = moves('G1 F100 Z-400', tool=1, tip=(0, 0, -0.35))
     np.testing.assert_array_equal(m.tool, (0, 0, -0.35))
