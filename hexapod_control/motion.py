@@ -14,7 +14,9 @@ How (docs/motion.md has the full account):
    tangent and curvature of both neighbours (G2, so the jerk stays finite),
    deviates at most the tolerance from the programmed path, and blends the
    orientation over the same stretch.  Exact stops (G61, dwell, pause, end,
-   reversals, pure reorientations) end a *section*.
+   reversals, pure reorientations, tool changes) end a *section*.  Moves
+   join where their platform poses do (each tip with its own tool): at a
+   tool change (G43 H / G49) the tip jumps and the platform stands still.
 2. Limit curve.  On a grid in s: speed limit v_lim(s) from F, feed_max, the
    path's curvature and its derivative, the angular rates per metre and the
    strut rates per metre (through the inverse kinematics), and a tangential
@@ -690,7 +692,7 @@ def _build(blocks, limits, feed_max, setup):
             mv = _Move(blk, feed_max)
             if mv.L <= 0:
                 continue                                      # no motion at all
-            mv.k = len(mvs)
+            mv.k = len(mvs)                                   # its index among the moves
             mvs.append(mv)
             items.append(mv)
         elif isinstance(blk, Dwell):
@@ -1021,7 +1023,9 @@ class Plan:
         return self._q(s, st)
 
     def tip(self, t):
-        """(p_tip (T, 3) in M [m], M_R_T (T, 3, 3)) at times t (T,) [s]."""
+        """(p_tip (T, 3) in M [m], M_R_T (T, 3, 3)) at times t (T,) [s]: the tip of
+        the tool in use at each time (at a tool change, where the platform is at
+        rest, the new tool's)."""
         t = np.atleast_1d(np.asarray(t, float))
         s = _profile_at(self._P, t)[0]
         ev = self._path.evaluate(s, order=0)
@@ -1030,7 +1034,7 @@ class Plan:
     def sample_info(self, t):
         """dict of arrays at t (T,): s [m] along the path, feed [m/s] (tool-tip
         speed), line (program line), tool-tip velocity/acceleration/jerk norms
-        'accel' [m/s²], 'jerk' [m/s³]."""
+        'accel' [m/s²], 'jerk' [m/s³]; the tip of the tool in use at each time."""
         t = np.atleast_1d(np.asarray(t, float))
         s, sd, ev, st = self._eval_t(t)
         line = self._path.line[ev['idx']].copy()
