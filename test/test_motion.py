@@ -551,6 +551,7 @@ def test_tool_changes_plan_with_a_continuous_platform(tool_plan, model, setup):
     info = plan.sample_info(t)
     assert set(info['line']) >= set(TOOL_OF_LINE)
     tools = np.array([setup.tool_tip(TOOL_OF_LINE.get(int(n), 0)) for n in info['line']])
+    np.testing.assert_array_equal(info['tool'], tools)
     # the platform is continuous at every tick, the changes included: its finite-
     # difference speed is at most what the tip feed and the turning allow with the
     # longest tool (|ṗₒ| ≤ |v_tip| + |ω| |tool|), the struts' within their limits

@@ -74,6 +74,23 @@ def test_build_target_refuses(values, kw):
         target_tool.build_target(values, home_orientation=[0, -1.5, 0], **kw)
 
 
+def test_dry_run_tip_peaks_do_not_differentiate_across_a_tool_change():
+    """run_program --dry-run's tip figures: the tip jumps 0.1 m at a tool change
+    (the platform at rest); the finite differences stay within each tool."""
+    from hexapod_control.tools.run_program import _tip_peaks
+    T = 1e-3
+    t = np.arange(0.0, 0.2, T)
+    x = np.stack((0.05 * t, 0 * t, 0 * t), -1)            # 0.05 m/s along X
+    tool = np.zeros((len(t), 3))
+    tool[100:, 2] = -0.1
+    x[100:, 2] += 0.1                                     # the new tool's tip is 0.1 m higher
+    v, a, j = _tip_peaks(x, tool, T)
+    assert v == pytest.approx(0.05, rel=1e-9)
+    assert a < 1e-9 and j < 1e-6
+    v1, a1, _ = _tip_peaks(x, np.zeros_like(tool), T)     # one tool: the jump is seen
+    assert v1 > 10.0 and a1 > 1e3
+
+
 def test_message_definitions_parse_in_rosbags():
     """Every contract type's ros2msg schema (root + nested, === separated) is
     accepted by an independent parser (rosbags)."""

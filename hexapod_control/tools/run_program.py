@@ -115,9 +115,7 @@ def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None
     q, qd, qdd = plan.sample(t)
     info = plan.sample_info(t)
     p_tip, _ = plan.tip(t)
-    v_tip = np.gradient(p_tip, T, axis=0)
-    a_tip = np.gradient(v_tip, T, axis=0)
-    j_tip = np.gradient(a_tip, T, axis=0)
+    v_pk, a_pk, j_pk = _tip_peaks(p_tip, info['tool'], T)
     ld = kin.strut_rates(model, q, qd)
     ldd = kin.strut_accelerations(model, q, qd, qdd)
     rep = drivecheck.drive_report(model, q, qd, qdd, friction=bool(p.drive_friction), dt=T)
@@ -125,9 +123,7 @@ def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None
     fig = {
         'lines': int(text.count('\n') + 1), 'plan_time_s': t_plan, 'duration_s': float(plan.duration),
         'length_m': float(plan.length),
-        'peak_feed_m_s': float(np.max(np.linalg.norm(v_tip, axis=-1))),
-        'peak_acceleration_m_s2': float(np.max(np.linalg.norm(a_tip, axis=-1)[2:-2], initial=0.0)),
-        'peak_jerk_m_s3': float(np.max(np.linalg.norm(j_tip, axis=-1)[3:-3], initial=0.0)),
+        'peak_feed_m_s': v_pk, 'peak_acceleration_m_s2': a_pk, 'peak_jerk_m_s3': j_pk,
         'peak_strut_speed_m_s': float(np.max(np.abs(ld))),
         'peak_strut_acceleration_m_s2': float(np.max(np.abs(ldd))),
         'strut_speed_limit_m_s': float(getattr(lim, 'strut_speed', math.nan) or math.nan),
@@ -167,6 +163,24 @@ def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None
         say(f'  wrote {csv} and {png}')
         fig['csv'], fig['png'] = csv, png
     return _ros.EXIT_OK, fig
+
+
+def _tip_peaks(p_tip, tool, T):
+    """Peak |v|, |a|, |j| of the tool tip p_tip (N, 3) [m] sampled every T [s], by
+    finite differences within each stretch of one tool, tool (N, 3) (the tip
+    jumps at a tool change, where the platform is at rest)."""
+    cut = np.flatnonzero(np.any(np.diff(tool, axis=0) != 0, axis=1)) + 1
+    v_pk = a_pk = j_pk = 0.0
+    for x in np.split(p_tip, cut):
+        if len(x) < 2:
+            continue
+        v = np.gradient(x, T, axis=0)
+        a = np.gradient(v, T, axis=0)
+        j = np.gradient(a, T, axis=0)
+        v_pk = max(v_pk, float(np.max(np.linalg.norm(v, axis=-1))))
+        a_pk = max(a_pk, float(np.max(np.linalg.norm(a, axis=-1)[2:-2], initial=0.0)))
+        j_pk = max(j_pk, float(np.max(np.linalg.norm(j, axis=-1)[3:-3], initial=0.0)))
+    return v_pk, a_pk, j_pk
 
 
 def _plot(path, info, feed, ld, rep, fig, model, limits):
