@@ -14,7 +14,9 @@ How (docs/motion.md has the full account):
    tangent and curvature of both neighbours (G2, so the jerk stays finite),
    deviates at most the tolerance from the programmed path, and blends the
    orientation over the same stretch.  Exact stops (G61, dwell, pause, end,
-   reversals, pure reorientations) end a *section*.
+   reversals, pure reorientations, tool changes) end a *section*.  Moves
+   join where their platform poses do (each tip with its own tool): at a
+   tool change (G43 H / G49) the tip jumps and the platform stands still.
 2. Limit curve.  On a grid in s: speed limit v_lim(s) from F, feed_max, the
    path's curvature and its derivative, the angular rates per metre and the
    strut rates per metre (through the inverse kinematics), and a tangential
@@ -679,16 +681,19 @@ def _run_corners(run, limits):
 
 # ------------------------------------------------------------ sections ----
 
-def _build(blocks, limits, feed_max):
+def _build(blocks, limits, feed_max, setup):
     """Parse blocks into moves and waits: returns (path, timeline) where the
     timeline is a list of ('sec', s0, s1, src) / ('dwell', seconds, src) /
     ('pause', optional, src) / ('end', src)."""
     items = []
+    mvs = []
     for blk in blocks:
         if isinstance(blk, (Line, Arc)):
             mv = _Move(blk, feed_max)
             if mv.L <= 0:
                 continue                                      # no motion at all
+            mv.k = len(mvs)                                   # its index among the moves
+            mvs.append(mv)
             items.append(mv)
         elif isinstance(blk, Dwell):
             if not (math.isfinite(blk.seconds) and blk.seconds >= 0):
@@ -701,23 +706,27 @@ def _build(blocks, limits, feed_max):
         else:
             raise PlanError('bad_block', getattr(blk, 'source', None),
                             f'unknown block {type(blk).__name__}')
-    # continuity of the tool tip, orientation and tool between consecutive moves
-    mvs = [it for it in items if isinstance(it, _Move)]
+    # continuity of the PLATFORM pose between consecutive moves, each move's tip
+    # taken with its own tool: a tool change (G43 H / G49) moves the programmed
+    # point, not the platform, so the tip may jump there and the platform may not
+    tool_change = [False] * len(mvs)          # [k]: the tool changes after move k
     if len(mvs) > 1:
-        st = np.array([m.blk.start for m in mvs[1:]], float)
-        en = np.array([m.blk.end for m in mvs[:-1]], float)
-        gap = _norm(st - en)
+        tl = np.array([m.tool for m in mvs])
         R0 = np.array([m.R0 for m in mvs[1:]])
         R1 = np.array([m.R1 for m in mvs[:-1]])
+        po0 = setup.tip_to_platform(np.array([m.blk.start for m in mvs[1:]], float), R0, tl[1:])[0]
+        po1 = setup.tip_to_platform(np.array([m.blk.end for m in mvs[:-1]], float), R1, tl[:-1])[0]
+        gap = _norm(po0 - po1)
         rgap = np.abs(R0 - R1).max((1, 2))
-        tg = np.array([m.tool for m in mvs[1:]]) - np.array([m.tool for m in mvs[:-1]])
-        tgap = _norm(tg)
-        bad = np.flatnonzero((gap > 1e-6) | (rgap > 1e-6) | (tgap > 1e-9))
+        tgap = _norm(tl[1:] - tl[:-1])
+        tool_change = (tgap > 0).tolist()
+        bad = np.flatnonzero((gap > 1e-6) | (rgap > 1e-6))
         if bad.size:
             k = int(bad[0])
+            change = f', after a tool change of {tgap[k] * 1e3:.4g} mm' if tgap[k] > 0 else ''
             raise PlanError('discontinuous', mvs[k + 1].src,
-                            f'move does not start where the previous one ended ({gap[k] * 1e3:.4g} mm, '
-                            f'orientation {rgap[k]:.3g}, tool {tgap[k] * 1e3:.4g} mm)')
+                            f'move does not start where the previous one ended ({gap[k] * 1e3:.4g} mm '
+                            f'of the platform, orientation {rgap[k]:.3g}{change})')
     path = _Path()
     timeline = []
     i = 0
@@ -737,8 +746,8 @@ def _build(blocks, limits, feed_max):
         run = [it]
         while i + 1 < n and isinstance(items[i + 1], _Move):
             a, b = run[-1], items[i + 1]
-            if a.blk.blend.exact or a.pure_rot or b.pure_rot:
-                break
+            if a.blk.blend.exact or a.pure_rot or b.pure_rot or tool_change[a.k]:
+                break                   # an exact stop; at a tool change the tip jumps
             t1 = a.ends()[0]
             t2 = b.ends()[2]
             if _corner_tangent_angle(t1 / np.linalg.norm(t1), t2 / np.linalg.norm(t2)) > MAX_BLEND_TURN:
@@ -1014,7 +1023,9 @@ class Plan:
         return self._q(s, st)
 
     def tip(self, t):
-        """(p_tip (T, 3) in M [m], M_R_T (T, 3, 3)) at times t (T,) [s]."""
+        """(p_tip (T, 3) in M [m], M_R_T (T, 3, 3)) at times t (T,) [s]: the tip of
+        the tool in use at each time (at a tool change, where the platform is at
+        rest, the new tool's)."""
         t = np.atleast_1d(np.asarray(t, float))
         s = _profile_at(self._P, t)[0]
         ev = self._path.evaluate(s, order=0)
@@ -1023,14 +1034,16 @@ class Plan:
     def sample_info(self, t):
         """dict of arrays at t (T,): s [m] along the path, feed [m/s] (tool-tip
         speed), line (program line), tool-tip velocity/acceleration/jerk norms
-        'accel' [m/s²], 'jerk' [m/s³]."""
+        'accel' [m/s²], 'jerk' [m/s³]: of the tip of the tool in use at each time,
+        tool (T, 3) [m] that tool's tip in P."""
         t = np.atleast_1d(np.asarray(t, float))
         s, sd, ev, st = self._eval_t(t)
         line = self._path.line[ev['idx']].copy()
         k = np.clip(np.floor(t / self.period).astype(int), 0, self._P.K)
         for k0, k1, ln in self._P.waits:
             line[(k >= k0) & (k < k1)] = ln
-        return dict(s=s, feed=_norm(st['v']), line=line, accel=_norm(st['a']), jerk=_norm(st['j']))
+        return dict(s=s, feed=_norm(st['v']), line=line, accel=_norm(st['a']), jerk=_norm(st['j']),
+                    tool=ev['tool'])
 
     # knot tables for Execution
     def _knot_tables(self, k0, k1):
@@ -1081,7 +1094,7 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
     if not (math.isfinite(period) and period > 0):
         raise ValueError(f'period must be > 0 (got {period})')
     mach = _Machine(model, setup, limits)
-    path, timeline = _build(list(blocks), limits, limits.feed_max)
+    path, timeline = _build(list(blocks), limits, limits.feed_max, setup)
     h = period
     if path.n == 0:
         src = next((e[-1] for e in timeline if isinstance(e[-1], Source)), None)
