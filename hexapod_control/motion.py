@@ -1023,14 +1023,17 @@ class Plan:
     def sample_info(self, t):
         """dict of arrays at t (T,): s [m] along the path, feed [m/s] (tool-tip
         speed), line (program line), tool-tip velocity/acceleration/jerk norms
-        'accel' [m/s²], 'jerk' [m/s³]."""
+        'accel' [m/s²], 'jerk' [m/s³], feed_programmed [m/s] (the piece's F, or
+        feed_max for G0, capped at feed_max; inf on a pure reorientation, which
+        the angular limits govern)."""
         t = np.atleast_1d(np.asarray(t, float))
         s, sd, ev, st = self._eval_t(t)
         line = self._path.line[ev['idx']].copy()
         k = np.clip(np.floor(t / self.period).astype(int), 0, self._P.K)
         for k0, k1, ln in self._P.waits:
             line[(k >= k0) & (k < k1)] = ln
-        return dict(s=s, feed=_norm(st['v']), line=line, accel=_norm(st['a']), jerk=_norm(st['j']))
+        return dict(s=s, feed=_norm(st['v']), line=line, accel=_norm(st['a']), jerk=_norm(st['j']),
+                    feed_programmed=self._path.feed[ev['idx']].copy())
 
     # knot tables for Execution
     def _knot_tables(self, k0, k1):

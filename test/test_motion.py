@@ -160,6 +160,10 @@ def test_per_block_feed_is_respected(model, setup):
         m = info['line'] == ln
         assert info['feed'][m].max() <= F * (1 + 1e-9)
         assert info['feed'][m].max() >= 0.95 * F          # reaches it
+        # sample_info's programmed feed: the block's F (feed_max for none), the
+        # slower neighbour's in a corner blend; the planned feed stays below it
+        assert info['feed_programmed'][m].max() == F
+        assert np.all(info['feed'] <= info['feed_programmed'] * (1 + 1e-9))
     assert abs(plan.peak_feed - LIM.feed_max) < 1e-3
 
 
