@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['circle_distance', 'segment_distance', 'stats', 'unique_last', 'match_stamps',
+__all__ = ['circle_distance', 'segment_distance', 'path_distance', 'stats', 'unique_last', 'match_stamps',
            'nearest_index', 'rotation_angle', 'peak_abs']
 
 
@@ -34,6 +34,38 @@ def segment_distance(p, a, b):
     L2 = float(ab @ ab)
     s = np.zeros(p.shape[:-1]) if L2 == 0 else np.clip((p - a) @ ab / L2, 0.0, 1.0)
     return np.linalg.norm(p - (a + s[..., None] * ab), axis=-1)
+
+
+def path_distance(p, t, path, t_path, window: float, chunk: int = 2048):
+    """Distance (N,) [m] of points p (N, 3) at times t (N,) [s] from a path
+    sampled as the polyline ``path`` (M, 3) at increasing times t_path (M,)
+    [s], each point against the segments that start within ±window [s] of
+    its time (a path that comes back near itself elsewhere is not taken for
+    it; window must cover the point's lag along the path)."""
+    p = np.asarray(p, dtype=float).reshape(-1, 3)
+    t = np.asarray(t, dtype=float).reshape(-1)
+    A = np.asarray(path, dtype=float)
+    tp = np.asarray(t_path, dtype=float)
+    if len(A) < 2:
+        return np.linalg.norm(p - A[0], axis=-1) if len(A) else np.full(len(p), np.nan)
+    d = A[1:] - A[:-1]
+    dd = np.maximum(np.einsum('ij,ij->i', d, d), 1e-300)
+    nseg = len(d)
+    lo = np.clip(np.searchsorted(tp, t - window), 0, nseg - 1)
+    hi = np.clip(np.searchsorted(tp, t + window, side='right'), lo + 1, nseg)
+    width = int(np.max(hi - lo)) if len(p) else 0
+    out = np.empty(len(p))
+    k = np.arange(width)
+    for a in range(0, len(p), chunk):
+        b = min(a + chunk, len(p))
+        j = lo[a:b, None] + k[None]                            # (n, width)
+        ok = j < hi[a:b, None]
+        j = np.minimum(j, nseg - 1)
+        X = p[a:b, None, :] - A[j]
+        s = np.clip(np.einsum('nki,nki->nk', X, d[j]) / dd[j], 0.0, 1.0)
+        dist = np.linalg.norm(X - s[..., None] * d[j], axis=-1)
+        out[a:b] = np.where(ok, dist, np.inf).min(axis=1)
+    return out
 
 
 def stats(x):

@@ -7,11 +7,18 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ['all_figures']
+__all__ = ['all_figures', 'program_figure', 'line_labels']
 
 _LABEL = {'feedforward': 'computed-torque feedforward', 'feedback_only': 'feedback only',
-          'trapezoidal': 'feedforward, trapezoidal profile'}
-_COLOR = {'feedforward': 'tab:blue', 'feedback_only': 'tab:red', 'trapezoidal': 'tab:green'}
+          'trapezoidal': 'feedforward, trapezoidal profile', 'part': 'the part (feedforward)'}
+_COLOR = {'feedforward': 'tab:blue', 'feedback_only': 'tab:red', 'trapezoidal': 'tab:green',
+          'part': 'tab:purple'}
+
+
+def _circle_series(summary) -> dict:
+    """The series of the circle's runs, or the part's when there are none."""
+    s = summary['_series']
+    return {k: v for k, v in s.items() if k != 'part'} or s
 
 
 def _plt():
@@ -24,7 +31,7 @@ def _plt():
 
 def path_figure(summary, out: Path) -> str:
     plt = _plt()
-    s = summary['_series']
+    s = {k: v for k, v in summary['_series'].items() if k != 'part'}
     c = summary['circle']
     center = np.array(c['center_m'])
     tilt = math.radians(c['tilt_deg'])
@@ -89,6 +96,80 @@ def feed_figure(summary, out: Path) -> str:
     return _save(fig, out, 'feed_along_path.png', 'Commanded feed along the path (the plan)')
 
 
+def line_labels(text: str) -> dict:
+    """{text line (1-based, as the plan and motion_status count): label}: the
+    block's N word (``N30``) where it has one, else ``L<line>``."""
+    import re
+    out = {}
+    for k, ln in enumerate(text.splitlines(), 1):
+        m = re.match(r'\s*[Nn](\d+)', ln)
+        out[k] = f'N{m.group(1)}' if m else f'L{k}'
+    return out
+
+
+def program_figure(path, samples, model, text: str, title: str, override: float = 1.0,
+                   reported=None, measured=None) -> str:
+    """Commanded feed along the path and the limits' usage of a planned program.
+
+    samples: ``run_program.sample_plan`` of the plan; text: the program (its
+    line numbers marked along the path); override: the feed override the
+    program ran at (F × override is drawn); reported: (s [m], feed [m/s])
+    arrays of what ik_node reported on motion_status, or None; measured:
+    (s [m], contour error [m], tracking error [m], s of the tracking samples
+    [m]) of a run, or None (the panel is left out).  Writes the PNG ``path``; returns its file name."""
+    plt = _plt()
+    info = samples.info
+    s = np.asarray(info['s'], float) * 1e3
+    n = 4 if measured is not None else 3
+    fig, ax = plt.subplots(n, 1, figsize=(12, 2.6 * n + 1), sharex=True)
+    a = ax[0]
+    F = np.asarray(info['feed_programmed'], float) * override * 60e3
+    a.plot(s, np.where(np.isfinite(F), F, np.nan), 'k--', lw=0.8,
+           label=f'programmed F × override ({override:g}); G0: feed_max')
+    a.plot(s, np.asarray(info['feed'], float) * 60e3, 'tab:blue', lw=1.2,
+           label='commanded feed (ik_node\'s plan)')
+    if reported is not None and len(reported[0]):
+        a.plot(np.asarray(reported[0]) * 1e3, np.asarray(reported[1]) * 60e3, '.', color='tab:orange',
+               ms=3, label='feed on motion_status (the run)')
+    a.set_ylabel('tool-tip feed [mm/min]')
+    top = np.nanmax(np.asarray(info['feed'], float)) * 60e3 * 1.4 if len(s) else 1.0
+    a.set_ylim(0, top)
+    lines = np.asarray(info['line'], int)
+    labels = line_labels(text)
+    first = np.flatnonzero(np.r_[True, lines[1:] != lines[:-1]])
+    for k in first:
+        for x in ax:
+            x.axvline(s[k], color='0.6', lw=0.5, ls=':')
+        a.text(s[k], top, ' ' + labels.get(int(lines[k]), str(lines[k])), rotation=90, va='top',
+               ha='left', fontsize=7, color='0.3')
+    a.set_title('feed along the path (dotted: where each program line starts)', fontsize=9)
+    lim = model.limits
+    ax[1].plot(s, samples.speed_usage, lw=0.9,
+               label=f'strut speed / strut_speed ({lim.strut_speed:g} m/s)')
+    ax[1].plot(s, samples.accel_usage, lw=0.9,
+               label=f'strut acceleration / strut_acceleration ({lim.strut_acceleration:g} m/s²)')
+    ax[1].set_ylabel('strut limits used\n(worst strut)')
+    mo = model.motor
+    ax[2].plot(s, samples.current_usage, lw=0.9, label=f'current / {mo.current_limit:g} A')
+    ax[2].plot(s, samples.voltage_usage, lw=0.9, label=f'voltage / {mo.voltage_limit:g} V')
+    ax[2].set_ylabel('drive limits used\n(feedforward, worst strut)')
+    for x in ax[1:3]:
+        x.axhline(1.0, color='r', lw=0.8)
+        x.set_ylim(0, 1.1)
+    if measured is not None:
+        ms, ce, te, mt = (np.asarray(v, float) for v in measured)
+        ax[3].semilogy(mt * 1e3, np.maximum(te * 1e6, 1e-4), color='tab:gray', lw=0.7,
+                       label='tracking error (from the setpoint of the same tick)')
+        ax[3].semilogy(ms * 1e3, np.maximum(ce * 1e6, 1e-4), color='tab:blue', lw=0.9,
+                       label='contour error (from the planned path)')
+        ax[3].set_ylabel('tool-tip error [µm]')
+    ax[-1].set_xlabel('path length of the tool tip [mm]')
+    for x in ax:
+        x.grid(True, alpha=0.3)
+        x.legend(fontsize=7, loc='upper center', bbox_to_anchor=(0.5, 0.84 if x is a else 1.0))
+    return _save(fig, Path(path).parent, Path(path).name, title)
+
+
 def _save(fig, out: Path, name: str, title: str) -> str:
     plt = _plt()
     fig.suptitle(title)
@@ -117,8 +198,9 @@ def _strut_panels(out: Path, name: str, title: str, ylabel: str, draw) -> str:
 
 
 def fig8(summary, out: Path) -> str:
-    run = 'feedforward' if 'feedforward' in summary['_series'] else next(iter(summary['_series']))
-    v = summary['_series'][run]
+    s = _circle_series(summary)
+    run = 'feedforward' if 'feedforward' in s else next(iter(s))
+    v = s[run]
     from ._report import TERM_LABEL, TERM_ORDER
 
     def draw(ax, i):
@@ -146,7 +228,7 @@ def fig10(summary, out: Path) -> str:
     def draw(ax, i):
         ax.plot(tc, f_no[:, i], 'k-', lw=1.0, label='without joint friction')
         ax.plot(tc, f_fr[:, i], 'r--', lw=1.0, label=f'with joint friction (μ = {mu})')
-        if summary['friction_simulated'] and s is not None and len(s['Fj']):
+        if summary.get('friction_compensated') and s is not None and len(s['Fj']):
             ax.plot(s['tj'], s['Fj'][:, i], color='tab:orange', lw=0.6, alpha=0.7,
                     label='feedforward_node joint_forces')
     return _strut_panels(out, 'fig10_friction.png',
@@ -157,7 +239,7 @@ def fig10(summary, out: Path) -> str:
 
 def voltages_currents(summary, out: Path) -> str:
     plt = _plt()
-    s = summary['_series']
+    s = _circle_series(summary)
     fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
     for run, v in s.items():
         for i in range(6):
@@ -178,6 +260,30 @@ def voltages_currents(summary, out: Path) -> str:
                  'Motor voltages and currents of the six struts along the circle')
 
 
+def part_figure(summary, out: Path) -> str:
+    """part_feed.png: the part program's feed along the path and its limits'
+    usage (the plan), what ik_node reported and the run's tool-tip errors."""
+    part = summary['_part']
+    sp = part['samples']
+    s_total = float(np.asarray(sp.info['s'], float)[-1])
+    rep = np.asarray(part.get('reported') or [], float).reshape(-1, 3)
+    rep = rep[np.all(np.isfinite(rep), axis=1)]
+    overrides = np.unique(rep[:, 2]) if len(rep) else np.array([1.0])
+    v = summary['_series'].get('part')
+    measured = None
+    if v is not None and v['s'] is not None and len(v['contour']):
+        measured = (v['s'], v['contour'], v['track'], v['s'][v['track_index']])
+    r = summary['runs'].get('part', {})
+    ce = (r.get('contour_error_um') or {})
+    title = (f'{Path(part["file"]).name}: {part["plan"].duration:.2f} s, '
+             f'{part["plan"].length * 1e3:.0f} mm of tool-tip path ({summary["mode"]})')
+    if ce.get('rms') is not None:
+        title += f'; contour error {ce["rms"]:.3g} µm RMS, {ce["max"]:.3g} µm max'
+    return program_figure(Path(out) / 'part_feed.png', sp, summary['_model'], part['text'], title,
+                          override=float(overrides[0]) if len(overrides) == 1 else 1.0,
+                          reported=(rep[:, 0] * s_total, rep[:, 1]), measured=measured)
+
+
 def all_figures(summary, out: Path):
     out = Path(out)
     files = []
@@ -187,5 +293,7 @@ def all_figures(summary, out: Path):
         files += [fig8(summary, out), voltages_currents(summary, out)]
     if summary.get('_plans'):
         files.append(feed_figure(summary, out))
+    if summary.get('_part'):
+        files.append(part_figure(summary, out))
     files.append(fig10(summary, out))
     return files

@@ -36,7 +36,7 @@ import numpy as np
 
 from . import _ros
 
-__all__ = ['main', 'dry_run', 'ik_parameters']
+__all__ = ['main', 'dry_run', 'ik_parameters', 'sample_plan']
 
 
 def make_parser():
@@ -90,9 +90,44 @@ def ik_parameters(params_file=None, model=None) -> SimpleNamespace:
     return SimpleNamespace(**values)
 
 
-def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None, say=print):
-    """Plan and check ``text`` offline as ik_node would; returns (exit code, figures dict)."""
+def sample_plan(model, plan, period: float, drive_friction: bool = False) -> SimpleNamespace:
+    """A motion.Plan on its servo grid, with what the checks before motion look at.
+
+    Returns a namespace: t (N,) [s] program time at override 1 (0 … duration,
+    step ``period``); q, qd, qdd (N, 6) [X, Y, Z, φ, θ, ψ] in W [m, rad] and
+    their rates; info: ``plan.sample_info(t)`` (s [m], feed and
+    feed_programmed [m/s], line …); tip (N, 3) the tool tip in M [m]
+    (``plan.tip``); ld, ldd (N, 6) strut speeds [m/s] and accelerations
+    [m/s²]; drive: the ``drivecheck.DriveReport`` of the feedforward along it
+    (joint friction as ik_node's ``drive_friction``, L di/dt at ``period``);
+    speed_usage, accel_usage (N,): the largest |l̇| / strut_speed and |l̈| /
+    strut_acceleration over the six struts (NaN without that limit in the
+    machine file); current_usage, voltage_usage (N,): the largest |i| /
+    current_limit and |v| / voltage_limit."""
     from .. import drivecheck
+    from .. import kinematics as kin
+    T = float(period)
+    t = np.arange(0.0, plan.duration + T / 2, T)
+    q, qd, qdd = plan.sample(t)
+    ld = kin.strut_rates(model, q, qd)
+    ldd = kin.strut_accelerations(model, q, qd, qdd)
+    rep = drivecheck.drive_report(model, q, qd, qdd, friction=bool(drive_friction), dt=T)
+    lim = model.limits
+
+    def usage(x, limit):
+        return np.abs(x).max(axis=-1) / limit if limit else np.full(len(x), math.nan)
+    return SimpleNamespace(
+        t=t, q=q, qd=qd, qdd=qdd, info=plan.sample_info(t), tip=plan.tip(t)[0], ld=ld, ldd=ldd,
+        drive=rep, speed_usage=usage(ld, lim.strut_speed),
+        accel_usage=usage(ldd, lim.strut_acceleration),
+        current_usage=usage(rep.current, model.motor.current_limit),
+        voltage_usage=usage(rep.voltage, model.motor.voltage_limit))
+
+
+def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None, say=print,
+            name='program'):
+    """Plan and check ``text`` offline as ik_node would; returns (exit code, figures dict).
+    ``name``: the program's name in the figure's title."""
     from .. import kinematics as kin
     from ..executive import REJECTED, Executive, TargetLimits, program_config
     from ..model import load_model
@@ -111,16 +146,11 @@ def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None
         return _ros.EXIT_REJECTED, {'reason': st.reason, 'line': st.line, 'col': st.col}
     plan = ex.program.plan
     T = p.control_period
-    t = np.arange(0.0, plan.duration + T / 2, T)
-    q, qd, qdd = plan.sample(t)
-    info = plan.sample_info(t)
-    p_tip, _ = plan.tip(t)
+    sp = sample_plan(model, plan, T, bool(p.drive_friction))
+    t, q, info, p_tip, ld, ldd, rep = sp.t, sp.q, sp.info, sp.tip, sp.ld, sp.ldd, sp.drive
     v_tip = np.gradient(p_tip, T, axis=0)
     a_tip = np.gradient(v_tip, T, axis=0)
     j_tip = np.gradient(a_tip, T, axis=0)
-    ld = kin.strut_rates(model, q, qd)
-    ldd = kin.strut_accelerations(model, q, qd, qdd)
-    rep = drivecheck.drive_report(model, q, qd, qdd, friction=bool(p.drive_friction), dt=T)
     lim = model.limits
     fig = {
         'lines': int(text.count('\n') + 1), 'plan_time_s': t_plan, 'duration_s': float(plan.duration),
@@ -163,36 +193,12 @@ def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None
         np.savetxt(csv, np.column_stack(cols), delimiter=',', header=','.join(head), comments='',
                    fmt='%.9g')
         png = os.path.join(out, 'program.png')
-        _plot(png, info, feed, ld, rep, fig, model, limits)
+        from ._plots import program_figure
+        program_figure(png, sp, model, text, title=f'{os.path.basename(name)}: the plan '
+                       f'(dry run, {fig["duration_s"]:.2f} s)')
         say(f'  wrote {csv} and {png}')
         fig['csv'], fig['png'] = csv, png
     return _ros.EXIT_OK, fig
-
-
-def _plot(path, info, feed, ld, rep, fig, model, limits):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    s = np.asarray(info['s'], float) * 1e3
-    f, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
-    ax[0].plot(s, feed * 60e3, lw=1)
-    ax[0].set_ylabel('commanded feed [mm/min]')
-    ax[0].set_title('feed along the path')
-    vmax = fig['strut_speed_limit_m_s']
-    ax[1].plot(s, np.abs(ld) / vmax if math.isfinite(vmax) else np.abs(ld), lw=0.8)
-    ax[1].set_ylabel('|strut speed| / limit' if math.isfinite(vmax) else '|strut speed| [m/s]')
-    cur = np.abs(np.asarray(rep.current)) / model.motor.current_limit
-    vol = np.abs(np.asarray(rep.voltage)) / model.motor.voltage_limit
-    ax[2].plot(s, np.max(cur, axis=-1), lw=0.8, label='current / limit (worst strut)')
-    ax[2].plot(s, np.max(vol, axis=-1), lw=0.8, label='voltage / limit (worst strut)')
-    ax[2].legend(loc='upper right', fontsize=8)
-    ax[2].set_ylabel('drive usage')
-    ax[2].set_xlabel('path length [mm]')
-    for a in ax:
-        a.grid(alpha=0.3)
-    f.tight_layout()
-    f.savefig(path, dpi=110)
-    plt.close(f)
 
 
 # --------------------------------------------------------------------- live --
@@ -210,7 +216,8 @@ def main(argv=None) -> int:
         print('run_program: error: --override must be within 0.0-2.0', file=sys.stderr)
         return _ros.EXIT_USAGE
     if args.dry_run:
-        code, fig = dry_run(text, args.params_file, args.machine_file, args.start_pose, args.out, say)
+        code, fig = dry_run(text, args.params_file, args.machine_file, args.start_pose, args.out, say,
+                            name=args.file)
         if code != _ros.EXIT_OK and args.quiet:
             print(f'run_program: REJECTED: {fig.get("line")}:{fig.get("col")}: {fig.get("reason")}',
                   file=sys.stderr)
