@@ -28,6 +28,13 @@ dwell: 0.1
 # the paper's study (ik_node jerk_limited false), comparable with its Fig. 8.
 runs: [feedforward, feedback_only, trapezoidal]
 
+# The part: after the circle's runs the full demo runs this program once, with
+# the feedforward (the run 'part', part_feed.png); --quick leaves it out unless
+# --part asks for it, --no-part leaves it out.  A file, or a path in the
+# package's config/.  A pocket wall: sharp (G61) and blended (G64 P0.05)
+# corners, 4 mm arcs, an A/B tilt of the 100 mm end mill (tool 2, work offset G55).
+part_program: programs/part_pocket.ngc
+
 # Node parameters the demo passes on top of config/<node>.yaml.
 nodes:
   plant_node: {marker_period: 0.05}
@@ -35,11 +42,14 @@ nodes:
   fk_node: {}
   feedforward_node: {}
 
-# The plant simulates no joint friction by default (it costs ~10x per step)
-# and the feedforward then leaves its friction term out (the model must match
-# the machine); --friction switches both on.  Fig. 10 is computed along the
-# commanded circle by dynamics.inverse_dynamics with and without friction
-# either way.
+# Joint friction (machine file: friction.coefficient).  false: the plant
+# simulates none (it costs ~10x per step) and the feedforward leaves its
+# friction term out (the model must match the machine); true (= compensated,
+# --friction): the plant simulates it and the feedforward compensates it;
+# uncompensated (--friction uncompensated): the plant simulates it and the
+# controller does not know it, a mismatch on purpose.  Fig. 10 is computed
+# along the commanded circle by dynamics.inverse_dynamics with and without
+# friction either way.
 friction: false
 
 # Wall-clock limits [s] (a stuck graph fails instead of hanging).

@@ -93,13 +93,34 @@ def _window(t, t0, t1):
     return (t >= t0) & (t <= t1)
 
 
+def _part_reference(model, part, period):
+    """The part program's plan as the report needs it: its samples on the
+    servo grid (run_program.sample_plan), the tool tip in P per sample (N, 3)
+    [m], and the tool-tip path in W at a tenth of the period (the contour's
+    polyline: its chords sag ≤ v² T²/800 r, 0.1 nm for 4 mm arcs at 13 m/min)."""
+    from ..kinematics import rotation_zxz
+    from ..toolpath import W_R_M
+    from .run_program import sample_plan
+    plan, setup = part['plan'], part['setup']
+    sp = sample_plan(model, plan, period, part.get('drive_friction', False))
+    tip_W = setup.machine_origin + sp.tip @ W_R_M.T
+    tool = np.einsum('nji,nj->ni', rotation_zxz(sp.q[:, 3:]), tip_W - sp.q[:, :3])  # W_R_Pᵀ (tip − pₒ)
+    t_fine = np.arange(0.0, plan.duration + period / 20, period / 10)
+    path = setup.machine_origin + plan.tip(t_fine)[0] @ W_R_M.T
+    return {'samples': sp, 'tool': tool, 't_fine': t_fine, 'path': path}
+
+
 def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, period, friction,
             tick_wall, plant_diag, ff_diag, wall, settings, fraction, circles=None, plans=None,
-            true_machine=None, program=None) -> dict:
+            true_machine=None, program=None, part=None) -> dict:
     """The demo's figures from its MCAP.  circle: the commanded circle (the
-    geometry and the planned profile over its window; None for another
-    program); circles: {jerk_limited: circle} per feed profile; plans:
-    {jerk_limited: motion.Plan} of the program; phases: the runs' windows."""
+    geometry and the planned profile over its window; None without the
+    circle's runs); circles: {jerk_limited: circle} per feed profile; plans:
+    {jerk_limited: motion.Plan} of the circle program; phases: the runs'
+    windows; friction: 'off', 'compensated' or 'uncompensated'; part: the
+    run 'part' ({'file', 'text', 'plan' (motion.Plan), 'setup'
+    (toolpath.Setup), 'drive_friction', 'reported': [(fraction, feed [m/s],
+    override)] of its motion_status}) or None."""
     from .. import dynamics as dyn
     from .. import plant
     from ..kinematics import rotation_zxz
@@ -197,7 +218,7 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                        '§9.1) through the ROS graph, with computed-torque feedforward and with '
                        'feedback only',
         'mode': 'lockstep' if sim else 'realtime', 'control_period_s': period,
-        'friction_simulated': bool(friction),
+        'friction_simulated': friction != 'off', 'friction_compensated': friction == 'compensated',
         'circle': None if circle is None else {
             'radius_m': circle.radius, 'tilt_deg': math.degrees(circle.tilt),
             'feed_m_per_min': circle.feed * 60, 'accel_m_s2': circle.accel,
@@ -229,26 +250,37 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
     }
     series = {}
     tick_wall = np.asarray(tick_wall, dtype=float).reshape(-1, 2)
+    pref = _part_reference(model, part, period) if part is not None else None
     for run in runs:
         ph = {p['phase']: p for p in phases if p['run'] == run}
         if not ph:
             continue
         r0 = min(p['t0_ns'] for p in ph.values())
         r1 = max(p['t1_ns'] for p in ph.values())
-        if circle is not None:
+        if run != 'part':
             if 'circle' not in ph:
                 continue
             t0, t1 = ph['circle']['t0_ns'], ph['circle']['t1_ns']
         else:
-            t0, t1 = r0, r1                   # another program: the whole of it
+            t0, t1 = r0, r1                   # the part program: the whole of it
         w = _window(tt, t0, t1)
         p_true = pt[w]
-        if circle is not None:
+        s_path = None
+        if run != 'part':
             contour = an.circle_distance(p_true, circle.center, circle.normal, circle.radius)
             d = p_true - circle.center
             ang = np.unwrap(np.arctan2(d @ circle.e2, d @ circle.e1)) - circle.start_angle
+            tool_true = tool_sp = np.zeros(3)             # G49: the tool tip is pₒ
         else:
-            contour = np.zeros(0)
+            # the tool tip (true pose, tool of the plan at that program time)
+            # against the planned tool-tip path: r0 is program time 0
+            tau = (tt[w] - r0) * 1e-9
+            sp = pref['samples']
+            k = np.clip(np.rint(tau / period).astype(int), 0, len(sp.t) - 1)
+            tool_true = pref['tool'][k]
+            p_tip = p_true + np.einsum('nij,nj->ni', Rt[w], tool_true)
+            contour = an.path_distance(p_tip, tau, pref['path'], pref['t_fine'], window=0.02)
+            s_path = np.asarray(sp.info['s'], float)[k]
             ang = np.zeros(len(p_true))
         # time-matched setpoint (the demo's circle is what went out on setpoint/cartesian)
         if sim:
@@ -264,8 +296,15 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                 np.zeros(0, dtype=int)
             q_at = np.stack([np.interp(tt[w][ia], us, qs[js, k]) for k in range(6)], axis=-1) \
                 if len(ia) else np.zeros((0, 6))
-        track = np.linalg.norm(p_true[ia] - q_at[:, :3], axis=1)
-        ori = an.rotation_angle(Rt[w][ia], rotation_zxz(q_at[:, 3:]))
+        R_sp = rotation_zxz(q_at[:, 3:])
+        if run == 'part':
+            # tool tips: the true one and the setpoint's, with the same tool
+            tool_sp = tool_true[ia]
+            track = np.linalg.norm(p_tip[ia] - q_at[:, :3]
+                                   - np.einsum('nij,nj->ni', R_sp, tool_sp), axis=1)
+        else:
+            track = np.linalg.norm(p_true[ia] - q_at[:, :3], axis=1)
+        ori = an.rotation_angle(Rt[w][ia], R_sp)
         # FK estimate vs truth over the circle
         we = _window(te, t0, t1)
         ja, jb = an.match_stamps(te[we], tt)
@@ -339,7 +378,8 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
             lc = plant_diag.get('late_cycles')
             run_out['loop']['late_cycles'] = int(float(lc)) if lc is not None else None
         summary['runs'][run] = run_out
-        series[run] = {'angle': ang, 'contour': contour, 'p_true': p_true,
+        series[run] = {'angle': ang, 'contour': contour, 'p_true': p_true, 's': s_path,
+                       'track': track, 'track_index': ia,
                        't_terms': {term: (tT[_window(tT, t0, t1)] - t0) * 1e-9
                                    for term, (tT, _e) in term_data.items()},
                        'terms': {term: eT[_window(tT, t0, t1)] for term, (tT, eT) in term_data.items()},
@@ -352,7 +392,7 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
         b = rs['feedback_only']['contour_error_um']['rms']
         summary['contour_rms_ratio_feedback_over_feedforward'] = b / a if a else None
     # Fig. 10: inverse dynamics along the commanded circle (or program), with and without friction
-    ref = circle if circle is not None else next(iter((plans or {}).values()))
+    ref = circle if circle is not None else part['plan']
     tc = np.arange(0.0, ref.duration, 0.005)
     q, qd, qdd = ref.sample(tc)
     f_fr = dyn.inverse_dynamics(model, q, qd, qdd, friction=True).strut_forces
@@ -361,10 +401,25 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
                         'peak_force_without_friction_N': np.abs(f_no).max(0).tolist(),
                         'peak_friction_contribution_N': np.abs(f_fr - f_no).max(0).tolist(),
                         'friction_coefficient': model.friction.coefficient}
+    if part is not None:
+        sp = pref['samples']
+        rep_ = sp.drive
+        summary['part'] = {
+            'program': part['file'], 'lines': part['text'].count('\n') + 1,
+            'duration_s': float(part['plan'].duration), 'length_m': float(part['plan'].length),
+            'peak_feed_mm_min': float(np.max(sp.info['feed']) * 60e3),
+            'peak_strut_speed_usage': float(np.nanmax(sp.speed_usage)),
+            'peak_strut_acceleration_usage': float(np.nanmax(sp.accel_usage)),
+            'current_margin': np.asarray(rep_.current_margin).tolist(),
+            'voltage_margin': np.asarray(rep_.voltage_margin).tolist(),
+            'note': 'contour error: distance of the true tool tip from the planned tool-tip '
+                    'path (the G64 blends included); tracking error: from the setpoint of the '
+                    'same tick; limits\' usage from the plan (run_program --dry-run)'}
+        summary['_part'] = {**part, 'samples': sp}
     summary['_series'] = series
+    summary['_model'] = model
     if plans:
         summary['_plans'] = plans
-        summary['_model'] = model
     summary['_fig10'] = (tc, f_fr, f_no)
     # the recording
     try:
@@ -399,28 +454,28 @@ def _fmt(x, spec='.2f'):
 
 def table(summary: dict) -> str:
     rs = summary['runs']
-    runs = [r for r in ('feedforward', 'feedback_only', 'trapezoidal') if r in rs]
+    runs = [r for r in ('feedforward', 'feedback_only', 'trapezoidal', 'part') if r in rs]
     label = {'feedforward': 'feedforward', 'feedback_only': 'feedback only',
-             'trapezoidal': 'ff trapezoidal'}
+             'trapezoidal': 'ff trapezoidal', 'part': 'part (ff)'}
     c = summary['circle']
+    part = summary.get('part')
     plant = f', plant {summary["true_machine"]}' if summary.get('true_machine') else ''
+    fr = ('simulated, not compensated' if not summary.get('friction_compensated', True) else
+          'simulated and compensated') if summary['friction_simulated'] else 'off'
+    what = []
     if c is not None:
-        lines = [f'Summary: circle r = {c["radius_m"]} m, tilt {c["tilt_deg"]:.0f}°, '
-                 f'{c["feed_m_per_min"]:g} m/min, {c["turns"]:g} turn(s) ({c["duration_s"]:.2f} s), '
-                 f'{summary["mode"]}, friction {"simulated" if summary["friction_simulated"] else "off"}'
-                 f'{plant}']
-    else:
-        lines = [f'Summary: program {summary.get("program")} '
-                 f'({next(iter(summary["program_duration_s"].values())):.2f} s), {summary["mode"]}, '
-                 f'friction {"simulated" if summary["friction_simulated"] else "off"}{plant}']
+        what.append(f'circle r = {c["radius_m"]} m, tilt {c["tilt_deg"]:.0f}°, '
+                    f'{c["feed_m_per_min"]:g} m/min, {c["turns"]:g} turn(s) ({c["duration_s"]:.2f} s)')
+    if part is not None:
+        what.append(f'part {part["program"]} ({part["duration_s"]:.2f} s)')
+    lines = [f'Summary: {"; ".join(what)}, {summary["mode"]}, friction {fr}{plant}']
     w = 26
     lines.append(f'{"":<34}' + ''.join(f'{label[r]:>{w}}' for r in runs))
 
     def row(name, fn):
         lines.append(f'{name:<34}' + ''.join(f'{fn(rs[r]):>{w}}' for r in runs))
-    if c is not None:
-        row('contour error RMS / max [µm]', lambda r: f'{_fmt(r["contour_error_um"]["rms"])} / '
-                                                      f'{_fmt(r["contour_error_um"]["max"])}')
+    row('contour error RMS / max [µm]', lambda r: f'{_fmt(r["contour_error_um"]["rms"])} / '
+                                                  f'{_fmt(r["contour_error_um"]["max"])}')
     row('tracking error RMS / max [µm]', lambda r: f'{_fmt(r["tracking_error_um"]["rms"])} / '
                                                    f'{_fmt(r["tracking_error_um"]["max"])}')
     row('orientation error max [arcsec]', lambda r: _fmt(r['orientation_error_arcsec']['max']))
@@ -433,7 +488,7 @@ def table(summary: dict) -> str:
         lines.append(f'{"contour RMS ratio fb-only / ff":<34}'
                      f'{_fmt(summary["contour_rms_ratio_feedback_over_feedforward"], ".1f"):>{w}}')
     lines.append('')
-    lines.append(f'{"per strut (peak |x) " + ("on the circle" if c is not None else "in the program"):<34}' + ''.join(f'{f"s{i}":>9}' for i in range(1, 7)))
+    lines.append(f'{"per strut (peak |x|)":<34}' + ''.join(f'{f"s{i}":>9}' for i in range(1, 7)))
 
     def srow(name, vals, spec='.1f'):
         lines.append(f'{name:<34}' + (''.join(f'{v:>9{spec}}' for v in vals) if vals else '  —'))
@@ -443,15 +498,24 @@ def table(summary: dict) -> str:
         srow(f'current [A], {label[r]}', rs[r]['peak_current_A'], '.2f')
     if 'feedforward' in rs:
         for term in TERM_ORDER:
-            if term == 'friction' and not summary['friction_simulated']:
-                lines.append(f'{"ff friction [N]":<34}  off (no friction simulated: see *)')
+            if term == 'friction' and not summary.get('friction_compensated'):
+                lines.append(f'{"ff friction [N]":<34}  off (' + (
+                    'not compensated' if summary['friction_simulated'] else
+                    'no friction simulated') + ': see *)')
             elif term in rs['feedforward']['peak_feedforward_N']:
                 srow(f'ff {TERM_LABEL[term]} [N]', rs['feedforward']['peak_feedforward_N'][term])
     f10 = summary.get('fig10')
     if f10:
         srow('friction in actuator force [N] *', f10['peak_friction_contribution_N'], '.2f')
-        lines.append(f'* inverse dynamics along the commanded circle, μ = {f10["friction_coefficient"]}'
-                     f' (Fig. 10); currents reconstructed through (95)')
+        lines.append(f'* inverse dynamics along the commanded {"circle" if c is not None else "part"}, '
+                     f'μ = {f10["friction_coefficient"]} (Fig. 10); currents reconstructed through (95)')
+    if part is not None:
+        lines.append(f'part: contour error of the tool tip from the planned path; the plan '
+                     f'uses at most {100 * part["peak_strut_speed_usage"]:.0f} % of strut_speed, '
+                     f'{100 * part["peak_strut_acceleration_usage"]:.0f} % of strut_acceleration, '
+                     f'{100 * max(part["current_margin"]):.0f} % of the current and '
+                     f'{100 * max(part["voltage_margin"]):.0f} % of the voltage limit '
+                     f'(part_feed.png)')
     jumps = (summary.get('feedforward_rejected') or {}).get('setpoint_cartesian.SETPOINT_JUMP')
     if jumps:
         lines.append(f'! feedforward_node refused {jumps} setpoints as jumps and held the last '

@@ -4,6 +4,7 @@ computed-torque control, through the real ROS graph.
     make demo                                   # = scripts/setup.sh + python -m hexapod_control.tools.demo
     python -m hexapod_control.tools.demo --circle-fraction 0.25 --out /tmp/quick
     python -m hexapod_control.tools.demo --realtime   # wall-clock plant instead of lockstep
+    python -m hexapod_control.tools.demo --quick --part   # the quarter circle, then the part
     python -m hexapod_control.tools.demo --program config/programs/part_pocket.ngc
 
 What runs.  plant_node, ik_node, fk_node and feedforward_node are started
@@ -31,15 +32,28 @@ it sends a program or switches parameters, then releases it, so every run
 is the same tick for tick.  The phases' windows (the circle's line of the
 program) come from the same plan, made offline with ik_node's parameters.
 
-``--program FILE`` runs another program instead (once, with the
-feedforward), and plots the commanded feed along its path.
+The part.  After the circle's runs the full demo runs a part program once,
+with the feedforward (``part_program`` of config/demo.yaml: the pocket
+config/programs/part_pocket.ngc, sharp and blended corners, small arcs and
+an A/B tilt, with the 100 mm end mill), from where the circle program left
+the machine: the run ``part``, its contour error measured at the tool tip
+against the planned path, and part_feed.png (commanded feed along the path,
+the strut and drive limits' usage, the measured error).  ``--quick`` leaves
+it out unless ``--part`` asks for it; ``--no-part`` leaves it out of the
+full demo.  ``--program FILE`` runs FILE as the part instead of the circle.
+
 ``--true-machine FILE`` gives the plant another machine file than the
-controller (the model is never exact).
+controller (the model is never exact; config/true_machines/ has a payload
+and a damping variant).  ``--friction`` simulates the joint friction and
+compensates it; ``--friction uncompensated`` simulates it only (the
+controller does not know it).
 
 Output (``--out``, default results/demo): summary.json, the summary table on
 stdout, path.png (path and contour error along the circle for every run),
 fig8_feedforward_terms.png, fig10_friction.png, voltages_currents.png,
-demo.mcap (every topic; rosbag2, Foxglove and rosbags read it) and logs/.
+feed_along_path.png (the circle's feed profiles), part_feed.png and
+part.ngc (the part), program.ngc (the circle), demo.mcap (every topic;
+rosbag2, Foxglove and rosbags read it) and logs/.
 Exit status: 0 success, 1 failure (a node died, a phase timed out, a
 program was refused, the controller held the machine: a setpoint jump or a
 following-error trip), 2 usage, 130 interrupted — every started process is
@@ -65,11 +79,14 @@ from ..model import share_file
 
 __all__ = ['main', 'load_settings', 'DemoNode', 'DemoError']
 
+#: the circle's runs, then the part's (the part program, once, with the feedforward)
+CIRCLE_RUNS = ('feedforward', 'feedback_only', 'trapezoidal')
 RUN_LABEL = {'feedforward': 'feedforward', 'feedback_only': 'feedback only',
-             'trapezoidal': 'ff trapezoidal'}
+             'trapezoidal': 'ff trapezoidal', 'part': 'part (ff)'}
 #: the per-run settings: feedforward terms on, and ik_node's jerk-limited profile
 RUN_SETTINGS = {'feedforward': (True, True), 'feedback_only': (False, True),
-                'trapezoidal': (True, False)}
+                'trapezoidal': (True, False), 'part': (True, True)}
+FRICTION_MODES = ('off', 'compensated', 'uncompensated')
 CLOCK_RELAY = 'demo/clock'
 
 
@@ -331,7 +348,7 @@ class Sequencer:
     def __init__(self, tool: _ros.ToolContext, dn: DemoNode, procs, circle, timeouts: dict,
                  progress: bool = True, circle_line: int | None = None, friction: bool = False):
         self.t = tool
-        self.friction = friction            # the plant simulates it: the feedforward compensates it
+        self.friction = friction            # the feedforward compensates the joint friction
         self.dn = dn
         self.procs = procs
         self.circle = circle
@@ -339,6 +356,7 @@ class Sequencer:
         self.timeouts = timeouts
         self.progress = progress
         self.phases = []
+        self.programs = {}                  # run -> the program id ik_node ran
         self.run = ''
         self.phase = 'start-up'
         self.line = 0
@@ -421,11 +439,13 @@ class Sequencer:
                 return st
         return None
 
-    def run_program(self, text: str, plan, period: float):
+    def run_program(self, text: str, plan, period: float, circle_line: int | None = None):
         """One program through ik_node, from a held loop; returns the program's
-        start time t0 [ns] (program time 0) and records its lines' windows."""
+        start time t0 [ns] (program time 0) and records its lines' windows
+        (the window of line ``circle_line`` is the phase 'circle')."""
         dn = self.dn
         self.phase = 'program'
+        self.circle_line = circle_line
         box = {}
 
         def send():
@@ -443,6 +463,7 @@ class Sequencer:
                        w0=time.monotonic())
         self.barrier(send)
         pid, since = box['pid'], box['since']
+        self.programs[self.run] = pid
 
         def done():
             for st in dn.statuses[since:]:
@@ -540,8 +561,8 @@ class Sequencer:
             node.destroy_client(cli)
 
     def set_run(self, feedforward: bool, jerk_limited: bool):
-        """All enable_<term> of feedforward_node (enable_friction on only with the
-        plant's friction) and ik_node's jerk_limited."""
+        """All enable_<term> of feedforward_node (enable_friction on only when
+        the demo compensates the plant's friction) and ik_node's jerk_limited."""
         from ..dynamics import TERM_KEYS
         self.set_parameters('feedforward_node', {
             f'enable_{t}': feedforward and (t != 'friction' or self.friction) for t in TERM_KEYS})
@@ -598,11 +619,19 @@ def make_parser():
                         'scheduling).  The recorder stays at normal priority: on a machine the '
                         'loop nearly fills, it starves (here the FIFO writers then spun in the '
                         'kernel: use it only with cores to spare)')
-    p.add_argument('--friction', action='store_true', default=None,
-                   help='simulate and compensate the joint friction (a much slower plant step)')
+    p.add_argument('--friction', nargs='?', const='compensated', default=None,
+                   choices=FRICTION_MODES, metavar='{compensated,uncompensated,off}',
+                   help='simulate the joint friction in the plant (a much slower step) and '
+                        'compensate it in the feedforward; "--friction uncompensated": simulate '
+                        'it only (a machine with friction the controller does not know); '
+                        'default: config/demo.yaml\'s friction')
     p.add_argument('--runs', default=None,
                    help='comma-separated subset of feedforward,feedback_only,trapezoidal '
                         '(default: config/demo.yaml\'s runs)')
+    p.add_argument('--part', action=argparse.BooleanOptionalAction, default=None,
+                   help='after the circle\'s runs, run the part program (config/demo.yaml '
+                        'part_program) once with the feedforward (default: with the full '
+                        'circle only, not with --quick / --circle-fraction)')
     p.add_argument('--program', default=None, metavar='FILE',
                    help='run this part program (once, with the feedforward) instead of the circle')
     p.add_argument('--true-machine', default=None, metavar='FILE',
@@ -632,19 +661,33 @@ def main(argv=None) -> int:
     if not (0 < fraction <= 1.0):
         print('demo: --circle-fraction must be in (0, 1]', file=sys.stderr)
         return _ros.EXIT_USAGE
-    runs = (args.runs.split(',') if args.runs else list(settings.get('runs') or RUN_LABEL))
-    bad = [r for r in runs if r not in RUN_LABEL]
+    runs = (args.runs.split(',') if args.runs else list(settings.get('runs') or CIRCLE_RUNS))
+    bad = [r for r in runs if r not in CIRCLE_RUNS]
     if bad:
-        print(f'demo: unknown run(s) {bad}; known: {list(RUN_LABEL)}', file=sys.stderr)
+        print(f'demo: unknown run(s) {bad}; known: {list(CIRCLE_RUNS)}', file=sys.stderr)
         return _ros.EXIT_USAGE
-    friction = bool(settings.get('friction', False)) if args.friction is None else True
+    if args.program and args.part is not None:
+        print('demo: --program FILE runs FILE instead of the circle; --part / --no-part '
+              'choose the part after the circle', file=sys.stderr)
+        return _ros.EXIT_USAGE
+    try:
+        friction = friction_mode(settings.get('friction', False), args.friction)
+    except ValueError as e:
+        print(f'demo: {e}', file=sys.stderr)
+        return _ros.EXIT_USAGE
+    if args.program:
+        part, runs = args.program, []
+    elif args.part or (args.part is None and fraction == 1.0):
+        part = settings.get('part_program') or None
+    else:
+        part = None
     out = Path(args.out) if args.out else Path(os.environ.get('HEXAPOD_CONTROL_ROOT',
                                                               os.getcwd())) / 'results' / 'demo'
     # the demo's graph stays on this machine unless the user chose otherwise
     # (a second demo elsewhere on the LAN in the same domain would cross-talk)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
-        return _run(args, full, settings, fraction, runs, friction, out)
+        return _run(args, full, settings, fraction, runs, friction, out, part)
     except (Interrupted, KeyboardInterrupt):     # Ctrl-C in or out of the graph's spin
         print('\n[demo] interrupted: every process was stopped', file=sys.stderr)
         return _ros.EXIT_INTERRUPTED
@@ -653,9 +696,42 @@ def main(argv=None) -> int:
         return 1
 
 
-def _plan_offline(text, model, period, ik_overrides: dict, jerk_limited: bool):
-    """The plan ik_node makes of ``text`` from home (its parameters: the params
-    file, the demo's overrides): the phases' windows come from it."""
+def friction_mode(setting, option=None) -> str:
+    """The demo's joint friction: 'off'; 'compensated' (the plant simulates
+    it, feedforward_node compensates it: the model matches the machine); or
+    'uncompensated' (the plant simulates it, the controller does not know it).
+    ``option``: the --friction value (None: not given) over ``setting``,
+    config/demo.yaml's friction (false, true = compensated, or a mode);
+    ValueError for anything else."""
+    v = setting if option is None else option
+    if v is None or v is False:
+        return 'off'
+    if v is True:
+        return 'compensated'
+    if isinstance(v, str) and v in FRICTION_MODES:
+        return v
+    raise ValueError(f'friction must be false, true or one of {", ".join(FRICTION_MODES)} '
+                     f'(got {v!r})')
+
+
+def _float(text) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def part_file(value) -> Path:
+    """The part program's file: ``value`` where it names a file, else the
+    package's config/<value> (demo.yaml's ``part_program: programs/...``)."""
+    p = Path(value).expanduser()
+    return p if p.is_file() else Path(share_file('config', str(value)))
+
+
+def _plan_offline(text, model, period, ik_overrides: dict, jerk_limited: bool, start=None):
+    """The plan ik_node makes of ``text`` from ``start`` (default home; its
+    parameters: the params file, the demo's overrides): the phases' windows
+    come from it.  Returns (motion.Plan, toolpath.Setup, ik_node's parameters)."""
     from ..executive import REJECTED, Executive, TargetLimits, program_config
     from .run_program import ik_parameters
     p = ik_parameters(None, model)
@@ -663,14 +739,15 @@ def _plan_offline(text, model, period, ik_overrides: dict, jerk_limited: bool):
         setattr(p, k, v)
     p.jerk_limited = jerk_limited
     setup, limits, check = program_config(model, p)
-    ex = Executive(model, model.home_pose, period, TargetLimits(), 1, setup, limits, check)
+    start = model.home_pose if start is None else np.asarray(start, float)
+    ex = Executive(model, start, period, TargetLimits(), 1, setup, limits, check)
     st = ex.submit_program(text)
     if st.state == REJECTED:
         raise DemoError(f'the program is infeasible at {st.line}:{st.col}: {st.reason}: {st.text}')
-    return ex.program.plan
+    return ex.program.plan, setup, p
 
 
-def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
+def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -> int:
     from ..contract import load_contract
     from ..model import load_model
     from ._procs import ChildDied, ProcessGroup
@@ -683,39 +760,58 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     circle_geo = _circle_from(settings, fraction)
     ik_cfg = {'control_period': period, 'path_acceleration': circle_geo.accel,
               **(node_cfg.get('ik_node') or {})}
-    if args.program:
-        text = Path(args.program).read_text(encoding='utf-8')
-        circle_line_no = None
-        runs = ['feedforward']
-    else:
-        text = circle_program(settings, fraction)
-        circle_line_no = circle_line(text)
-    plans = {jl: _plan_offline(text, model, period, ik_cfg, jl)
+    text = circle_program(settings, fraction) if runs else None
+    circle_line_no = circle_line(text) if runs else None
+    plans = {jl: _plan_offline(text, model, period, ik_cfg, jl)[0]
              for jl in sorted({RUN_SETTINGS[r][1] for r in runs})}
     circles = {}
-    if circle_line_no is not None:
-        for jl, plan in plans.items():
-            a, b = line_windows(plan, period)[circle_line_no]
-            circles[jl] = ProgramCircle(circle_geo, plan, a, b, circle_geo.accel)
+    for jl, plan in plans.items():
+        a, b = line_windows(plan, period)[circle_line_no]
+        circles[jl] = ProgramCircle(circle_geo, plan, a, b, circle_geo.accel)
     circle = circles.get(True) or circles.get(False)
+    part_run = None
+    if part:
+        path = Path(part) if args.program else part_file(part)
+        try:
+            part_text = path.read_text(encoding='utf-8')
+        except OSError as e:
+            raise DemoError(f'cannot read the part program {path}: {e.strerror}') from None
+        # from where the circle program leaves the machine (its last point)
+        start = None
+        if plans:
+            last = plans[RUN_SETTINGS[runs[-1]][1]]
+            start = last.sample(last.duration)[0][-1]
+        plan, setup, ikp = _plan_offline(part_text, model, period, ik_cfg, RUN_SETTINGS['part'][1],
+                                         start)
+        part_run = {'file': str(part), 'text': part_text, 'plan': plan, 'setup': setup,
+                    'drive_friction': bool(ikp.drive_friction)}
+    all_runs = runs + (['part'] if part_run else [])
     timeouts = {'startup': 60.0, 'phase': 900.0, **(settings.get('timeouts') or {})}
     # a results folder of our own files only
     out.mkdir(parents=True, exist_ok=True)
     for name in ('summary.json', 'demo.mcap', 'record_stats.json', 'path.png', 'program.ngc',
                  'fig8_feedforward_terms.png', 'fig10_friction.png', 'voltages_currents.png',
-                 'feed_along_path.png'):
+                 'feed_along_path.png', 'part_feed.png', 'part.ngc'):
         (out / name).unlink(missing_ok=True)
     shutil.rmtree(out / 'logs', ignore_errors=True)
-    (out / 'program.ngc').write_text(text, encoding='utf-8')
+    if text is not None:
+        (out / 'program.ngc').write_text(text, encoding='utf-8')
+    if part_run:
+        (out / 'part.ngc').write_text(part_run['text'], encoding='utf-8')
     mcap_path = out / 'demo.mcap'
     stats_path = out / 'record_stats.json'
     ns = args.namespace
-    what = (f'program {args.program}' if args.program else
-            f'circle r = {circle_geo.radius} m, tilt {math.degrees(circle_geo.tilt):.0f}°, '
-            f'{circle_geo.feed * 60:g} m/min, {circle_geo.turns:g} turn(s), {circle.duration:.2f} s')
-    print(f'[demo] {"lockstep (deterministic)" if sim else "real time"}; {what} as a part program '
-          f'({text.count(chr(10))} lines, {plans[min(plans, key=lambda k: not k)].duration:.2f} s); runs: '
-          f'{", ".join(RUN_LABEL[r] for r in runs)}; friction {"on" if friction else "off"}'
+    what = []
+    if runs:
+        what.append(f'circle r = {circle_geo.radius} m, tilt {math.degrees(circle_geo.tilt):.0f}°, '
+                    f'{circle_geo.feed * 60:g} m/min, {circle_geo.turns:g} turn(s), '
+                    f'{circle.duration:.2f} s as a part program ({text.count(chr(10))} lines, '
+                    f'{plans[max(plans)].duration:.2f} s)')
+    if part_run:
+        what.append(f'part {part_run["file"]} ({part_run["text"].count(chr(10))} lines, '
+                    f'{part_run["plan"].duration:.2f} s)')
+    print(f'[demo] {"lockstep (deterministic)" if sim else "real time"}; {"; then ".join(what)}; '
+          f'runs: {", ".join(RUN_LABEL[r] for r in all_runs)}; friction {friction}'
           f'{"; plant: " + args.true_machine if args.true_machine else ""}; '
           f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")} '
           f'({os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"].lower()}); results in {out}', flush=True)
@@ -731,7 +827,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
         true_machine = {'machine_file': str(Path(args.true_machine).resolve())} \
             if args.true_machine else {}
         procs.start('plant_node', _node_args('plant_node', False, {
-            'mode': 'lockstep' if sim else 'realtime', 'friction': friction, **servo,
+            'mode': 'lockstep' if sim else 'realtime', 'friction': friction != 'off', **servo,
             **true_machine, **(node_cfg.get('plant_node') or {})}, ns))
         # lockstep: ik_node ticks on the demo's relay of /clock (the gate)
         ik_remaps = {contract.name('clock'): CLOCK_RELAY} if sim else {}
@@ -743,7 +839,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
         # less for the nodes and the recorder on a loaded machine)
         ff_rt = {} if sim else {'terms_decimation': 10}
         procs.start('feedforward_node', _node_args('feedforward_node', sim, {
-            'enable_friction': friction, **servo, **ff_rt, **(node_cfg.get('feedforward_node') or {})},
+            'enable_friction': friction == 'compensated', **servo, **ff_rt, **(node_cfg.get('feedforward_node') or {})},
             ns))
         ready_path = out / 'logs' / 'record.ready'
         rec_args = ['-o', str(mcap_path), '--stats', str(stats_path), '--all', '-q',
@@ -767,7 +863,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
                 if refused:
                     print(f'[demo] {refused}', file=sys.stderr, flush=True)
             seq = Sequencer(t, dn, procs, circle, timeouts, progress=not args.quiet,
-                            circle_line=circle_line_no, friction=friction)
+                            circle_line=circle_line_no, friction=friction == 'compensated')
             _wait_graph(seq, dn, contract, timeouts['startup'])
             seq.wait(ready_path.exists, 'the recorder to match every publisher', timeouts['startup'])
             # the recorder sees its readers matched; each writer in the other
@@ -780,7 +876,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
             recovered = 0 if sim else seq.recover_following_error()
             dwell = float(settings.get('dwell', 0.1))
             current = (True, True)
-            for run in runs:
+            for run in all_runs:
                 seq.run = run
                 want = RUN_SETTINGS[run]
                 if want != current:
@@ -789,7 +885,11 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
                     seq.note(f'{RUN_LABEL[run]}: feedforward {"on" if want[0] else "off"}, '
                              f'{"jerk-limited" if want[1] else "trapezoidal"} feed profile')
                     current = want
-                seq.run_program(text, plans[want[1]], period)
+                if run == 'part':
+                    seq.note(f'part: {part_run["file"]}')
+                    seq.run_program(part_run['text'], part_run['plan'], period)
+                else:
+                    seq.run_program(text, plans[want[1]], period, circle_line_no)
                 seq.dwell(dwell)
                 if not args.quiet:
                     seq.print_progress(final=True)
@@ -806,6 +906,13 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
             ff_diag = dict(dn.diag.get('feedforward_node', (0, '', {}, 0))[2])
             tick_wall = np.array(dn.tick_wall, dtype=float).reshape(-1, 2)
             phases = list(seq.phases)
+            if part_run:
+                # what ik_node reported of the part on motion_status: (fraction, feed, override)
+                pid = seq.programs.get('part')
+                part_run['reported'] = [
+                    tuple(_float(st.values.get(k)) for k in ('fraction', 'feed', 'override'))
+                    for st in dn.statuses
+                    if st.values.get('program') == pid and st.state == 'running']
             # the recorder first (it drains and closes the file), then the nodes
             rec = next(c for c in procs.children if c.name == 'record')
             procs.stop(rec, timeout=20.0)
@@ -824,10 +931,10 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
     from . import _report
     summary = _report.analyse(
         mcap_path=mcap_path, stats_path=stats_path, contract=contract, model=model,
-        circle=circle, phases=phases, runs=runs, sim=sim, period=period, friction=friction,
+        circle=circle, phases=phases, runs=all_runs, sim=sim, period=period, friction=friction,
         tick_wall=tick_wall, plant_diag=plant_diag, ff_diag=ff_diag, wall=wall,
         settings=settings, fraction=fraction, circles=circles, plans=plans,
-        true_machine=args.true_machine, program=args.program)
+        true_machine=args.true_machine, program=args.program, part=part_run)
     files = _report.write_outputs(summary, out, plots=not args.no_plots)
     print(_report.table(summary))
     print(f'[demo] wrote {", ".join(files)} in {out}')
