@@ -167,3 +167,13 @@ def test_part_figure_from_a_dry_run_plan(pocket, tmp_path):
     assert name == 'part_feed.png'
     data = (tmp_path / name).read_bytes()
     assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 20_000
+
+
+def test_skipped_ticks():
+    P = 1_000_000
+    t = np.arange(0, 20) * P
+    assert an.skipped_ticks(t, P) == 0
+    assert an.skipped_ticks(np.r_[t[:5], t[5:], t[7:9]], P) == 0          # repeats
+    assert an.skipped_ticks(np.r_[t[:5], t[8:]], P) == 3
+    assert an.skipped_ticks(np.r_[t[:5], t[6:10], t[12:]][::-1], P) == 3   # any order
+    assert an.skipped_ticks(t[:1], P) == 0

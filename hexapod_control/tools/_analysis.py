@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['circle_distance', 'segment_distance', 'path_distance', 'stats', 'unique_last', 'match_stamps',
+__all__ = ['circle_distance', 'segment_distance', 'path_distance', 'skipped_ticks', 'stats', 'unique_last', 'match_stamps',
            'nearest_index', 'rotation_angle', 'peak_abs']
 
 
@@ -66,6 +66,17 @@ def path_distance(p, t, path, t_path, window: float, chunk: int = 2048):
         dist = np.linalg.norm(X - s[..., None] * d[j], axis=-1)
         out[a:b] = np.where(ok, dist, np.inf).min(axis=1)
     return out
+
+
+def skipped_ticks(stamps, period_ns: int) -> int:
+    """Ticks missing from a stream stamped once per tick (int ns stamps (N,),
+    any order, repeats allowed): the periods between consecutive distinct
+    stamps beyond one each."""
+    u = np.unique(np.asarray(stamps, dtype=np.int64))
+    if len(u) < 2:
+        return 0
+    gaps = np.rint(np.diff(u) / float(period_ns)).astype(np.int64)
+    return int(np.sum(np.maximum(gaps - 1, 0)))
 
 
 def stats(x):

@@ -337,6 +337,12 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
             'rate_hz': ticks / wall_run if wall_run > 0 else None,
             'real_time_factor': ticks * period / wall_run if wall_run > 0 else None,
         }
+        if sim:
+            # lockstep: one setpoint per tick; a tick missing (ik_node missed a
+            # best-effort /clock tick under load, and its setpoint stepped two
+            # periods along the path) breaks the tick-for-tick determinism
+            run_out['loop']['setpoint_ticks_skipped'] = an.skipped_ticks(
+                ts[(ts >= r0) & (ts <= r1)], P)
         if sim and sel.sum() > 2:
             tw = tick_wall[sel]
             dt = np.diff(tw[:, 1]) / np.maximum(1.0, np.diff(tw[:, 0]) / P)
@@ -522,6 +528,11 @@ def table(summary: dict) -> str:
                      'accepted one: the real-time loop stalled (see late cycles); the figures '
                      'above are of a machine that stopped, not of the circle.  Use the lockstep '
                      'mode (the default) on a machine that cannot keep the servo rate')
+    skipped = {r: rs[r]['loop'].get('setpoint_ticks_skipped') for r in runs}
+    if any(skipped.values()):
+        lines.append('! setpoint ticks missing (ik_node missed /clock ticks under load; the '
+                     'setpoint stepped on, the run is not tick-for-tick the deterministic one): '
+                     + ', '.join(f'{label[r]} {n}' for r, n in skipped.items() if n))
     lost = (summary.get('mcap') or {}).get('cycles_not_recorded')
     if lost:
         lines.append(f'! the recorder missed {lost} control cycles (starved of CPU): figures from '
