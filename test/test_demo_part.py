@@ -18,8 +18,9 @@ The part.  config/programs/part_pocket.ngc after the circle's runs, with the
 feedforward, from where the circle program left the machine: every line of
 it run and windowed, its contour error (tool tip against the planned path)
 within the bound the circle's feedforward meets (a tenth of a/ω_n², ≈ 4 µm;
-the pocket's path accelerations stay below the circle's 1 m/s²), part_feed.png
-and its figures in summary.json.
+the pocket's path accelerations stay below the circle's 1 m/s²; measured
+0.24 µm RMS, 1.2 µm max on this machine), part_feed.png and its figures in
+summary.json.
 """
 import json
 import math
