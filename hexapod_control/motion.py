@@ -1035,7 +1035,9 @@ class Plan:
         """dict of arrays at t (T,): s [m] along the path, feed [m/s] (tool-tip
         speed), line (program line), tool-tip velocity/acceleration/jerk norms
         'accel' [m/s²], 'jerk' [m/s³]: of the tip of the tool in use at each time,
-        tool (T, 3) [m] that tool's tip in P."""
+        tool (T, 3) [m] that tool's tip in P, feed_programmed [m/s] (the piece's
+        F, or feed_max for G0, capped at feed_max; inf on a pure reorientation,
+        which the angular limits govern)."""
         t = np.atleast_1d(np.asarray(t, float))
         s, sd, ev, st = self._eval_t(t)
         line = self._path.line[ev['idx']].copy()
@@ -1043,7 +1045,7 @@ class Plan:
         for k0, k1, ln in self._P.waits:
             line[(k >= k0) & (k < k1)] = ln
         return dict(s=s, feed=_norm(st['v']), line=line, accel=_norm(st['a']), jerk=_norm(st['j']),
-                    tool=ev['tool'])
+                    tool=ev['tool'], feed_programmed=self._path.feed[ev['idx']].copy())
 
     # knot tables for Execution
     def _knot_tables(self, k0, k1):
