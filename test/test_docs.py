@@ -182,3 +182,14 @@ def test_equations_md_has_the_machine_files_geometry_and_the_papers_examples(mod
     r = kin.forward_kinematics(model, kin.strut_lengths(model, q), model.poses['paper_fk_guess'])
     np.testing.assert_array_equal(table3[0], model.poses['paper_fk_guess'])
     np.testing.assert_allclose(table3[1:], np.asarray(r.history)[1:4], atol=2e-6)
+
+
+def test_the_frames_drawing_is_drawn_from_the_machine_and_setup_files(tmp_path):
+    """docs/frames.png (the README's Conventions) comes from gen_docs --figures:
+    the function draws a PNG from the shipped files."""
+    from hexapod_control.model import load_model
+    from hexapod_control.toolpath import load_setup
+    from hexapod_control.tools._plots import frames_figure
+    out = frames_figure(tmp_path / 'frames.png', load_model(), load_setup(ROOT / 'config' / 'setup.yaml'))
+    assert (tmp_path / 'frames.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and out.endswith('.png')
+    assert (ROOT / 'docs' / 'frames.png').is_file()

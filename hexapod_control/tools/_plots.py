@@ -297,3 +297,61 @@ def all_figures(summary, out: Path):
         files.append(part_figure(summary, out))
     files.append(fig10(summary, out))
     return files
+
+
+def frames_figure(path, model, setup) -> str:
+    """The frames of the README's Conventions table, drawn from the machine
+    and setup files: the machine at home seen from the side and from above —
+    W (Y up), the G-code machine frame M (Z up) at its origin, the platform
+    frame P, the G54 work frame (the paper's circle plane, tilted) and the
+    tip of tool 2.  Written to ``path`` (PNG); returns it."""
+    from .. import kinematics as kin
+    from ..toolpath import W_R_M, rotation_abc
+    plt = _plt()
+    q = model.home_pose
+    ip = kin.inverse_position(model, q)
+    a_w, b_w = np.asarray(ip.a), np.asarray(model.base_points)
+    R_P = kin.rotation_zxz(q[3:])
+    o_M = np.asarray(setup.machine_origin, float)
+    g54_p, g54_abc = setup.work_offsets.get(1, (np.zeros(3), np.zeros(3)))
+    o_G = o_M + W_R_M @ np.asarray(g54_p, float)
+    R_G = W_R_M @ rotation_abc(np.asarray(g54_abc, float))
+    tool = np.asarray(setup.tools.get(2, np.zeros(3)), float)
+    tip = q[:3] + R_P @ tool
+    frames = [('W', np.zeros(3), np.eye(3), 'k', 0.45), ('M', o_M, W_R_M, 'tab:blue', 0.35),
+              ('P', q[:3], R_P, 'tab:green', 0.25), ('G54', o_G, R_G, 'tab:red', 0.3)]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6), gridspec_kw={'width_ratios': [1, 1.4]})
+    views = ((2, 1, 'Z_W [m]', 'Y_W [m]', 'the machine, side view (along −X_W)', None),
+             (2, 1, 'Z_W [m]', 'Y_W [m]', 'around the platform', (-0.55, 0.75, -0.3, 0.85)))
+    for ax, (i, j, xl, yl, title, box) in zip(axes, views):
+        for k in range(6):
+            ax.plot([b_w[k, i], a_w[k, i]], [b_w[k, j], a_w[k, j]], color='0.6', lw=1.5)
+        ax.plot(*np.append(b_w, b_w[:1], 0)[:, [i, j]].T, color='0.3', lw=1)
+        ax.plot(*np.append(a_w, a_w[:1], 0)[:, [i, j]].T, color='tab:green', lw=1)
+        for name, o, R, c, L in frames:
+            for axis, lab in enumerate('xyz'):
+                d = R[:, axis] * L
+                if abs(d[i]) + abs(d[j]) < 1e-9:
+                    continue
+                ax.annotate('', xy=(o[i] + d[i], o[j] + d[j]), xytext=(o[i], o[j]),
+                            arrowprops=dict(arrowstyle='->', color=c, lw=1.6))
+                ax.text(o[i] + 1.1 * d[i], o[j] + 1.1 * d[j], f'{lab}$_{{{name}}}$', color=c,
+                        fontsize=9, ha='center', va='center')
+        ax.plot([q[i], tip[i]], [q[j], tip[j]], color='tab:purple', lw=2)
+        ax.plot(tip[i], tip[j], 'o', color='tab:purple')
+        ax.text(tip[i], tip[j], '  tool 2 tip', color='tab:purple', fontsize=8, va='center')
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.set_title(title, fontsize=10)
+        if box is not None:
+            ax.set_xlim(box[0], box[1])
+            ax.set_ylim(box[2], box[3])
+        ax.set_aspect('equal')
+        ax.grid(alpha=0.3)
+    fig.suptitle('Frames at the home pose: W (Y up), G-code machine frame M (Z up, origin '
+                 'machine_origin), platform P, work frame G54 (tilted 30° about X_M), tool 2;\n'
+                 'X_W = X_M = x_P point at the viewer', fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return str(path)

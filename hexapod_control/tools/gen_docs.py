@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 from pathlib import Path
@@ -241,7 +242,16 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='gen_docs', description=__doc__.split('\n\n')[0])
     ap.add_argument('--check', action='store_true',
                     help='write nothing; exit 1 if a generated file is not current')
+    ap.add_argument('--figures', action='store_true',
+                    help='also draw docs/frames.png (the README\'s frames) from the machine and '
+                    'setup files')
     args = ap.parse_args(argv)
+    if args.figures and not args.check:
+        from ..model import load_model
+        from ..toolpath import load_setup
+        from ._plots import frames_figure
+        print('gen_docs: wrote ' + os.path.relpath(frames_figure(
+            ROOT / 'docs' / 'frames.png', load_model(), load_setup()), ROOT))
     stale = []
     for path, text in generate().items():
         current = path.read_text() if path.is_file() else None
