@@ -91,6 +91,9 @@ def test_demo_is_lockstep_and_complete(demo):
         assert min(a for a, _ in t) < c['t0_ns'] < c['t1_ns'] < max(b for _, b in t)
     for run in s['runs'].values():
         assert run['loop']['late_cycles'] == 0 and run['loop']['rate_hz'] > 10
+        # tick for tick: ik_node computed a setpoint for every period of the run
+        # (a /clock reader that dropped ticks made lockstep runs differ under load)
+        assert run['loop']['setpoint_ticks_skipped'] == 0, run['loop']
     assert int(s['plant_final']['clamped_commands']) == 0
     # the default following-error limit (5 mm) is far above the circle's error
     ff = s['feedforward_final']
