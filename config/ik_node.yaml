@@ -1,11 +1,16 @@
 # ik_node parameters (ros2 run hexapod_control ik_node --ros-args --params-file <this file>).
 # Units SI; write doubles with a dot.  Omitted: machine_file (default: the
-# installed config/hexapod.yaml) and start_pose (default: its home pose).
+# installed config/hexapod.yaml) and start_pose (default: its home pose; used
+# by start_from start_pose, and auto with use_sim_time).
 /**:
   ros__parameters:
     world_frame: world
     control_period: 0.001          # s, servo period (timer without sim time; sampling grid)
     timer_phase: 0.2               # fraction of a period: servo ticks 0.2 of a period after the plant's
+    start_from: auto               # estimate: wait for pose_estimate, start there; start_pose; auto: estimate
+                                   # in real time, start_pose with use_sim_time (the lockstep simulation)
+    start_timeout: 10.0            # s, waiting longer for an acceptable estimate is an ERROR (the wait goes on)
+    start_max_age: 0.5             # s, an estimate older than this is not the machine's pose now
     linear_speed: 0.2              # m/s, 12 m/min as in the paper (§9.1)
     linear_acceleration: 1.0       # m/s^2, our choice (≈ 0.1 g, 0.2 s ramps)
     angular_speed: 0.5             # rad/s

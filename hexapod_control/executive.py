@@ -20,8 +20,17 @@ Two kinds of motion, never at the same time:
   infeasible even then).  Run with feed override, hold, resume, abort.
 
 A program is refused while any motion runs (``BUSY``), a target while a
-program is loaded and not finished (``PROGRAM_ACTIVE``).  A refusal leaves
-the current motion untouched.
+program is loaded and not finished (``PROGRAM_ACTIVE``), both before the
+executive has started (``NOT_STARTED``).  A refusal leaves the current
+motion untouched.
+
+Where it starts: at a given pose (``start_pose``, simulations), or — as a
+CNC initialises its commanded position from the machine's feedback — at the
+machine's measured pose: an executive built with ``wait_for_start=True``
+publishes nothing (:meth:`Executive.advance` returns None) until
+:meth:`Executive.start_at` gives it the pose that a :class:`StartGate`
+accepted (a converged, finite, reachable and fresh estimate), and begins
+there, at rest.
 
 Times: the motion advances by the clock increments given to
 :meth:`Executive.advance` and is sampled on the grid of the control period.
@@ -38,14 +47,16 @@ from . import kinematics as kin
 from .trajectory import LinearMove
 
 __all__ = [
-    'TargetLimits', 'Status', 'Executive', 'program_id', 'program_config',
+    'TargetLimits', 'Status', 'Executive', 'StartGate', 'program_id', 'program_config',
     'IDLE', 'MOVING', 'QUEUED', 'DONE', 'REJECTED', 'RUNNING', 'HOLDING', 'HELD', 'ABORTED',
-    'TARGET_STEP_TOO_LARGE', 'PLAN_FAILED', 'PATH_PREFIX', 'BUSY', 'PROGRAM_ACTIVE',
-    'NO_PROGRAM', 'BAD_OVERRIDE',
+    'WAITING', 'TARGET_STEP_TOO_LARGE', 'PLAN_FAILED', 'PATH_PREFIX', 'BUSY', 'PROGRAM_ACTIVE',
+    'NO_PROGRAM', 'BAD_OVERRIDE', 'NOT_STARTED', 'ESTIMATE_NON_FINITE', 'ESTIMATE_STALE',
+    'ESTIMATE_AHEAD', 'ESTIMATE_PREFIX', 'START_TIMEOUT',
 ]
 
 IDLE, MOVING, QUEUED, DONE, REJECTED = 'idle', 'moving', 'queued', 'done', 'rejected'
 RUNNING, HOLDING, HELD, ABORTED = 'running', 'holding', 'held', 'aborted'
+WAITING = 'waiting'                 # for the machine's pose, before the first setpoint
 
 TARGET_STEP_TOO_LARGE = 'TARGET_STEP_TOO_LARGE'
 PLAN_FAILED = 'PLAN_FAILED'
@@ -54,6 +65,13 @@ BUSY = 'BUSY'
 PROGRAM_ACTIVE = 'PROGRAM_ACTIVE'
 NO_PROGRAM = 'NO_PROGRAM'
 BAD_OVERRIDE = 'BAD_OVERRIDE'
+NOT_STARTED = 'NOT_STARTED'
+# StartGate: why an estimate is not the start (a pose violation: ESTIMATE_ + its code)
+ESTIMATE_NON_FINITE = 'ESTIMATE_NON_FINITE'
+ESTIMATE_STALE = 'ESTIMATE_STALE'
+ESTIMATE_AHEAD = 'ESTIMATE_AHEAD'
+ESTIMATE_PREFIX = 'ESTIMATE_'
+START_TIMEOUT = 'START_TIMEOUT'
 OVERRIDE_RANGE = (0.0, 2.0)
 
 
@@ -173,11 +191,103 @@ class _ProgramRun:
     last_line: int = 0
 
 
+class StartGate:
+    """Which pose estimate an executive may start from, and how long the wait
+    may take: the rule by which ik_node initialises its commanded position
+    from the machine (as a CNC does from its feedback) before its first
+    setpoint.
+
+    model: the machine; timeout [s]: a wait longer than this is a fault
+    (:meth:`timed_out`: the node reports it as an ERROR) — the wait goes on,
+    and the first acceptable estimate still starts the executive (at the
+    machine's pose, at rest: nothing moves); max_age / max_lead [s]: how far
+    an estimate's stamp may be behind / ahead of the node's clock (fresh: the
+    machine's pose now, not one of a recording, of a node that died or of
+    another clock); t0 [s]: when the wait began, on the clock later calls use
+    (any monotonic one).
+
+    :meth:`offer` takes one estimate q (6,) [X, Y, Z, φ, θ, ψ] in W [m, rad]
+    with its stamp [ns] and the node's clock [ns].  fk_node publishes
+    converged solutions only, so every pose_estimate is one; the gate accepts
+    it when it is also finite, reachable (``kinematics.check_pose``: inside
+    the stroke, away from the singularities) and fresh.  The first accepted
+    estimate is :attr:`pose`, and the gate stays open.
+    """
+
+    def __init__(self, model, timeout: float, max_age: float, max_lead: float, t0: float):
+        self.model = model
+        self.timeout = float(timeout)
+        self.max_age_ns = int(round(float(max_age) * 1e9))
+        self.max_lead_ns = int(round(float(max_lead) * 1e9))
+        self.t0 = float(t0)
+        self.pose: np.ndarray | None = None
+        self.offered = 0
+        self.refused = 0
+        self.last_refusal: tuple[str, str] = ('', '')      # (code, reason)
+
+    @property
+    def open(self) -> bool:
+        """An estimate was accepted: :attr:`pose` is the start."""
+        return self.pose is not None
+
+    def offer(self, q, stamp_ns: int, now_ns: int) -> tuple[str, str] | None:
+        """None when the estimate q is accepted (or the gate was open already),
+        else (code, reason) of its refusal."""
+        if self.pose is not None:
+            return None
+        self.offered += 1
+        refusal = self._check(q, int(stamp_ns), int(now_ns))
+        if refusal is None:
+            self.pose = np.array(q, dtype=float)
+        else:
+            self.refused += 1
+            self.last_refusal = refusal
+        return refusal
+
+    def _check(self, q, stamp_ns: int, now_ns: int) -> tuple[str, str] | None:
+        q = np.asarray(q, dtype=float)
+        if q.shape != (6,):
+            return ESTIMATE_NON_FINITE, f'an estimate of shape {q.shape}, not (6,)'
+        age = now_ns - stamp_ns
+        if age > self.max_age_ns:
+            return ESTIMATE_STALE, (f'the estimate is stamped {age * 1e-9:.3f} s before the node\'s '
+                                    f'clock (at most {self.max_age_ns * 1e-9:g} s)')
+        if -age > self.max_lead_ns:
+            return ESTIMATE_AHEAD, (f'the estimate is stamped {-age * 1e-9:.3f} s after the node\'s '
+                                    f'clock (at most {self.max_lead_ns * 1e-9:g} s)')
+        v = kin.check_pose(self.model, q)
+        if v:
+            return ESTIMATE_PREFIX + v[0].code, ('the estimated pose is not a pose to start from: '
+                                                 + '; '.join(x.message for x in v[:3]))
+        return None
+
+    def timed_out(self, t: float) -> bool:
+        """Still waiting at time t [s] (the clock of t0) after the timeout."""
+        return self.pose is None and t - self.t0 > self.timeout
+
+    def message(self, t: float) -> str:
+        """Why nothing moves yet at time t [s]: what was received, what refused."""
+        if self.pose is not None:
+            return f'started at the measured pose {np.round(self.pose, 6).tolist()}'
+        waited = f'{t - self.t0:.1f} s'
+        if self.offered == 0:
+            why = f'no pose_estimate received in {waited} (fk_node running? strut_feedback flowing?)'
+        else:
+            code, reason = self.last_refusal
+            why = (f'{self.refused} pose_estimate(s) refused in {waited}, the last {code}: {reason}')
+        timeout = (f'{START_TIMEOUT} (start_timeout {self.timeout:g} s): ' if self.timed_out(t)
+                   else '')
+        return (f'{timeout}waiting for the machine\'s pose: {why}; no setpoint is published until '
+                'an estimate is accepted, targets and programs are refused (NOT_STARTED)')
+
+
 class Executive:
     """Targets and programs in, one setpoint per servo tick out.
 
     model: the machine; start (6,) [X, Y, Z, φ, θ, ψ] in W, the setpoint
-    before any motion (must be reachable); period [s] the control period;
+    before any motion (must be reachable) — with ``wait_for_start``, only the
+    reference of the Euler angles of targets until :meth:`start_at` gives
+    the machine's pose (no setpoint before it); period [s] the control period;
     limits: :class:`TargetLimits`; sample_block: target setpoints sampled per
     vectorised call; setup (toolpath.Setup), motion_limits
     (motion.MotionLimits) and drive_check (callable(q, qd, qdd) -> k, see
@@ -189,7 +299,8 @@ class Executive:
     """
 
     def __init__(self, model, start, period: float, limits: TargetLimits = TargetLimits(),
-                 sample_block: int = 256, setup=None, motion_limits=None, drive_check=None):
+                 sample_block: int = 256, setup=None, motion_limits=None, drive_check=None,
+                 wait_for_start: bool = False):
         start = np.array(start, dtype=float)
         self.model = model
         self.period = float(period)
@@ -208,7 +319,30 @@ class Executive:
         self.status = Status()
         self.events: list[Status] = []
         self.rejected = 0
+        self.started = not wait_for_start
+        if wait_for_start:
+            self.status = Status(WAITING, text='waiting for the machine\'s pose')
         self._set_hold(start)
+
+    def start_at(self, q) -> Status:
+        """Begin at the machine's pose q (6,) [X, Y, Z, φ, θ, ψ] in W [m, rad],
+        at rest (the pose a :class:`StartGate` accepted): the hold, and the
+        first setpoint.  ValueError when started already or q is not reachable."""
+        if self.started:
+            raise ValueError('the executive has started already')
+        q = np.array(q, dtype=float)
+        v = kin.check_pose(self.model, q) if q.shape == (6,) else ['shape']
+        if v:
+            raise ValueError(f'cannot start at {q.tolist()}: not a reachable pose')
+        self._set_hold(q)
+        self.started = True
+        return self._emit(Status(IDLE, '', 0, self.seq,
+                                 f'started at the measured pose {np.round(q, 6).tolist()}',
+                                 override=self.override))
+
+    def _not_started(self, stamp_ns: int, **kw) -> Status:
+        return self._reject(NOT_STARTED, 'not started: waiting for the machine\'s pose '
+                            '(pose_estimate) before the first setpoint', stamp_ns, **kw)
 
     # ------------------------------------------------------------ state --
     @property
@@ -252,6 +386,8 @@ class Executive:
         """A pose target (6,) [X, Y, Z, φ, θ, ψ] in W: accepted (moving), queued
         behind the running target, or rejected with a code."""
         self.seq += 1
+        if not self.started:
+            return self._not_started(stamp_ns)
         if self.program is not None or self.pending is not None:
             return self._reject(PROGRAM_ACTIVE, 'a program is loaded (running or held): abort it '
                                 'or let it finish before sending targets', stamp_ns)
@@ -357,6 +493,8 @@ class Executive:
         self.seq += 1
         pid = program_id(text)
         kw = dict(kind='program', program=pid)
+        if not self.started:
+            return self._not_started(stamp_ns, **kw)
         if self.setup is None or self.motion_limits is None:
             return self._reject(PLAN_FAILED, 'programs are not configured on this node',
                                 stamp_ns, **kw)
@@ -482,7 +620,10 @@ class Executive:
     def advance(self, dt_ns: int):
         """Setpoint after the motion time advanced by dt_ns ≥ 0:
         (q, q̇, q̈) (6,) each in W [m, rad, /s, /s²] and the strut setpoints
-        (l, l̇, l̈) (6,) each [m, m/s, m/s²]."""
+        (l, l̇, l̈) (6,) each [m, m/s, m/s²]; None before :meth:`start_at`
+        (``wait_for_start``: no setpoint yet)."""
+        if not self.started:
+            return None
         if self.program is not None:
             return self._advance_program(dt_ns)
         m = self.active

@@ -8,7 +8,9 @@ strut_feedback.
 Arguments as sim.launch.py's (``--show-args``).  ``friction`` says whether the
 machine has the machine file's joint friction: set it to what the machine
 (or the plant_node it runs against) has.  mode:=lockstep runs the nodes on
-the /clock of a lockstep plant.
+the /clock of a lockstep plant.  In either mode ik_node starts where the
+machine stands (``start_from: estimate``): no setpoint until fk_node's
+pose_estimate of the machine is accepted.
 """
 from hexapod_control.tools.graph import launch_description
 

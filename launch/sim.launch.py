@@ -7,7 +7,10 @@ with their params files (config/<node>.yaml), real time by default.
 Arguments (``ros2 launch hexapod_control sim.launch.py --show-args``): mode
 (realtime | lockstep), namespace, machine_file, rate [Hz], friction (simulated
 by the plant and compensated by the controller, both or neither).  The graph
-is hexapod_control.tools.graph's, the same that ``bringup`` starts.
+is hexapod_control.tools.graph's, the same that ``bringup`` starts.  ik_node
+starts at the machine's measured pose in real time (``start_from: estimate``:
+no setpoint until fk_node's pose_estimate is accepted) and at its
+``start_pose`` in lockstep (where the simulated plant starts too).
 """
 from hexapod_control.tools.graph import launch_description
 

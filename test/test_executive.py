@@ -142,3 +142,122 @@ def test_a_program_runs_at_the_override_set_before_it(model):
     assert float(v.max()) == pytest.approx(0.05, rel=0.01)        # 6000 mm/min × 0.5
     assert ex.status.state == exe.DONE
     np.testing.assert_allclose(ex.hold, model.home_pose, atol=1e-9)
+
+
+# ---------------------------------------------- start from the machine's pose --
+
+S = 1_000_000_000          # ns per s
+
+
+def _gate(model, t0=100.0):
+    return exe.StartGate(model, timeout=2.0, max_age=0.5, max_lead=1.0, t0=t0)
+
+
+def test_a_waiting_executive_publishes_nothing_and_refuses_requests(model):
+    """wait_for_start: no setpoint (advance -> None), targets and programs
+    refused NOT_STARTED (counted), until start_at; the start pose is never a
+    setpoint."""
+    home = model.home_pose
+    ex = exe.Executive(model, home, T, wait_for_start=True)
+    assert ex.status.state == exe.WAITING and not ex.started
+    assert ex.advance(0) is None and ex.advance(NS) is None
+    st = ex.submit_target(home + np.array([0.01, 0, 0, 0, 0, 0]), 5)
+    assert (st.state, st.reason, st.stamp_ns) == (exe.REJECTED, exe.NOT_STARTED, 5)
+    ex.setup, ex.motion_limits = object(), object()           # configured: still refused
+    st = ex.submit_program('G1 X1 F100\n')
+    assert (st.state, st.reason, st.kind) == (exe.REJECTED, exe.NOT_STARTED, 'program')
+    assert ex.rejected == 2 and not ex.busy and ex.pending is None
+
+
+def test_start_at_begins_at_the_measured_pose_at_rest_and_moves_from_there(model):
+    home = model.home_pose
+    measured = home + np.array([0.031, -0.012, 0.007, 0.0, 0.004, -0.002])
+    ex = exe.Executive(model, home, T, wait_for_start=True)
+    st = ex.start_at(measured)
+    assert st.state == exe.IDLE and 'measured pose' in st.text
+    q, qd, qdd, l, ld, ldd = ex.advance(NS)
+    np.testing.assert_array_equal(q, measured)                # not the start pose
+    assert not np.any(qd) and not np.any(qdd) and not np.any(ld) and not np.any(ldd)
+    np.testing.assert_allclose(l, kin.strut_lengths(model, measured), atol=1e-15)
+    # a target's move starts at the measured pose (the same LinearMove)
+    goal = measured + np.array([0.02, 0, 0, 0, 0, 0])
+    assert ex.submit_target(goal, 1).state == exe.MOVING
+    move = LinearMove(measured, goal, 0.2, 1.0, 0.5, 2.0)
+    np.testing.assert_allclose(ex.advance(NS)[0], move.sample(np.array([T]))[0][0], atol=1e-12)
+    with pytest.raises(ValueError, match='started already'):
+        ex.start_at(home)
+
+
+def test_start_at_refuses_an_unreachable_pose(model):
+    ex = exe.Executive(model, model.home_pose, T, wait_for_start=True)
+    with pytest.raises(ValueError, match='not a reachable pose'):
+        ex.start_at(model.home_pose + np.array([0, 2.0, 0, 0, 0, 0]))
+    assert not ex.started and ex.advance(NS) is None
+
+
+def test_the_start_gate_accepts_a_fresh_reachable_estimate_and_stays_open(model):
+    home = model.home_pose
+    g = _gate(model)
+    assert not g.open and not g.timed_out(101.0)
+    q = home + np.array([0.01, 0.0, -0.02, 0.0, 0.0, 0.001])
+    now = 50 * S
+    assert g.offer(q, now - S // 4, now) is None              # 0.25 s old: fresh
+    assert g.open
+    np.testing.assert_array_equal(g.pose, q)
+    q[0] = 9.0                                                # the caller's array: copied
+    assert g.pose[0] == pytest.approx(home[0] + 0.01)
+    # later offers change nothing, and an open gate never times out
+    assert g.offer(home, now, now) is None
+    assert g.pose[0] == pytest.approx(home[0] + 0.01)
+    assert not g.timed_out(1e9) and g.offered == 1
+
+
+@pytest.mark.parametrize('offset_s, code', [
+    (-0.5001, exe.ESTIMATE_STALE),                            # older than max_age
+    (-30.0, exe.ESTIMATE_STALE),                              # a recording's, a dead node's
+    (1.0001, exe.ESTIMATE_AHEAD),                             # beyond max_lead
+])
+def test_the_start_gate_refuses_an_estimate_that_is_not_fresh(model, offset_s, code):
+    g = _gate(model)
+    now = 50 * S
+    refused = g.offer(model.home_pose, now + int(offset_s * S), now)
+    assert refused is not None and refused[0] == code, refused
+    assert not g.open and g.refused == 1 and g.last_refusal == refused
+    # the edges are fresh
+    assert g.offer(model.home_pose, now - S // 2, now) is None
+
+
+@pytest.mark.parametrize('q_fn, code', [
+    (lambda h: h + np.array([0, 2.0, 0, 0, 0, 0]), None),                 # beyond the stroke
+    (lambda h: np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0]), None),           # θ = 0: singular
+    (lambda h: np.where(np.arange(6) == 2, np.nan, h), exe.ESTIMATE_PREFIX + 'NON_FINITE'),
+    (lambda h: h[:5], exe.ESTIMATE_NON_FINITE),
+])
+def test_the_start_gate_refuses_an_estimate_that_is_not_a_pose_to_start_from(model, q_fn, code):
+    """Unreachable, singular, non-finite or malformed: refused with the
+    check_pose code behind ESTIMATE_ (the same code kinematics gives)."""
+    q = q_fn(model.home_pose)
+    if code is None:
+        code = exe.ESTIMATE_PREFIX + kin.check_pose(model, q)[0].code
+    g = _gate(model)
+    now = 50 * S
+    refused = g.offer(q, now, now)
+    assert refused is not None and refused[0] == code, refused
+    assert not g.open
+
+
+def test_the_start_gate_times_out_says_why_and_still_accepts_afterwards(model):
+    """The timeout is a fault to report (the message names START_TIMEOUT and
+    the last refusal), not the end of the wait: a good estimate after it
+    still opens the gate."""
+    g = _gate(model, t0=100.0)
+    assert not g.timed_out(102.0) and g.timed_out(102.01)
+    m = g.message(102.5)
+    assert exe.START_TIMEOUT in m and 'no pose_estimate received' in m and 'NOT_STARTED' in m
+    now = 50 * S
+    g.offer(model.home_pose, now - 3 * S, now)
+    m = g.message(103.0)
+    assert exe.ESTIMATE_STALE in m and '1 pose_estimate(s) refused' in m, m
+    assert 'START_TIMEOUT' not in g.message(101.0)            # before the timeout: waiting only
+    assert g.offer(model.home_pose, now, now) is None
+    assert g.open and not g.timed_out(200.0) and 'started at the measured pose' in g.message(200.0)

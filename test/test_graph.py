@@ -47,6 +47,20 @@ def test_every_combination_compensates_what_the_plant_simulates(mode, friction, 
         assert specs[exe].parameters['use_sim_time'] is (mode == 'lockstep')
 
 
+@pytest.mark.parametrize('mode, plant, start_from', [
+    ('realtime', True, 'estimate'), ('realtime', False, 'estimate'),
+    ('lockstep', True, 'start_pose'), ('lockstep', False, 'estimate')])
+def test_ik_node_starts_where_the_machine_stands_except_in_the_lockstep_simulation(
+        mode, plant, start_from):
+    """Real time and the controller graph: ik_node waits for the measured pose;
+    the lockstep simulation starts at start_pose, where its plant starts
+    (the plant's initial_pose and ik_node's start_pose both default to home)."""
+    specs = _by_exe(graph.nodes(mode=mode, plant=plant))
+    assert specs['ik_node'].parameters['start_from'] == start_from
+    assert f'start_from:={start_from}' in specs['ik_node'].ros_args()
+    assert all('start_from' not in s.parameters for e, s in specs.items() if e != 'ik_node')
+
+
 def test_shipped_params_files_and_node_defaults_agree_on_friction():
     """ros2 run of the nodes with or without their params files: the controller
     compensates exactly the friction the plant simulates."""

@@ -221,8 +221,10 @@ def test_servo_timers_tick_at_their_phase_of_the_period(launcher, probe):
     P = 10_000_000
     launcher.start('plant_node', params={'control_period': 0.01, 'integration_step': 0.01,
                                          'marker_period': 0.0})
-    launcher.start('ik_node', params={'control_period': 0.01})
-    launcher.start('ik_node', params={'control_period': 0.01, 'timer_phase': 0.6},
+    # (no fk_node: the setpoints start at start_pose, not at a pose_estimate)
+    launcher.start('ik_node', params={'control_period': 0.01, 'start_from': 'start_pose'})
+    launcher.start('ik_node', params={'control_period': 0.01, 'timer_phase': 0.6,
+                                      'start_from': 'start_pose'},
                    remaps={'__ns': '/other'})
     sp = probe.sub('setpoint_cartesian')
     fb = probe.sub('strut_feedback')
@@ -251,7 +253,7 @@ def test_feedforward_reports_its_own_latency_in_real_time(launcher, probe):
     reads them).  Setpoints from ik_node at 100 Hz, feedback by hand."""
     require_install('ik_node', 'feedforward_node')
     model = load_model()
-    launcher.start('ik_node', params={'control_period': 0.01})
+    launcher.start('ik_node', params={'control_period': 0.01, 'start_from': 'start_pose'})
     launcher.start('feedforward_node', params={'control_period': 0.01, 'diagnostics_period': 0.2})
     probe.sub('diagnostics')
     pub = probe.wait_matched('strut_feedback', timeout=20)
@@ -534,7 +536,7 @@ def test_path_through_a_singularity_is_refused(launcher, probe, tmp_path):
     m = HexapodModel.from_yaml(machine)
     assert kin.check_pose(m, start) == [] and kin.check_pose(m, goal) == []
     launcher.start('ik_node', params={'machine_file': str(machine), 'start_pose': start.tolist(),
-                                      'max_target_rotation': 2.0})
+                                      'start_from': 'start_pose', 'max_target_rotation': 2.0})
     probe.sub('motion_status')
     pub = probe.wait_matched('pose_target', timeout=20)
     t0 = time.monotonic()

@@ -18,20 +18,35 @@ with the stamp gap).
 
 Publishes per tick ``setpoint/cartesian`` (q, q̇, q̈), ``setpoint/struts``
 (l, l̇, l̈ from (8), (15), (23)) and, decimated, ``setpoint/pose``.
+
+Where it starts (``start_from``): ``estimate`` — as a CNC initialises its
+commanded position from the feedback, no setpoint is published until a
+``pose_estimate`` of fk_node is accepted by the core's
+:class:`hexapod_control.executive.StartGate` (finite, reachable, fresh); the
+executive then begins there, at rest, so a restarted ik_node never commands
+a jump.  Meanwhile targets and programs are refused (``NOT_STARTED``),
+/diagnostics says WARN what it waits for, and after ``start_timeout`` ERROR
+(``START_TIMEOUT``, logged): the wait goes on, the first acceptable estimate
+still starts it.  ``start_pose`` — the first setpoint is ``start_pose`` (a
+simulation whose plant starts there).  ``auto`` (default) — ``estimate`` in
+real time, ``start_pose`` with ``use_sim_time`` (the lockstep loop, whose
+plant starts at the same home pose: deterministic).
 """
 from __future__ import annotations
 
 import math
 import sys
+import time
 
 import numpy as np
 
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
-from ..executive import (MOVING, QUEUED, REJECTED, RUNNING, Executive, TargetLimits,
+from ..executive import (MOVING, QUEUED, REJECTED, RUNNING, Executive, StartGate, TargetLimits,
                          program_config, program_id)
-from .common import OK, STAMP_PARAMS, WARN, HexapodNode, LateTicks, ParameterError, ParamSpec, run
+from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, LateTicks, ParameterError,
+                     ParamSpec, run)
 
 NODE_NAME = 'ik_node'
 
@@ -101,9 +116,23 @@ class IkNode(HexapodNode):
                   range=(0.1, 1.0)),
         ParamSpec('drive_friction', False, 'programs: include the joint friction in the drive '
                   'check (as the controller compensates it)'),
+        ParamSpec('start_from', 'auto', 'where the setpoints start: estimate (the machine\'s '
+                  'measured pose: no setpoint until a pose_estimate is accepted, then the motion '
+                  'begins there at rest; the real-time graph), start_pose (the start_pose '
+                  'parameter; a simulation whose plant starts there), auto (estimate in real '
+                  'time, start_pose with use_sim_time)', choices=('auto', 'estimate', 'start_pose'),
+                  read_only=True),
+        ParamSpec('start_timeout', 10.0, 'start_from estimate: waiting longer than this for an '
+                  'acceptable pose_estimate is reported as an ERROR (START_TIMEOUT, log and '
+                  '/diagnostics); the wait goes on and the first acceptable estimate still starts '
+                  'the node (wall clock)', 's', range=(0.1, 86400.0), read_only=True),
+        ParamSpec('start_max_age', 0.5, 'start_from estimate: a pose_estimate stamped more than '
+                  'this before the node\'s clock is not the machine\'s pose now (refused as '
+                  'ESTIMATE_STALE)', 's', range=(0.001, 60.0), read_only=True),
         ParamSpec('start_pose', lambda model: model.home_pose.tolist(),
-                  'initial setpoint [X, Y, Z, phi, theta, psi] (default: the machine home pose)',
-                  'm, rad', read_only=True, length=6),
+                  'start_from start_pose: the initial setpoint [X, Y, Z, phi, theta, psi] '
+                  '(default: the machine home pose); estimate: only the reference of the Euler '
+                  'angles until the estimate comes', 'm, rad', read_only=True, length=6),
         *STAMP_PARAMS,
     )
 
@@ -118,8 +147,14 @@ class IkNode(HexapodNode):
         if violations:
             raise ParameterError('start_pose', f'{start.tolist()} is not reachable: '
                                  f'{violations[0].message}')
+        self.sim_time = self.get_parameter('use_sim_time').value
+        wait = p.start_from == 'estimate' or (p.start_from == 'auto' and not self.sim_time)
         self.exec = Executive(self.model, start, p.control_period, self.target_limits(p),
-                              p.sample_block, *self.program_config(p))
+                              p.sample_block, *self.program_config(p), wait_for_start=wait)
+        # start_from estimate: the gate that accepts the machine's pose (core rule)
+        self.start_gate = (StartGate(self.model, p.start_timeout, p.start_max_age,
+                                     p.max_stamp_lead, time.monotonic()) if wait else None)
+        self.start_logged = ''                # the last waiting state logged as an error
         self.last_tick_ns = None
         self.last_msgs = None
         self.ticks = 0
@@ -143,7 +178,8 @@ class IkNode(HexapodNode):
         self.service('program_hold', self.on_hold)
         self.service('program_resume', self.on_resume)
         self.service('program_abort', self.on_abort)
-        self.sim_time = self.get_parameter('use_sim_time').value
+        self.sub_estimate = (self.subscription('pose_estimate', self.on_estimate)
+                             if wait else None)
         if not self.sim_time:
             self.warm_up()
         if self.sim_time:
@@ -152,8 +188,10 @@ class IkNode(HexapodNode):
             self.servo_timer(p.control_period, self.on_timer, p.timer_phase)
         self.steady_timer(p.status_period, self.on_status_timer)
         self.publish_status(self.exec.status)
+        where = ('waiting for the machine\'s pose (pose_estimate) before the first setpoint'
+                 if wait else f'start pose {np.round(start, 6).tolist()}')
         self.get_logger().info(
-            f'ready: start pose {np.round(start, 6).tolist()}, ticks from '
+            f'ready: {where}, ticks from '
             f'{"/clock (sim time)" if self.sim_time else f"a {p.control_period * 1e3:g} ms timer"}')
 
     @staticmethod
@@ -173,6 +211,45 @@ class IkNode(HexapodNode):
     def params_changed(self, params, names):
         self.exec.limits = self.target_limits(params)
         _setup, self.exec.motion_limits, self.exec.drive_check = self.program_config(params)
+
+    # ------------------------------------------------------------- start --
+    def on_estimate(self, msg):
+        """start_from estimate: a pose_estimate offered to the StartGate; the
+        first accepted one starts the executive there, at rest."""
+        if self.exec.started:
+            return
+        q = cv.pose_from_msg(msg, self.p.world_frame, reference=self.exec.hold,
+                             tolerance=self.p.quaternion_tolerance, bounds=self.bounds.pose)
+        refused = self.start_gate.offer(q, cv.header_stamp_ns(msg), self.now_ns())
+        if refused is not None:
+            self.reject('pose_estimate', *refused)
+            return
+        self.report(self.exec.start_at(self.start_gate.pose), 'start')
+        waited = time.monotonic() - self.start_gate.t0
+        self.get_logger().info(f'started at the measured pose '
+                               f'{np.round(self.start_gate.pose, 6).tolist()} (pose_estimate '
+                               f'stamped {cv.header_stamp_ns(msg) * 1e-9:.6f} s, after '
+                               f'{waited:.2f} s)')
+        self.diag.soon()
+
+    def check_start(self):
+        """While waiting for the machine's pose (steady timer): the timeout is an
+        ERROR, logged when it begins and whenever the reason changes.  Once
+        started, the estimate subscription goes (not from its own callback)."""
+        if self.start_gate is None:
+            return
+        if self.exec.started:
+            if self.sub_estimate is not None:
+                self.destroy_subscription(self.sub_estimate)
+                self.sub_estimate = None
+            return
+        t = time.monotonic()
+        if self.start_gate.timed_out(t):
+            key = self.start_gate.last_refusal[0] or 'none'
+            if key != self.start_logged:
+                self.start_logged = key
+                self.get_logger().error(self.start_gate.message(t))
+                self.diag.soon()
 
     # ------------------------------------------------------------ requests --
     def on_target(self, msg):
@@ -274,7 +351,10 @@ class IkNode(HexapodNode):
         return super().destroy_node()
 
     def tick(self, t_ns: int):
-        """One servo tick at time t_ns: the motion advances by the clock's increment."""
+        """One servo tick at time t_ns: the motion advances by the clock's increment
+        (nothing before the executive started: no setpoint yet)."""
+        if not self.exec.started:
+            return
         if self.last_tick_ns is not None:
             dt = t_ns - self.last_tick_ns
             if dt < 0:
@@ -308,6 +388,7 @@ class IkNode(HexapodNode):
 
     # ------------------------------------------------------------- status --
     def on_status_timer(self):
+        self.check_start()
         st = self.exec.status
         if st.state in (MOVING, QUEUED, RUNNING) or (self.exec.program is not None):
             self.publish_status(self.exec.refresh())      # refresh the progress values
@@ -328,15 +409,23 @@ class IkNode(HexapodNode):
         state = ex.status.state
         level = OK
         msg = f'{state}'
-        if self.last_tick_ns is None:
+        gate = self.start_gate
+        if not ex.started:
+            t = time.monotonic()
+            level = ERROR if gate.timed_out(t) else WARN
+            msg = gate.message(t)
+        elif self.last_tick_ns is None:
             level, msg = WARN, 'no servo tick yet' + (' (waiting for /clock)' if self.sim_time else '')
-        vals = {'state': state, 'ticks': self.ticks, 'targets': ex.seq,
+        start = {'start_from': 'start_pose'} if gate is None else {
+            'start_from': 'estimate', 'started': ex.started,
+            'start_estimates_refused': gate.refused}
+        vals = {'state': state, 'ticks': self.ticks, 'targets': ex.seq, **start,
                 **({} if self.sim_time else {'late_ticks': self.late.count}),
                 'targets_rejected': ex.rejected,
                 'remaining_s': ex.remaining(),
                 'feed_override': ex.override,
                 'program': ex.program.pid if ex.program is not None else '',
-                'setpoint': np.round(ex.goal(), 9).tolist(),
+                'setpoint': np.round(ex.goal(), 9).tolist() if ex.started else [],
                 'last_tick_s': (self.last_tick_ns or 0) * 1e-9}
         return level, msg, vals
 

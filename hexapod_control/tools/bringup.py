@@ -9,7 +9,9 @@ Starts the graph of ``launch/sim.launch.py`` (hexapod_control.tools.graph:
 the same nodes, params files and per-mode parameters; ``--mode``,
 ``--namespace``, ``--machine-file``, ``--rate``, ``--friction`` are its
 launch arguments), one process per node — the installed executables, as
-``ros2 run hexapod_control <node>`` runs them.  Every line a node prints is
+``ros2 run hexapod_control <node>`` runs them.  ik_node starts at the
+machine's measured pose (real time, ``--controller``: it waits for fk_node's
+pose_estimate) or at its start_pose (the lockstep simulation).  Every line a node prints is
 shown prefixed with its name (``[plant_node] ...``) and kept in
 ``<ROS_LOG_DIR or ~/.ros/log>/bringup-<time>-<pid>/<node>.log``.  Ctrl-C
 (or SIGTERM) stops them all, in reverse order; a node that dies stops the

@@ -735,7 +735,11 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
             **true_machine, **(node_cfg.get('plant_node') or {})}, ns))
         # lockstep: ik_node ticks on the demo's relay of /clock (the gate)
         ik_remaps = {contract.name('clock'): CLOCK_RELAY} if sim else {}
-        procs.start('ik_node', _node_args('ik_node', sim, {**servo, **ik_cfg}, ns, ik_remaps))
+        # where ik_node starts: lockstep, at home, where the plant starts and the
+        # offline plan begins (deterministic); real time, at the machine's pose
+        ik_start = {'start_from': 'start_pose' if sim else 'estimate'}
+        procs.start('ik_node', _node_args('ik_node', sim, {**servo, **ik_start, **ik_cfg}, ns,
+                                          ik_remaps))
         fk_prio = {'realtime_priority': args.priority - 1} if not sim and args.priority > 1 else {}
         procs.start('fk_node', _node_args('fk_node', sim, {**fk_prio, **(node_cfg.get('fk_node')
                                                                          or {})}, ns))
@@ -769,6 +773,9 @@ def _run(args, full, settings, fraction, runs, friction, out: Path) -> int:
             seq = Sequencer(t, dn, procs, circle, timeouts, progress=not args.quiet,
                             circle_line=circle_line_no, friction=friction)
             _wait_graph(seq, dn, contract, timeouts['startup'])
+            # real time: ik_node waits for the machine's pose before its first setpoint
+            seq.wait(lambda: dn.statuses and dn.statuses[-1].state != 'waiting',
+                     'ik_node to start at the machine\'s pose', timeouts['startup'])
             seq.wait(ready_path.exists, 'the recorder to match every publisher', timeouts['startup'])
             # the recorder sees its readers matched; each writer in the other
             # processes matches them in its own discovery time: give that a

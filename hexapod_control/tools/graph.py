@@ -17,6 +17,11 @@ and the parameters the arguments set on top of it:
   ik_node and feedforward_node ('' : the params files' 1 ms).  The plant
   integrates in whole ``integration_step`` s (its params file: 1 ms), so the
   rate is 1000 Hz divided by a whole number;
+* where ik_node starts (``start_from``): at the machine's measured pose
+  (``estimate``: it waits for fk_node's first acceptable pose_estimate) in
+  real time and in the controller graph (the machine is wherever it stands);
+  at ``start_pose`` in the lockstep simulation, whose plant starts at the
+  same home pose (deterministic, no wait);
 * ``friction`` — joint friction of the machine file (friction.coefficient):
   simulated by plant_node (``friction``) and compensated by feedforward_node
   (``enable_friction``), always both or neither — the controller compensates
@@ -187,6 +192,10 @@ def nodes(mode: str = 'realtime', namespace: str = '', machine_file: str = '', r
             p.update(mode=mode, use_sim_time=False, friction=on)        # the clock's source
         else:
             p['use_sim_time'] = lockstep
+        if exe == 'ik_node':
+            # start where the machine stands; the lockstep simulation's plant starts
+            # at ik_node's start_pose (both the home pose): from there
+            p['start_from'] = 'start_pose' if (lockstep and plant) else 'estimate'
         if exe == 'feedforward_node':
             p['enable_friction'] = on                   # what the machine has: always with the plant's
         if period is not None and exe in SERVO_NODES:
