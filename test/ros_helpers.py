@@ -65,9 +65,9 @@ class NodeProcess:
     """One installed executable started as ``ros2 run`` would start it."""
 
     def __init__(self, exe: str, params: dict | None = None, params_files=(), remaps=None,
-                 ros_args=(), name: str | None = None, env: dict | None = None):
+                 ros_args=(), name: str | None = None, env: dict | None = None, argv=()):
         self.exe = exe
-        args = [str(LIB / exe), '--ros-args']
+        args = [str(LIB / exe), *argv, '--ros-args']          # argv: a tool's own arguments
         if name:
             args += ['-r', f'__node:={name}']
         for f in params_files:

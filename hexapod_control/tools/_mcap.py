@@ -11,6 +11,19 @@ The file layout is the one rosbag2's MCAP storage plugin writes in Jazzy, so
 * messages are the wire bytes taken by a raw subscription (never
   ``serialize_message`` output, which may carry trailing junk, ROS_NOTES).
 
+A file being written is a valid MCAP at every moment, so a recorder killed
+with SIGKILL (or on a crash) leaves one that ``rosbags`` and the mcap readers
+open: every write of the mcap writer (the header, a finished chunk, its
+message indexes) goes to the file in one system call followed by a tail —
+DataEnd, a Footer without summary (readers then scan the data section, as
+for a stream) and the closing magic — which the next write overwrites.
+:meth:`McapWriter.close` writes the real summary and drops the last tail.
+Messages sit in the open chunk until it is finished (``chunk_size``) or
+:meth:`McapWriter.flush` finishes it (the recorder does every
+``flush_period``): a kill loses those, at most one flush period of messages,
+or the file's end when it lands inside the one system call of a write (tens
+of µs in a period).
+
 The ``.msg`` files come from ``share/<pkg>/msg/`` of an ament prefix: every
 entry of ``AMENT_PREFIX_PATH``, then the prefix that holds the message's
 Python package (a venv with the PyPI wheels is such a prefix even when
@@ -25,7 +38,7 @@ import sys
 import threading
 from typing import Dict, Iterable, List, Optional
 
-__all__ = ['message_definition', 'McapWriter', 'read_back', 'SEPARATOR']
+__all__ = ['message_definition', 'McapWriter', 'read_back', 'SEPARATOR', 'TAIL']
 
 SEPARATOR = '=' * 80
 _SEQ_RE = re.compile(r'^sequence<([^,>]+)(?:,\s*\d+)?>$')
@@ -105,13 +118,63 @@ def message_definition(type_name: str) -> str:
     return '\n'.join(parts) + '\n'
 
 
+def _tail() -> bytes:
+    """DataEnd (crc 0) + Footer (no summary: summary_start = summary_offset_start
+    = 0, crc 0) + the closing magic: what makes the data written so far a
+    complete MCAP file."""
+    import struct
+    data_end = struct.pack('<BQI', 0x0F, 4, 0)
+    footer = struct.pack('<BQQQI', 0x02, 20, 0, 0, 0)
+    return data_end + footer + b'\x89MCAP0\r\n'
+
+
+TAIL = _tail()
+
+
+class _TailedFile:
+    """The mcap writer's output stream: each write goes to the file at once
+    (one ``os.pwrite``), followed by :data:`TAIL`, which the next write
+    overwrites; ``tell`` is the position without the tail.  ``close`` cuts
+    the last tail off (the writer's own footer ends the file then)."""
+
+    def __init__(self, path: str):
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pos = 0
+
+    def write(self, data) -> int:
+        data = bytes(data)
+        if data:
+            os.pwrite(self._fd, data + TAIL, self._pos)
+            self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            os.ftruncate(self._fd, self._pos)
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+
 class McapWriter:
     """Thread-safe MCAP writer of CDR messages on ROS 2 topics.
 
     ``add_topic(topic, type_name)`` registers a channel (and its schema once
     per type); ``write(topic, data, log_time_ns, publish_time_ns)`` appends
-    one message; ``counts`` holds the number written per topic; ``close()``
-    finishes the file (summary, indexes) and is idempotent.
+    one message; ``counts`` holds the number written per topic; ``flush()``
+    finishes the open chunk (its messages are then in the file: a kill no
+    longer loses them); ``close()`` finishes the file (summary, indexes) and
+    is idempotent.  ``chunk_size`` [bytes, uncompressed]: a chunk is
+    finished when it holds this much.  The file is a valid MCAP throughout
+    (see the module docstring).
     """
 
     def __init__(self, path: str, chunk_size: int = 1 << 20):
@@ -119,7 +182,7 @@ class McapWriter:
         d = os.path.dirname(os.path.abspath(path))
         os.makedirs(d, exist_ok=True)
         self.path = path
-        self._file = open(path, 'wb')
+        self._file = _TailedFile(path)
         try:
             compression = CompressionType.ZSTD
             import zstandard  # noqa: F401 - only to know it is there
@@ -134,6 +197,7 @@ class McapWriter:
         self.types: Dict[str, str] = {}
         self._lock = threading.Lock()
         self._closed = False
+        self.unflushed = 0                  # messages in the open chunk
 
     def add_topic(self, topic: str, type_name: str, metadata: Optional[Dict[str, str]] = None):
         with self._lock:
@@ -161,6 +225,15 @@ class McapWriter:
                 sequence=self._seq[topic])
             self._seq[topic] += 1
             self.counts[topic] += 1
+            self.unflushed += 1
+
+    def flush(self):
+        """Finish the open chunk: every message written so far is in the file."""
+        with self._lock:
+            if self._closed or not self.unflushed:
+                return
+            self._writer.flush()
+            self.unflushed = 0
 
     def close(self):
         with self._lock:

@@ -20,8 +20,13 @@ topic seen on the graph too (re-scanned every second), with the offered
 reliability/durability of its publishers.
 
 Stops on SIGINT/SIGTERM, after ``--duration`` seconds, or after
-``--max-messages``; the file is always closed properly (summary and index
-written) and the per-topic counts printed.  ``--stats FILE`` also writes them
+``--max-messages``; the file is then closed properly (summary and index
+written, every message received so far in it) and the per-topic counts
+printed.  Killed (SIGKILL, a crash, the machine's power): the file is a
+valid MCAP at every moment (``_mcap``), so rosbags and the mcap readers open
+what it holds — every message up to the last finished chunk.  The open chunk
+is finished every ``--flush-period`` s (and at ``--chunk-size`` bytes), so a
+kill loses at most that long of messages (and what the reader queues held).  ``--stats FILE`` also writes them
 as JSON.
 """
 from __future__ import annotations
@@ -34,7 +39,10 @@ import time
 
 from . import _ros
 
-__all__ = ['Recorder', 'main', 'contract_topics']
+__all__ = ['Recorder', 'main', 'contract_topics', 'FLUSH_PERIOD', 'CHUNK_SIZE']
+
+FLUSH_PERIOD = 0.2          # s, the open chunk finished at least this often
+CHUNK_SIZE = 1 << 20        # bytes (uncompressed), a chunk finished at this size
 
 
 def contract_topics(contract, selection=None):
@@ -69,12 +77,17 @@ def contract_topics(contract, selection=None):
 class Recorder:
     """Raw subscriptions of one node -> :class:`_mcap.McapWriter`."""
 
-    def __init__(self, node, path, contract, selection=None, all_topics=False, queue=2000):
+    def __init__(self, node, path, contract, selection=None, all_topics=False, queue=2000,
+                 flush_period=FLUSH_PERIOD, chunk_size=CHUNK_SIZE):
+        from rclpy.clock import Clock, ClockType
         from ._mcap import McapWriter
         self.node = node
         self.c = contract
         self.queue = int(queue)
-        self.writer = McapWriter(path)
+        self.writer = McapWriter(path, chunk_size=int(chunk_size))
+        if flush_period > 0:            # what a kill may lose: the open chunk, this long
+            node.create_timer(float(flush_period), self.writer.flush,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.path = path
         self.subs = {}
         self.pending = []          # (name, None, None): waiting for a type on the graph
@@ -86,7 +99,6 @@ class Recorder:
                 self._subscribe(name, type_name, self._qos_for(key))
         if self.pending or all_topics:
             self.scan()
-            from rclpy.clock import Clock, ClockType
             node.create_timer(1.0, self.scan, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _qos_for(self, key):
@@ -176,6 +188,11 @@ def make_parser():
     p.add_argument('--duration', type=float, default=None, help='stop after this many seconds')
     p.add_argument('--max-messages', type=int, default=None, help='stop after this many messages')
     p.add_argument('--queue', type=int, default=2000, help='reader queue depth per topic')
+    p.add_argument('--flush-period', type=float, default=FLUSH_PERIOD,
+                   help='finish the open chunk at least this often [s] (default '
+                        f'{FLUSH_PERIOD:g}): what a kill can lose; 0: only at --chunk-size')
+    p.add_argument('--chunk-size', type=int, default=CHUNK_SIZE,
+                   help=f'finish a chunk at this many bytes, uncompressed (default {CHUNK_SIZE})')
     p.add_argument('--drain', type=float, default=5.0,
                    help='on stop, keep taking queued messages for up to this long [s] (default 5)')
     p.add_argument('--stats', default=None, help='write the per-topic counts as JSON to this file')
@@ -197,7 +214,10 @@ def main(argv=None) -> int:
         out = os.path.join(out, time.strftime('hexapod_%Y%m%d-%H%M%S.mcap'))
     with _ros.ToolContext('record', full) as t:
         try:
-            rec = Recorder(t.node, out, load_contract(), args.topics or None, args.all, args.queue)
+            if args.flush_period < 0 or args.chunk_size < 1:
+                raise ValueError('--flush-period must be >= 0 and --chunk-size >= 1')
+            rec = Recorder(t.node, out, load_contract(), args.topics or None, args.all, args.queue,
+                           args.flush_period, args.chunk_size)
         except (ValueError, OSError) as e:
             print(f'record: error: {e}', file=sys.stderr)
             return _ros.EXIT_USAGE
