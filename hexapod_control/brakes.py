@@ -7,8 +7,11 @@ the node's events); :func:`takes_weight` is its test of a command.
 Engaged (the struts stand where they are, at rest; nothing the voltages say
 moves them) by
 
-* ``STARTUP`` — before the first valid command (``hold_until_commanded``,
-  real time): the machine at power-up.  The first valid command releases.
+* ``STARTUP`` — before the first valid command that takes the platform's
+  weight (``hold_until_commanded``, real time): the machine at power-up.
+  Such a command releases; the zero voltage of a controller that has the
+  drives stopped (a restarted plant_node joining a controller whose feedback
+  watchdog cut the voltage) does not.
 * ``DRIVE_DISABLED`` — ``drive_enable`` false from the controller
   (feedforward_node's stop: a following-error stop or no feedback; it sends
   zero voltage meanwhile: IEC 60204-1 stop category 0, power removed, brakes
@@ -78,7 +81,8 @@ class DriveBrakes:
     stop engaged.  The event methods return 'engaged', 'released' or None;
     the owner makes the machine stand (engaged) or hands it to the drives
     at the holding currents (released).
-    ``hold_at_start``: engaged (STARTUP) until the first command;
+    ``hold_at_start``: engaged (STARTUP) until the first command that takes
+    the weight;
     ``brake_on_timeout``: :meth:`command_timeout` engages COMMAND_TIMEOUT
     (False: the owner coasts, as a drive without brakes)."""
 
@@ -123,12 +127,12 @@ class DriveBrakes:
 
     def wants_weight_check(self) -> bool:
         """Whether a command may release now if it takes the weight (cheap to ask per command)."""
-        return self.latched and self.enabled_since_stop
+        return self.reason == STARTUP or (self.latched and self.enabled_since_stop)
 
     def command(self, takes: bool = False):
         """A valid command arrived; ``takes``: :func:`takes_weight` of it
         (only needed when :meth:`wants_weight_check`)."""
-        if self.reason == STARTUP or (self.wants_weight_check() and takes):
+        if self.wants_weight_check() and takes:
             self.reason = ''
             self.enabled_since_stop = False
             return 'released'

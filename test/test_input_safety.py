@@ -287,7 +287,9 @@ def test_drive_brakes_latch_until_reenabled_and_a_command_takes_the_weight():
     b = br.DriveBrakes(hold_at_start=True, brake_on_timeout=True)
     assert b.reason == br.STARTUP
     assert b.command_timeout() is None and b.reason == br.STARTUP      # no command yet: still startup
-    assert b.command() == 'released' and not b.engaged                 # the first command
+    assert b.wants_weight_check()
+    assert b.command(takes=False) is None and b.reason == br.STARTUP   # zero voltage: still braked
+    assert b.command(takes=True) == 'released' and not b.engaged       # the first that holds
     # the drive's watchdog: latched
     assert b.command_timeout() == 'engaged' and b.reason == br.COMMAND_TIMEOUT
     assert b.command(takes=True) is None                               # commands resume: not enough

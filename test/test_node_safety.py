@@ -305,7 +305,11 @@ def test_plant_coasts_and_reports_without_commands(launcher, probe):
     assert 'brakes' in d.message, d.message
     assert len({tuple(m.position) for _, m in fb}) == 1
     assert len({cv.header_stamp_ns(m) for _, m in fb}) == len(fb)
-    hold = [1.0] * 6
+    # ... and a command too weak to hold the platform does not release them
+    pump(probe, 0.3, lambda: pub.publish(cv.float_array_to_msg([0.0] * 6)))
+    assert len({tuple(m.position) for _, m in fb}) == 1
+    assert cv.status_values(diagnostics_of(probe, 'plant_node'))['brakes'] == 'true'
+    hold = _holding_voltages(probe, load_model()).tolist()
     pump(probe, 0.5, lambda: pub.publish(cv.float_array_to_msg(hold)))
     v = cv.status_values(diag_where(probe, 'plant_node', lambda v: v.get('coasting') == 'false',
                                     what='commands taken'))

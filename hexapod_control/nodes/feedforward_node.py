@@ -550,10 +550,11 @@ class FeedforwardNode(HexapodNode):
     def on_reset_fault(self, request, response):
         """reset_fault (std_srvs/Trigger): clear a following-error trip when the
         current setpoint's strut lengths are within the limit of the measured
-        ones (resuming would not jump).  Without a fault, while the drives may
-        be enabled, it sends drive_enable true again: the operator's re-enable
-        of drives that stopped on their own command watchdog (plant_node
-        releases them only at a command that holds the platform)."""
+        ones (resuming would not jump).  Then, or without a fault, while the
+        drives may be enabled, it sends drive_enable true again: the
+        operator's re-enable of drives that stopped on their own command
+        watchdog (plant_node releases them only at a command that holds the
+        platform)."""
         if not self.fault_code:
             msg = 'no fault: nothing to reset'
             if self.drive_enabled:
@@ -586,6 +587,12 @@ class FeedforwardNode(HexapodNode):
         self.servo.reset()
         msg = (f'{fault} reset: following setpoints again (largest setpoint - measured strut '
                f'length {abs(e[k]):.6f} m, strut_{k + 1})')
+        if self.drive_enabled:
+            # the operator's one reset also re-enables drives that latched their own
+            # watchdog stop meanwhile (a controller restarted, a link cut)
+            from std_msgs.msg import Bool
+            self.pub_enable.publish(Bool(data=True))
+            msg += '; drive_enable true sent'
         self.get_logger().info(msg)
         self.diag.soon()
         response.success, response.message = True, msg

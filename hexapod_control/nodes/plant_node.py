@@ -25,9 +25,11 @@ Modes (``mode``):
   on time; a late tick steps the ones it missed on the held voltage, as a
   drive holds its last command, up to ``command_timeout``:
   ``hexapod_control.timing.PeriodClock``); feedback is stamped with that
-  simulated time, which keeps the node clock's pace.  Until the first valid command the machine stands still, as a real
-  one does on its brakes at power-up (``hold_until_commanded``; otherwise it
-  would sag under gravity while the graph comes up).  Watchdog: no valid
+  simulated time, which keeps the node clock's pace.  Until the first valid command that takes
+  the platform's weight the machine stands still, as a real one does on its
+  brakes at power-up (``hold_until_commanded``; otherwise it would sag under
+  gravity while the graph comes up; the zero voltage of a controller that
+  has the drives stopped releases nothing).  Watchdog: no valid
   command for ``command_timeout`` s → the drive's watchdog stop
   (``on_command_timeout: brake``, the default): the holding brakes engage
   where the struts are, latched until the controller re-enables
@@ -136,9 +138,9 @@ class PlantNode(HexapodNode):
                   'the platform sinks under gravity; for studies)', choices=('brake', 'coast'),
                   read_only=True),
         ParamSpec('hold_until_commanded', True, 'realtime: the machine stands still (its brakes '
-                  'hold it) until the first valid motor_voltages command; false: it coasts at zero '
-                  'voltage from the start (and sags under gravity while the graph comes up)',
-                  read_only=True),
+                  'hold it) until the first valid motor_voltages command that takes the platform\'s '
+                  'weight; false: it coasts at zero voltage from the start (and sags under gravity '
+                  'while the graph comes up)', read_only=True),
         ParamSpec('republish_period', 0.25, 'lockstep: publish the current feedback and /clock '
                   'again after this long without a command (wall clock)', 's', range=(0.01, 60.0)),
         ParamSpec('marker_period', 0.1, 'period of the MarkerArray (wall clock; 0: off)', 's',
@@ -398,7 +400,7 @@ class PlantNode(HexapodNode):
             # more of delay in the loop
             vals['steps_on_previous_command'] = self.repeated
             if self.brakes.reason == br.STARTUP:
-                level, msg = OK, 'holding (brakes) until the first motor_voltages'
+                level, msg = OK, 'holding (brakes) until the first motor_voltages that take the weight'
             elif self.coasting:
                 level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: coasting ' \
                                    'at zero voltage'
