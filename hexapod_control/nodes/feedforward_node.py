@@ -384,6 +384,13 @@ class FeedforwardNode(HexapodNode):
         stamp, (l, ld) = self.in_fb(raw)
         self.fb_guard.take(stamp, self.now_ns())
         self.fb = (stamp, l, ld)
+        if self.watchdog.tripped and self.hold_sp is not None:
+            # the feedback is back after a watchdog stop (zero voltage, the drives'
+            # brakes): a latched following-error hold holds where the struts
+            # stand now, not at lengths from before the stop (taken from
+            # feedback that was going stale, extrapolated)
+            self.hold_sp = (self.hold_sp[0], self.hold_sp[1], self.hold_sp[2], l.copy())
+            self.servo.reset()
         self.watchdog.feed()
         if self.stamp_sync:
             self.try_cycle()

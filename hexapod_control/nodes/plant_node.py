@@ -234,7 +234,10 @@ class PlantNode(HexapodNode):
             reason = self.brakes.reason
             if self.brakes.command(takes) == 'released':
                 self.set_rest(self.state.q)
-                if reason != br.STARTUP:
+                if reason == br.STARTUP:
+                    self.get_logger().info('start-up brakes released: the first command that '
+                                           'takes the platform\'s weight')
+                else:
                     self.log.warn('brakes', f'{reason} cleared: drive_enable true and a command '
                                             'that takes the weight; brakes released')
                     self.diag.soon()
