@@ -424,3 +424,32 @@ def test_hostile_setpoints_leave_the_lockstep_cycle_untouched(ff_node, model):
     assert len(node.pub_v.sent) == 1 and node.sp_guard.last == 1_000_000
     node.on_setpoint(w.encode(t, model.home_pose, z, z))
     assert len(node.pub_v.sent) == 2 and node.done_stamp == t and node.numeric_failures == 0
+
+
+def test_a_following_error_hold_holds_where_the_struts_stand_after_a_watchdog_stop(ff_node, model):
+    """A latched following-error hold survives a feedback-watchdog stop (zero
+    voltage, the drives on their brakes), but the lengths it holds are the
+    first measured ones when the feedback returns — not the ones from before
+    the stop, which came from feedback going stale (a dead plant, a cut
+    link): resuming would pull the machine there."""
+    node = ff_node
+    _lockstep(node, model, 1_000_000)
+    far = model.home_pose + np.array([0.0, 0.008, 0.0, 0.0, 0.0, 0.0])   # beyond the 5 mm limit
+    z = np.zeros(6)
+    l_home = kin.strut_lengths(model, model.home_pose)
+    node.on_feedback(cdr.JointStateWriter(NAMES).encode(3_000_000, l_home, z, z))
+    # 2 periods after the last setpoint: within the step bound, beyond the limit
+    node.on_setpoint(cdr.TrajectoryWriter(POSE, 'world').encode(3_000_000, far, z, z))
+    assert node.fault_code == 'FOLLOWING_ERROR_HOLD'
+    np.testing.assert_array_equal(node.hold_sp[3], l_home)
+    # feedback comes back from struts that stand 1 mm elsewhere, without a watchdog stop: kept
+    l_moved = l_home + 1e-3
+    node.on_feedback(cdr.JointStateWriter(NAMES).encode(4_000_000, l_moved, z, z))
+    np.testing.assert_array_equal(node.hold_sp[3], l_home)
+    # after a watchdog stop: the hold moves to where they stand
+    node.watchdog.tripped = True                  # (on_watchdog_timer, after feedback_timeout)
+    node.on_feedback(cdr.JointStateWriter(NAMES).encode(5_000_000, l_moved, z, z))
+    np.testing.assert_array_equal(node.hold_sp[3], l_moved)
+    assert node.fault_code == 'FOLLOWING_ERROR_HOLD' and not node.watchdog.tripped
+    node.on_setpoint(cdr.TrajectoryWriter(POSE, 'world').encode(5_000_000, far, z, z))
+    np.testing.assert_array_equal(node.hold_sp[3], l_moved)     # the cycle regulates to it
