@@ -15,6 +15,7 @@ less than what was already in the file; SIGINT leaves every message.
 """
 import signal
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -126,24 +127,47 @@ class _Stream:
             self.probe.spin_once(0.0005)
 
 
-def _start_record(la, path):
-    return la.start('record', argv=['-o', str(path), '-q', 'strut_feedback'])
-
-
-def _wait_matched(probe, rec, stream):
+@contextmanager
+def _recording(path):
+    """The installed ``record`` writing strut_feedback to ``path`` and a probe
+    streaming to it, matched: yields (record process, stream); stops both."""
+    require_install('record')
+    la = Launcher()
+    probe = Probe('record_kill')
     try:
-        probe.wait_for(lambda: stream.pub.get_subscription_count() >= 1, 60, 'the recorder')
-    except TimeoutError:
-        pytest.fail(f'the recorder did not subscribe:\n{rec.output()[-2000:]}')
+        rec = la.start('record', argv=['-o', str(path), '-q', 'strut_feedback'])
+        stream = _Stream(probe)
+        try:
+            probe.wait_for(lambda: stream.pub.get_subscription_count() >= 1, 60, 'the recorder')
+        except TimeoutError:
+            pytest.fail(f'the recorder did not subscribe:\n{rec.output()[-2000:]}')
+        yield rec, stream
+    finally:
+        probe.close()
+        la.shutdown()
+
+
+def _snapshot(path):
+    """The messages of a copy of the file taken now, while it is being written
+    (both readers read the same bytes): [(seq, stamp_ns)].  A copy taken in
+    the middle of a write (one system call, µs) may end inside it: taken again."""
+    copy = path.with_suffix('.snapshot.mcap')
+    for attempt in range(3):
+        copy.write_bytes(path.read_bytes())
+        try:
+            a, b = read_mcap(copy)
+            break
+        except Exception:  # noqa: BLE001 - a torn copy: the readers' own errors
+            if attempt == 2:
+                raise
+            time.sleep(0.01)
+    assert a == b and [s for s, _ in a] == list(range(len(a)))
+    return a
 
 
 def _file_holds(path, n):
     """Whether the file (read while being written) holds at least n messages."""
-    if not path.exists() or path.stat().st_size == 0:
-        return False
-    a, b = read_mcap(path)
-    assert a == b and [s for s, _ in a] == list(range(len(a)))
-    return len(a) >= n
+    return path.exists() and path.stat().st_size > 0 and len(_snapshot(path)) >= n
 
 
 def test_sigkill_leaves_every_message_up_to_the_last_flushed_chunk(tmp_path):
@@ -151,20 +175,14 @@ def test_sigkill_leaves_every_message_up_to_the_last_flushed_chunk(tmp_path):
     the stream; killed mid-stream, it keeps a contiguous prefix no shorter
     than what was read from it just before; the loss (published before the
     kill, not in the file) is reported."""
-    require_install('record')
-    la = Launcher()
-    probe = Probe('record_kill')
     path = tmp_path / 'kill.mcap'
-    try:
-        rec = _start_record(la, path)
-        s = _Stream(probe)
-        _wait_matched(probe, rec, s)
+    with _recording(path) as (rec, s):
         # 2 s of stream, then keep streaming until the file holds the first
         # second of it: the periodic flush works (the recorder's pace, not ours)
         s.run(2.0)
         s.run(60.0, stop=lambda: _file_holds(path, int(RATE)))
         s.run(0.3)
-        held = len(read_mcap(path)[0])
+        held = len(_snapshot(path))
         s.run(0.7)
         n_before = len(s.sent)
         rec.proc.kill()                                     # SIGKILL, mid-stream
@@ -172,9 +190,6 @@ def test_sigkill_leaves_every_message_up_to_the_last_flushed_chunk(tmp_path):
         assert rec.wait(10) == -signal.SIGKILL
         s.run(0.2)                                          # the stream goes on: no reader
         a, b = read_mcap(path)
-    finally:
-        probe.close()
-        la.shutdown()
     assert a == b, 'the two readers disagree'
     seqs = [q for q, _ in a]
     assert seqs == list(range(len(seqs))), 'not a contiguous prefix of the stream'
@@ -189,21 +204,12 @@ def test_sigkill_leaves_every_message_up_to_the_last_flushed_chunk(tmp_path):
 
 
 def test_sigint_loses_nothing(tmp_path):
-    require_install('record')
-    la = Launcher()
-    probe = Probe('record_int')
     path = tmp_path / 'int.mcap'
-    try:
-        rec = _start_record(la, path)
-        s = _Stream(probe)
-        _wait_matched(probe, rec, s)
+    with _recording(path) as (rec, s):
         s.run(3.0)
         rec.proc.send_signal(signal.SIGINT)                # right after the last message
         rc = rec.wait(60)
         out = rec.output()
-    finally:
-        probe.close()
-        la.shutdown()
     assert rc == 0, out[-2000:]
     a, b = read_mcap(path)
     assert a == b
