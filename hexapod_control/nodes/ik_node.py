@@ -45,6 +45,7 @@ from .. import conversions as cv
 from .. import kinematics as kin
 from ..executive import (MOVING, QUEUED, REJECTED, RUNNING, Executive, StartGate, TargetLimits,
                          program_config, program_id)
+from ..timing import ClockGuard
 from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, LateTicks, ParameterError,
                      ParamSpec, run)
 
@@ -157,11 +158,18 @@ class IkNode(HexapodNode):
         self.start_logged = ''                # the last waiting state logged as an error
         self.last_tick_ns = None
         self.last_msgs = None
+        # a tick moves the motion on by at most this: lockstep, a few periods
+        # (each /clock is one period; anyone on the domain can publish /clock);
+        # real time, a stalled timer's catch-up up to a second
+        self.clock_guard = ClockGuard(int(round(
+            (1.0 if not self.get_parameter('use_sim_time').value else 10 * p.control_period)
+            * 1e9)))
         self.ticks = 0
         self.late = LateTicks(p.control_period)      # real-time timer ticks
         self.target_guard = self.stamp_guard(allow_zero=True)
         self.planner = None                   # real time: the thread that plans programs
         self.planning = None                  # its future
+        self.target_planning = None           # real time: (job, future) of a target's plan
         self.switch_interval = sys.getswitchinterval()
 
         frame = p.world_frame
@@ -257,7 +265,10 @@ class IkNode(HexapodNode):
                                 tolerance=self.p.quaternion_tolerance, bounds=self.bounds.pose)
         stamp = cv.header_stamp_ns(msg)
         self.target_guard.take(stamp, self.now_ns())
-        self.report(self.exec.submit_target(goal, stamp), 'pose_target')
+        if self.sim_time:                     # lockstep: planned now, deterministic
+            self.report(self.exec.submit_target(goal, stamp), 'pose_target')
+        else:                                 # real time: planned by the planner thread
+            self.report(self.exec.offer_target(goal, stamp), 'pose_target')
 
     def on_program(self, msg):
         text = msg.data
@@ -274,11 +285,8 @@ class IkNode(HexapodNode):
         else:
             # real time: the servo ticks go on (holding) while another thread
             # plans; the tick that finds the plan ready starts it
-            if self.planner is None:
-                from concurrent.futures import ThreadPoolExecutor
-                self.planner = ThreadPoolExecutor(1, thread_name_prefix='ik_planner')
             sys.setswitchinterval(PLANNING_SWITCH_INTERVAL)
-            self.planning = self.planner.submit(self.exec.prepare_program, text)
+            self.planning = self.planner_pool().submit(self.exec.prepare_program, text)
 
     def warm_up(self):
         """Real time: parse and plan a one-line program before the servo loop
@@ -302,6 +310,37 @@ class IkNode(HexapodNode):
             self.fault('program', e)
             result = ('rejected', INTERNAL_PLANNING_ERROR, f'{type(e).__name__}: {e}', 0, 0)
         self.report(self.exec.finish_program(result), 'program')
+
+    def poll_target_planning(self):
+        """Real time, after a tick: install a target plan that is ready, and
+        start the one the executive says is due (never in the tick itself)."""
+        tp = self.target_planning
+        if tp is not None:
+            job, fut = tp
+            if not fut.done():
+                return
+            self.target_planning = None
+            if self.planning is None:
+                sys.setswitchinterval(self.switch_interval)
+            try:
+                result = fut.result()
+            except Exception as e:  # noqa: BLE001 - a planner bug must not kill the node
+                self.fault('pose_target', e)
+                result = (None, INTERNAL_PLANNING_ERROR, f'{type(e).__name__}: {e}')
+            st = self.exec.install_target(job, result)
+            if st is not None:
+                self.report(st, 'pose_target')
+        job = self.exec.target_job()
+        if job is not None:
+            sys.setswitchinterval(PLANNING_SWITCH_INTERVAL)
+            self.target_planning = (job, self.planner_pool().submit(self.exec.plan_target, job))
+
+    def planner_pool(self):
+        """The one planner thread (programs and targets; never both at once)."""
+        if self.planner is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self.planner = ThreadPoolExecutor(1, thread_name_prefix='ik_planner')
+        return self.planner
 
     def on_override(self, msg):
         refused = self.exec.set_override(msg.data)
@@ -343,6 +382,7 @@ class IkNode(HexapodNode):
         self.tick(self.get_clock().now().nanoseconds)
         if self.planning is not None:
             self.poll_planning()
+        self.poll_target_planning()
         self.diag.after_cycle()
 
     def destroy_node(self):
@@ -355,17 +395,14 @@ class IkNode(HexapodNode):
         (nothing before the executive started: no setpoint yet)."""
         if not self.exec.started:
             return
-        if self.last_tick_ns is not None:
-            dt = t_ns - self.last_tick_ns
-            if dt < 0:
-                self.reject('clock', cv.STAMP_BACKWARDS,
-                            f'clock went back {-dt * 1e-9:.6f} s; motion time held')
-                dt = 0
-            elif dt == 0 and self.last_msgs is not None:
-                self.publish(self.last_msgs)          # same tick again: same setpoint
-                return
-        else:
-            dt = 0
+        dt = self.clock_guard.step(t_ns)
+        if dt is None:                      # a stray or bogus tick: nothing moves, nothing sent
+            self.reject('clock', cv.STAMP_BACKWARDS if t_ns < self.clock_guard.last_ns
+                        else cv.STAMP_AHEAD, f'{self.clock_guard.reason}; motion time held')
+            return
+        if dt == 0 and self.last_msgs is not None and t_ns == self.last_tick_ns:
+            self.publish(self.last_msgs)          # same tick again: same setpoint
+            return
         self.last_tick_ns = t_ns
         self.ticks += 1
         q, qd, qdd, l, ld, ldd = self.exec.advance(dt)
