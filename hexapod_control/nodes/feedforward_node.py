@@ -384,6 +384,13 @@ class FeedforwardNode(HexapodNode):
         stamp, (l, ld) = self.in_fb(raw)
         self.fb_guard.take(stamp, self.now_ns())
         self.fb = (stamp, l, ld)
+        if self.watchdog.tripped and self.hold_sp is not None:
+            # the feedback is back after a watchdog stop (zero voltage, the drives'
+            # brakes): a latched following-error hold holds where the struts
+            # stand now, not at lengths from before the stop (taken from
+            # feedback that was going stale, extrapolated)
+            self.hold_sp = (self.hold_sp[0], self.hold_sp[1], self.hold_sp[2], l.copy())
+            self.servo.reset()
         self.watchdog.feed()
         if self.stamp_sync:
             self.try_cycle()
@@ -550,10 +557,11 @@ class FeedforwardNode(HexapodNode):
     def on_reset_fault(self, request, response):
         """reset_fault (std_srvs/Trigger): clear a following-error trip when the
         current setpoint's strut lengths are within the limit of the measured
-        ones (resuming would not jump).  Without a fault, while the drives may
-        be enabled, it sends drive_enable true again: the operator's re-enable
-        of drives that stopped on their own command watchdog (plant_node
-        releases them only at a command that holds the platform)."""
+        ones (resuming would not jump).  Then, or without a fault, while the
+        drives may be enabled, it sends drive_enable true again: the
+        operator's re-enable of drives that stopped on their own command
+        watchdog (plant_node releases them only at a command that holds the
+        platform)."""
         if not self.fault_code:
             msg = 'no fault: nothing to reset'
             if self.drive_enabled:
@@ -586,6 +594,12 @@ class FeedforwardNode(HexapodNode):
         self.servo.reset()
         msg = (f'{fault} reset: following setpoints again (largest setpoint - measured strut '
                f'length {abs(e[k]):.6f} m, strut_{k + 1})')
+        if self.drive_enabled:
+            # the operator's one reset also re-enables drives that latched their own
+            # watchdog stop meanwhile (a controller restarted, a link cut)
+            from std_msgs.msg import Bool
+            self.pub_enable.publish(Bool(data=True))
+            msg += '; drive_enable true sent'
         self.get_logger().info(msg)
         self.diag.soon()
         response.success, response.message = True, msg
