@@ -128,7 +128,6 @@ def test_an_offered_target_is_planned_from_where_the_queue_then_ends(model):
 
 
 def test_offers_block_programs_and_a_program_blocks_offers(model):
-    from hexapod_control.executive import program_config
     home = model.home_pose
     ex = exe.Executive(model, home, T)
     ex.offer_target(home + np.array([0.01, 0, 0, 0, 0, 0]), 1)
