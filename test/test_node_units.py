@@ -352,7 +352,7 @@ def test_window_samples_percentiles_equal_numpy(n):
     """feedforward_node's latency report: numpy's linear-interpolation
     percentiles (without numpy), the count strictly over the period, and a new
     window after each report."""
-    from hexapod_control.nodes.common import WindowSamples
+    from hexapod_control.timing import WindowSamples
     rng = np.random.default_rng(n)
     x = rng.integers(50_000, 3_000_000, n).tolist()
     x[0] = 1_000_000                          # exactly one period: not over it

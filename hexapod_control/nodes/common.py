@@ -22,7 +22,6 @@ guarded: an exception is counted and reported, the node goes on.
 """
 from __future__ import annotations
 
-import bisect
 import gc
 import math
 import signal
@@ -47,7 +46,7 @@ from .. import conversions as cv
 from ..contract import ContractError, load_contract
 from ..model import ModelError, default_machine_file, load_model
 from ..plausibility import InputBounds
-from ..timing import ClockGuard
+from ..timing import ClockGuard, LateTicks, Watchdog, WindowSamples, WindowStats
 
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',
@@ -419,110 +418,6 @@ class ThrottledLog:
 
     def info(self, key: str, message: str) -> bool:
         return self('info', key, message)
-
-
-class Watchdog:
-    """Time since the last ``feed()`` on the steady clock: ``expired`` once
-    ``timeout`` [s] passed without one (never expired before the first feed
-    unless ``armed``)."""
-
-    def __init__(self, timeout: float, armed: bool = False):
-        self.timeout = timeout
-        self.last = time.monotonic() if armed else None
-        self.tripped = False      # latched by the owner when it acted on expiry
-
-    def feed(self) -> None:
-        self.last = time.monotonic()
-        self.tripped = False
-
-    @property
-    def fed(self) -> bool:
-        return self.last is not None
-
-    def age(self) -> float:
-        return math.inf if self.last is None else time.monotonic() - self.last
-
-    @property
-    def expired(self) -> bool:
-        return self.last is not None and self.age() > self.timeout
-
-
-class LateTicks:
-    """Counts the ticks of a ``period`` [s] timer that came more than 1.5
-    periods after the previous one (steady clock): ``tick()`` in the timer's
-    callback, ``count`` the late ones so far."""
-
-    def __init__(self, period: float):
-        self.period = period
-        self.count = 0
-        self._last = None
-
-    def tick(self) -> None:
-        now = time.monotonic()
-        if self._last is not None and now - self._last > 1.5 * self.period:
-            self.count += 1
-        self._last = now
-
-
-class WindowStats:
-    """Mean and largest of a duration [s] over one /diagnostics report window:
-    ``add(x)`` on the hot path (three operations), ``report(name)`` ->
-    {name_mean_ms, name_max_ms} and a new window."""
-
-    __slots__ = ('n', 'total', 'largest')
-
-    def __init__(self):
-        self.n, self.total, self.largest = 0, 0.0, 0.0
-
-    def add(self, x: float) -> None:
-        self.n += 1
-        self.total += x
-        if x > self.largest:
-            self.largest = x
-
-    def report(self, name: str) -> dict:
-        out = {f'{name}_mean_ms': round(1e3 * self.total / self.n, 4) if self.n else float('nan'),
-               f'{name}_max_ms': round(1e3 * self.largest, 4) if self.n else float('nan')}
-        self.n, self.total, self.largest = 0, 0.0, 0.0
-        return out
-
-
-class WindowSamples:
-    """Every sample of a latency [ns] over one /diagnostics report window
-    (``add(x)``: one list append on the hot path, at most ``cap`` per window)
-    and ``report(name, over_ns)`` -> {name_p50_ms, name_p99_ms, name_max_ms,
-    name_n, name_over_period}: percentiles with numpy's default (linear)
-    interpolation, on Python ints — np.percentile's first call imports
-    numpy.ma, a stall of the servo loop at its first report — and the
-    count of samples over ``over_ns``; an empty window reports nothing."""
-
-    __slots__ = ('samples', 'cap')
-
-    def __init__(self, cap: int = 20000):
-        self.samples: list = []
-        self.cap = cap
-
-    def add(self, x: int) -> None:
-        if len(self.samples) < self.cap:
-            self.samples.append(x)
-
-    @staticmethod
-    def quantile(sorted_samples: Sequence, q: float) -> float:
-        """numpy.quantile(samples, q) (method 'linear') of an ascending sequence."""
-        h = (len(sorted_samples) - 1) * q
-        i = int(h)
-        lo = sorted_samples[i]
-        return lo if i + 1 >= len(sorted_samples) else lo + (h - i) * (sorted_samples[i + 1] - lo)
-
-    def report(self, name: str, over_ns: int) -> dict:
-        a, self.samples = sorted(self.samples), []
-        if not a:
-            return {}
-        return {f'{name}_p50_ms': round(self.quantile(a, 0.5) * 1e-6, 4),
-                f'{name}_p99_ms': round(self.quantile(a, 0.99) * 1e-6, 4),
-                f'{name}_max_ms': round(a[-1] * 1e-6, 4),
-                f'{name}_n': len(a),
-                f'{name}_over_period': len(a) - bisect.bisect_right(a, over_ns)}
 
 
 class RawInput:
