@@ -191,9 +191,12 @@ class Probe:
         self.executor_errors: list[str] = []
 
     # -- endpoints
-    def sub(self, key: str, maxlen: int = 200000, depth: int = 1000, **fields) -> deque:
-        """Record ``key``; the reader keeps ``depth`` samples (the contract's QoS
-        otherwise), so a test busy computing loses nothing."""
+    def sub(self, key: str, maxlen: int = 50000, depth: int = 1000, **fields) -> deque:
+        """Record ``key`` (the newest ``maxlen`` messages: a module of tests
+        recording seven servo-rate streams for minutes otherwise holds millions
+        of message objects, and the collector's passes over them slowed the
+        probe until its waits timed out); the reader keeps ``depth`` samples
+        (the contract's QoS otherwise), so a test busy computing loses nothing."""
         topic = self.contract.name(key, **fields)
         if topic in self.msgs:
             return self.msgs[topic]
