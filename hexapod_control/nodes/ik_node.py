@@ -162,8 +162,7 @@ class IkNode(HexapodNode):
         # (each /clock is one period; anyone on the domain can publish /clock);
         # real time, a stalled timer's catch-up up to a second
         self.clock_guard = ClockGuard(int(round(
-            (1.0 if not self.get_parameter('use_sim_time').value else 10 * p.control_period)
-            * 1e9)))
+            (10 * p.control_period if self.sim_time else 1.0) * 1e9)))
         self.ticks = 0
         self.late = LateTicks(p.control_period)      # real-time timer ticks
         self.target_guard = self.stamp_guard(allow_zero=True)
