@@ -21,6 +21,7 @@ import shutil
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -207,6 +208,50 @@ def diag_values(probe, fqn: str, key: str, timeout=60.0) -> dict:
 
 # --------------------------------------------------------------- ros2 run ----
 
+def test_ros2_pkg_prefix_finds_the_params_files():
+    """``CFG=$(ros2 pkg prefix hexapod_control)/share/hexapod_control/config``
+    (the README's apt section) holds the params files its commands name."""
+    need_ros2()
+    r = run('ros2', 'pkg', 'prefix', 'hexapod_control', timeout=60)
+    assert r.returncode == 0, r.stderr
+    cfg = Path(r.stdout.strip()) / 'share' / 'hexapod_control' / 'config'
+    assert cfg.resolve() == CFG.resolve(), (cfg, CFG)
+    for n in NODES:
+        assert (cfg / f'{n}.yaml').is_file(), n
+
+
+# The ros2 commands of the README's apt section and the tests here that run them.
+APT_COMMANDS = {
+    'ros2 pkg prefix hexapod_control': 'test_ros2_pkg_prefix_finds_the_params_files',
+    'ros2 run hexapod_control plant_node --ros-args --params-file': 'run_graph',
+    'ros2 run hexapod_control ik_node --ros-args --params-file': 'run_graph',
+    'ros2 run hexapod_control fk_node --ros-args --params-file': 'run_graph',
+    'ros2 run hexapod_control feedforward_node --ros-args --params-file': 'run_graph',
+    'ros2 run hexapod_control target 20 300 0 mm --wait': 'test_ros2_run_target_wait',
+    'ros2 topic pub --once /pose_target geometry_msgs/msg/PoseStamped':
+        'test_ros2_topic_pub_target_is_reached',
+    'ros2 topic echo /motion_status': 'test_ros2_topic_pub_target_is_reached',
+    'ros2 topic echo /feedforward/terms/gravity': 'test_ros2_topic_echo_a_feedforward_term_once',
+    'ros2 param describe /feedforward_node kp': 'test_ros2_param_describe_and_a_refused_set',
+    'ros2 launch hexapod_control sim.launch.py': 'test_ros2_launch_sim_real_time_default',
+}
+
+
+def test_every_ros2_command_of_the_readme_apt_section_is_run_here():
+    """Each ``ros2`` command the README's apt section tells users to type is
+    one of APT_COMMANDS, whose tests (in this file) run it."""
+    readme = (Path(__file__).resolve().parents[1] / 'README.md').read_text()
+    section = readme.split('## On an apt-installed ROS 2 Jazzy', 1)[1].split('\n## ', 1)[0]
+    section = re.sub(r'(^|\s)# .*', '', section, flags=re.M)           # shell comments
+    commands = [' '.join(c.split()) for c in re.findall(r'(ros2 [^`\n#\\$)"]+)', section)]
+    assert len(commands) >= len(APT_COMMANDS), commands
+    src = Path(__file__).read_text()
+    for c in commands:
+        covered = [k for k in APT_COMMANDS if c.startswith(k) or k.startswith(c.strip())]
+        assert covered, f'the README tells users to type {c!r}, which no test here runs'
+        for k in covered:
+            assert f'def {APT_COMMANDS[k]}(' in src, APT_COMMANDS[k]
+
 @pytest.fixture(scope='class')
 def run_graph():
     """The four nodes by ``ros2 run`` with their params files, lockstep (the
@@ -248,6 +293,19 @@ class TestRos2Run:
         status.wait_output(r'value: moving(.|\n)*value: done', timeout=60)
         r = run('ros2', 'topic', 'echo', '/pose_estimate', '--once')
         assert at_target(r), r.stdout
+
+    def test_ros2_run_target_wait(self, run_graph):
+        """The README's ``ros2 run hexapod_control target 20 300 0 mm --wait``
+        (after the topic pub test: the machine is there already, and the same
+        target again must end in ``done`` too)."""
+        r = run('ros2', 'run', 'hexapod_control', 'target', '20', '300', '0', 'mm', '--wait',
+                timeout=180)
+        assert r.returncode == 0 and 'done' in r.stdout.lower(), (r.returncode, r.stdout, r.stderr)
+
+    def test_ros2_topic_echo_a_feedforward_term_once(self, run_graph):
+        r = until(('ros2', 'topic', 'echo', '/feedforward/terms/gravity', '--once'),
+                  lambda r: r.returncode == 0 and 'effort:' in r.stdout, 'echo terms/gravity')
+        assert '- strut_1' in r.stdout, r.stdout
 
     def test_ros2_topic_echo_joint_forces_once(self, run_graph):
         r = until(('ros2', 'topic', 'echo', '/feedforward/joint_forces', '--once'),
