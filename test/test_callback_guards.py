@@ -140,6 +140,45 @@ def test_an_exception_in_a_callback_is_counted_and_the_node_goes_on():
         rclpy.try_shutdown(context=ctx)
 
 
+def test_a_stopping_node_acts_on_no_more_input():
+    """After the stop signal (run() sets ``stopping``) a message that arrives
+    before the executor returns is not acted on: a controller's last
+    drive_enable false, published as it stops, must not change the plant's
+    state during its own stop (and log a WARN after the signal)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+    from std_msgs.msg import Bool
+
+    from hexapod_control.nodes.common import HexapodNode
+
+    ctx = Context()
+    rclpy.init(context=ctx, args=[])
+    try:
+        node = HexapodNode(f'stopping_test_{os.getpid()}', context=ctx)
+        topic = f'/stopping_test_{os.getpid()}'
+        got = []
+        node.create_subscription(Bool, topic, lambda m: got.append(m.data), 10)
+        pub = node.create_publisher(Bool, topic, 10)
+        ex = EventsExecutor(context=ctx)
+        ex.add_node(node)
+        deadline = time.monotonic() + 20.0
+        while not got and time.monotonic() < deadline:
+            pub.publish(Bool(data=True))
+            ex.spin_once(timeout_sec=0.02)
+        assert got == [True] * len(got) and got, got
+        node.stopping = True
+        n = len(got)
+        for _ in range(20):
+            pub.publish(Bool(data=False))
+            ex.spin_once(timeout_sec=0.02)
+        assert len(got) == n and False not in got, got
+        ex.shutdown()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 def _clock(ns: int, sec: int | None = None):
     from rosgraph_msgs.msg import Clock
     m = Clock()

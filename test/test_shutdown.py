@@ -203,8 +203,11 @@ def test_every_node_stops_cleanly_at_1khz(kind):
             rc, t = result[n]
             bad = stop_problems(p.output(), t, signame)
             if rc != 0 or bad:
+                # the others' ends too: what one node logs may come from another's stop
+                others = ''.join(f'\n--- {m}:\n{q.output()[-1200:]}'
+                                 for m, q in graph.items() if m != n)
                 failures.append(f'round {r} {n}: exit {rc}; ' + '; '.join(bad)
-                                + '\n' + p.output()[-2000:])
+                                + '\n' + p.output()[-2000:] + others)
         for exe, (p, log, _f, _ready) in tools.items():
             rc, _t = result[exe]
             text = log.read_text(errors='replace')

@@ -651,6 +651,9 @@ class HexapodNode(Node):
         self.log = ThrottledLog(self.get_logger(), self.p.log_throttle)
         self.faults: Counter = Counter()
         self.scheduling = 'normal'          # set by apply_scheduling()
+        # a stop signal came (set by run() from the signal handler): no input is
+        # acted on any more, the node's state stays the one it had at the signal
+        self.stopping = False
         self.scheduling_refused = ''
         self.affinity = 'any'               # CPUs, set by apply_scheduling()
         self.gc_pauses = GcPauses()
@@ -700,6 +703,8 @@ class HexapodNode(Node):
                     tick(msg)
 
         def guarded(msg):
+            if self.stopping:
+                return
             try:
                 callback(msg)
             except cv.InputError as e:
@@ -791,7 +796,8 @@ class HexapodNode(Node):
     def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
         """rclpy's ``Node.create_subscription`` with the callback guarded: a
         callback that :meth:`subscription` did not wrap already has its
-        exceptions counted as INTERNAL_ERROR of the topic; rclpy's own /clock
+        exceptions counted as INTERNAL_ERROR of the topic (and is not called
+        once the node is ``stopping``); rclpy's own /clock
         subscription (the TimeSource's, created with ``use_sim_time``) goes
         through :meth:`_clock_guard`."""
         from rclpy.time_source import TimeSource
@@ -801,6 +807,8 @@ class HexapodNode(Node):
             inner = callback
 
             def callback(msg):
+                if self.stopping:
+                    return
                 try:
                     inner(msg)
                 except Exception as e:  # noqa: BLE001 - a control node must survive its own bugs
@@ -973,8 +981,10 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
     executor failed persistently).
 
     Stop (SIGINT, SIGTERM; :class:`StopSignals`, rclpy's handlers off): the
-    handler queues a task that completes the stop future; the executor runs
-    it between two callbacks and returns, no callback runs after that; the
+    handler marks the node ``stopping`` (its subscriptions act on no more
+    input: the state at the signal is the last one) and queues a task that
+    completes the stop future; the executor runs it between two callbacks
+    and returns, no callback runs after that; the
     node logs ``stopping (SIGINT)`` (INFO), is destroyed, and only then is
     the context shut down: nothing can publish on a dead context.  A
     callback's exception is caught at the callback (HexapodNode's guards);
@@ -1024,8 +1034,13 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
             if not done.done():
                 done.set_result(stop.signum)
 
-        stop.on_stop = lambda: executor.create_task(complete)
+        def on_stop():                      # in the signal handler: set a flag, queue the task
+            node.stopping = True
+            executor.create_task(complete)
+
+        stop.on_stop = on_stop
         if stop.requested:                  # a signal while the node was being built
+            node.stopping = True
             complete()
         failures: deque = deque()
         while rclpy.ok() and not done.done():
