@@ -142,9 +142,9 @@ def test_an_exception_in_a_callback_is_counted_and_the_node_goes_on():
 
 def test_a_stopping_node_acts_on_no_more_input():
     """After the stop signal (run() sets ``stopping``) a message that arrives
-    before the executor returns is not acted on: a controller's last
-    drive_enable false, published as it stops, must not change the plant's
-    state during its own stop (and log a WARN after the signal)."""
+    before the executor returns is not acted on: a drive_enable false that
+    reaches the plant between its signal and its stop must not change its
+    state (and log a WARN after the signal)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
