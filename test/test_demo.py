@@ -27,7 +27,7 @@ import pytest
 
 from ros_helpers import LIB, fail_unless_demo_ok, require_install
 
-from hexapod_control.nodes.feedforward_node import DESIGN_BANDWIDTH_HZ
+from hexapod_control.control import DESIGN_BANDWIDTH_HZ
 
 
 @pytest.fixture(scope='module')

@@ -21,7 +21,7 @@ before accepting a stopped run.  Lockstep (test_demo.py) checks the
 accuracy deterministically, whatever the host.
 
 The bounds.  At 4 ms the default gains are designed for 25 Hz · 1 ms / 4 ms
-= 6.25 Hz (feedforward_node.default_gains).  Feedback alone then lags by
+= 6.25 Hz (control.default_gains).  Feedback alone then lags by
 about a/ω_n² = 1 m/s² / (2π·6.25 Hz)² ≈ 650 µm at the ramps of the circle's
 profile; with the computed-torque feedforward the feedback only corrects
 what the model misses, here mostly the real-time loop's own faults (the
@@ -40,7 +40,7 @@ import pytest
 
 from ros_helpers import LIB, fail_unless_demo_ok, require_install
 
-from hexapod_control.nodes.feedforward_node import design_bandwidth
+from hexapod_control.control import design_bandwidth
 
 RATE = 250.0
 

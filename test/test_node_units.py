@@ -264,7 +264,7 @@ def test_bad_override_refused_at_startup(ros_context, override, fragment):
 
 
 def test_default_gains_follow_the_drive_model(model):
-    from hexapod_control.nodes.feedforward_node import default_gains
+    from hexapod_control.control import default_gains
     g = default_gains(model)
     d, mo = model.drive, model.motor
     assert 600 < g['mass'] < 800                         # ≈ 700 kg per strut, half of it rotors
@@ -285,7 +285,7 @@ def test_default_gains_keep_the_sampled_loop_stable(model, period):
     circle with the lockstep timing (no delay) and the real-time one (one
     period), and keeps at least the 1 kHz design's margins: every gain ×5 or 8
     more periods of delay.  The 1 ms gains at 4 ms do not (×1.6, 2 periods)."""
-    from hexapod_control.nodes.feedforward_node import default_gains, loop_poles
+    from hexapod_control.control import default_gains, loop_poles
     g = default_gains(model, period)
     w = 2 * math.pi * 25.0 * min(1.0, 0.001 / period)
     np.testing.assert_allclose(g['kp'], g['mass'] * w * w, rtol=1e-3)
@@ -312,7 +312,7 @@ def test_loop_poles_match_the_continuous_loop_at_a_short_period(model):
     back-emf of the strut rate acts through the electrical lag:
     (M s³ + Kd s² + Kp s + Ki)(R + L s) + K_t K_b (2πn/p)/K_a s² = 0.
     Its four roots map to poles z = e^(sT)."""
-    from hexapod_control.nodes.feedforward_node import default_gains, loop_poles
+    from hexapod_control.control import default_gains, loop_poles
     g = default_gains(model)
     T = 1e-5
     z = loop_poles(model, g['kp'], g['kd'], g['ki'], T, delay=0)

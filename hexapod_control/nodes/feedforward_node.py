@@ -26,7 +26,7 @@ periods: the plant and ik tick independently); ``auto`` = stamp with
 use_sim_time, else latest.  Voltages wait until the voltage topic has a
 subscriber (never lost to discovery).
 
-Default gains follow from the drive model (see :func:`default_gains`).
+Default gains follow from the drive model (``control.default_gains``).
 Safety: refused inputs (non-finite, wrong names or lengths, wrong frame,
 values beyond the machine's plausible ranges (``hexapod_control.plausibility``),
 stamps going back or outside the stamp window, a setpoint outside the stroke)
@@ -52,7 +52,6 @@ within the limit of the measured lengths.
 """
 from __future__ import annotations
 
-import functools
 import math
 import time
 
@@ -61,9 +60,9 @@ import numpy as np
 from .. import cdr
 from .. import conversions as cv
 from .. import control
+from ..control import DESIGN_PERIOD, default_gains
 from .. import dynamics as dyn
 from .. import kinematics as kin
-from .. import plant
 from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, ParamSpec, RawInput, Watchdog,
                      WindowSamples, WindowStats, friction_report, run)
 
@@ -77,116 +76,6 @@ FOLLOWING_ERROR_STOP = 'FOLLOWING_ERROR_STOP'      # stage 2: the hold failed to
 NUMERIC_FAILURE = 'NUMERIC_FAILURE'    # a cycle's computation failed: its stamp got the hold
 F_TERMS = ('rigid_inertial', 'coriolis', 'gravity', 'friction')    # parts of fᵢ (70)
 MAX_GAP_PERIODS = 10      # the step bound scales with the stamp gap up to this many periods
-
-# Gain design (default_gains): closed-loop bandwidth at the design period, damping
-# ratio, integral corner.  At a longer control period the bandwidth scales as
-# DESIGN_PERIOD / control_period (see default_gains).
-DESIGN_BANDWIDTH_HZ = 25.0
-DESIGN_PERIOD = 0.001
-DESIGN_DAMPING = 0.8
-DESIGN_INTEGRAL_RATIO = 0.125
-
-
-def design_bandwidth(period: float = DESIGN_PERIOD) -> float:
-    """Closed-loop natural frequency [Hz] of the default gains at ``period`` [s]:
-    25 Hz up to 1 ms, 25 Hz · (1 ms / period) beyond (ω·T, the phase one
-    period of delay costs at ω, kept at its 1 kHz value of 9°)."""
-    return DESIGN_BANDWIDTH_HZ * min(1.0, DESIGN_PERIOD / float(period))
-
-
-@functools.lru_cache(maxsize=16)
-def default_gains(model, period: float = DESIGN_PERIOD) -> dict:
-    """PD+I gains [N/m, N·s/m, N/(m·s)] from the drive model, for the control
-    ``period`` [s] (feedforward_node: its ``control_period``).
-
-    Per strut the error dynamics are M ë + B ė + Kp e + Ki ∫e = 0 with
-    M = mean diag(JᵀMJ) at home (the rigid body seen by one strut, (79)) +
-    M_a/K_a (rotor and screw inertia reflected to the strut, (83), (85)):
-    about 700 kg for the shipped machine, half of it the rotors.  The voltage's
-    back-emf part uses l̇_set, so the motor's own back-emf acts on the error
-    rate: the current gains K_b θ̇_m(ė)/R, a force B_e ė with
-    B_e = K_t K_b (2πn/p) / (R K_a) ≈ 1.4e5 N·s/m — damping for free.  For a
-    natural frequency ω = 2π·f and damping ratio 0.8: Kp = M ω²
-    (≈ 1.7e7 N/m at 25 Hz), Kd = max(0, 2ζMω − B_e) (≈ 3.4e4 N·s/m), and the
-    integral corner at ω/8: Ki = Kp ω/8 (≈ 3.4e8 N/(m·s)).
-
-    f = :func:`design_bandwidth` (period): 25 Hz at 1 ms keeps the loop below
-    the electrical pole R/L = 500 rad/s (80 Hz) and 40× below the 1 kHz servo
-    rate.  What limits it is the sampled loop: the zero-order hold and, in real
-    time, one period from the feedback to the voltage being applied (the plant
-    steps with the newest command at its next tick) cost ω·T·1.5 of phase
-    (≈ 13° at 25 Hz, 1 ms).  Keeping ω·T constant (f ∝ 1/T: 12.5 Hz at 2 ms,
-    6.25 Hz at 4 ms) keeps that phase cost, and the discrete closed loop of
-    :func:`loop_poles` (this M, the motor's R, L, K_b, the PD+I with the
-    inductance term, one period of delay) keeps its margins: every gain ×6.8
-    or 10 more periods of delay before a pole leaves the unit circle at 1 ms,
-    ×8.4 / 18 periods at 2 ms, ×21 / 29 periods at 4 ms — whereas the 1 ms
-    gains at 2 ms leave only ×2.9 / 4 periods (×1.6 / 2 at 4 ms), too little
-    for a real-time loop whose feedback and setpoint stamps differ by a
-    jittering fraction of a period (every 0.1 ms of it at 0.2 m/s is a 20 µm
-    error the feedback acts on, Kp·20 µm ≈ 340 N at 25 Hz).  The price of the
-    lower bandwidth is the feedback's own tracking: its lag a/ω² grows as T²
-    (≈ 41 µm at 1 m/s², 25 Hz; 160 µm at 12.5 Hz); with the feedforward the
-    feedback only corrects the model's residue.  Below ≈ 20 Hz the back-emf
-    alone damps more than ζ = 0.8 (2ζMω < B_e): Kd = 0 and the loop is
-    overdamped (ζ = B_e/(2Mω) ≈ 1.3 at 12.5 Hz).
-    """
-    d, mo = model.drive, model.motor
-    J = np.linalg.inv(kin.inverse_jacobian(model, model.home_pose))
-    Mj = J.T @ dyn.mass_matrix(model, model.home_pose) @ J                 # (79)
-    M = float(np.mean(np.diag(Mj))) + d.M_a / d.K_a
-    B_e = mo.torque_constant * mo.back_emf_constant * d.motor_rate_per_strut_rate / (
-        mo.resistance * d.K_a)
-    f = design_bandwidth(period)
-    w = 2 * math.pi * f
-    kp = M * w * w
-    return {'kp': float(f'{kp:.4g}'),
-            'kd': float(f'{max(0.0, 2 * DESIGN_DAMPING * M * w - B_e):.4g}'),
-            'ki': float(f'{kp * w * DESIGN_INTEGRAL_RATIO:.4g}'),
-            'mass': M, 'back_emf_damping': B_e, 'bandwidth_hz': f, 'period': float(period)}
-
-
-def loop_poles(model, kp, kd, ki, period, delay=1, mass=None, inductance_compensation=True):
-    """Poles (z-plane) of one strut's sampled servo loop: the strut mass
-    ``mass`` (default: :func:`default_gains`' M) driven by the motor current
-    through K_t/K_a, the motor's L di/dt = v − R i − K_b θ̇_m, the voltage held
-    for each period (exact zero-order-hold discretisation), and this node's
-    control law — F = Kp e + Kd ė + Ki ∫e (∫ by the forward sum of e·T),
-    i = K_a F/K_t, v = R i [+ L Δi/T] — applied ``delay`` periods after the
-    feedback it was computed from (0: lockstep, the plant waits for it; 1: real
-    time, the plant takes it at its next tick).  Regulation about a setpoint
-    (the feedforward and the back-emf of l̇_set cancel in the error dynamics);
-    mechanical damping left out (it only adds damping).  Stable when every
-    |pole| < 1."""
-    mo, dr = model.motor, model.drive
-    M = default_gains(model)['mass'] if mass is None else float(mass)
-    T = float(period)
-    c = mo.torque_constant / dr.K_a
-    kb = mo.back_emf_constant * dr.motor_rate_per_strut_rate
-    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, c / M],
-                  [0.0, -kb / mo.inductance, -mo.resistance / mo.inductance]])
-    Z = np.zeros((4, 4))
-    Z[:3, :3] = A * T
-    Z[2, 3] = T / mo.inductance
-    E = plant._expm(Z)                       # the plant's exact step, the same ZOH
-    Ad, Bd = E[:3, :3], E[:3, 3]
-    # state: x, ẋ, i, ∫e, the previous commanded current, the d voltages in flight
-    n = 5 + delay
-    I = np.eye(n)
-    g = dr.K_a / mo.torque_constant
-    ic = g * (-kp * I[0] - kd * I[1] + ki * I[3])              # e = −x
-    v = mo.resistance * ic + (mo.inductance / T * (ic - I[4]) if inductance_compensation else 0.0)
-    F = np.zeros((n, n))
-    F[:3, :3] = Ad
-    F[:3] += np.outer(Bd, v if delay == 0 else I[4 + delay])
-    F[3, 3], F[3, 0] = 1.0, -T
-    F[4] = ic
-    if delay:
-        F[5] = v
-        for j in range(1, delay):
-            F[5 + j, 4 + j] = 1.0
-    return np.linalg.eigvals(F)
-
 
 class FeedforwardNode(HexapodNode):
     NODE_NAME = NODE_NAME
