@@ -27,7 +27,7 @@ paper's column-by-column construction from Newton-Euler; they must agree.
 
 Friction (§10): the Newton-Euler solution is affine in the friction torques
 (110), (109), so the fixed point of ``friction`` re-evaluates only the
-torque-linear part (:class:`_FrictionResponse`; per strut on floats for one
+torque-linear part (:class:`FrictionResponse`; per strut on floats for one
 pose), starting from the fused frictionless solution; every state of a batch
 iterates until it has converged itself.  ``friction_guess=`` starts from the
 torques of a previous call (``InverseDynamicsResult.friction_tau_a/_b``).
@@ -41,41 +41,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import friction as fr
 from . import kinematics as kin
+from ._linalg import cross as _cross, solve_one_list as _solve_small
 from .model import HexapodModel
 
 __all__ = [
     'SINGULAR_TOL', 'Reactions', 'InverseDynamicsResult', 'TERM_KEYS', 'newton_euler',
     'inverse_dynamics', 'mass_matrix', 'mass_matrix_columns', 'bias_forces', 'gravity_forces',
-    'joint_space_dynamics', 'drive_joint_space', 'drive_cartesian',
+    'joint_space_dynamics', 'drive_joint_space', 'drive_cartesian', 'FrictionResponse',
+    'solve_friction',
 ]
 
 SINGULAR_TOL = 1e-9            # |cᵢ·nᵢ| below this: universal joint singular (60)
 TERM_KEYS = ('rigid_inertial', 'actuator_inertial', 'coriolis', 'damping', 'gravity', 'friction')
 _CHUNK = 2048                  # batch chunk: keeps the (6, chunk) temporaries in cache
 _NONE6 = (None,) * 6
-
-_cross = kin._cross
-
-try:  # the LAPACK gufuncs behind np.linalg.solve, without its Python checks
-    from numpy.linalg import _umath_linalg as _ula
-    _gesv1, _gesv = _ula.solve1, _ula.solve
-except (ImportError, AttributeError):  # pragma: no cover - other numpy layouts
-    _gesv1 = _gesv = None
-
-
-def _solve_small(A, b):
-    """np.linalg.solve(A, b) for one (6, 6) system, b (6,) or (6, k) (array or
-    nested lists), as a list; an exactly singular A gives NaN, never an exception."""
-    if _gesv is not None:
-        with np.errstate(all='ignore'):                               # singular: NaN, no warning
-            x = (_gesv1 if len(b) and not hasattr(b[0], '__len__') else _gesv)(A, b)
-        return x.tolist()
-    try:
-        return np.linalg.solve(A, b).tolist()
-    except np.linalg.LinAlgError:
-        return np.full(np.shape(b), np.nan).tolist()
-
 
 def _dot(a, b):
     return np.einsum('...k,...k->...', a, b)
@@ -326,7 +307,7 @@ def newton_euler(model: HexapodModel, sm: kin.StrutMotion, gravity=None, tau_a=N
 # friction torques: the linear response of the Newton-Euler solution
 # ---------------------------------------------------------------------------
 
-class _FrictionResponse:
+class FrictionResponse:
     """The Newton-Euler solution (51)–(75) with friction torques τ_a, τ_b (110),
     (109) as the frictionless one plus a part linear in the torques (numpy, batch):
 
@@ -452,6 +433,35 @@ class _FrictionResponse:
                          N=(self.N0 + dN).reshape(sh + (6, 3)), a1=r.a1, a2=r.a2,
                          reaction_a=(self.Ra0 + dRa).reshape(sh + (6, 3)),
                          reaction_b=(self.Rb0 - dRa).reshape(sh + (6, 3)), singular=r.singular)
+
+
+def solve_friction(model, sm, tol=1e-8, max_iter=50, omega_eps=fr.OMEGA_EPS, gravity=None,
+                   reactions=None, tau_guess=None, q=None) -> fr.FrictionResult:
+    """Fixed-point iteration of §10: frictionless reactions → torques →
+    reactions … until the strut forces change by less than ``tol`` [N]
+    (relative to 1 + |f|).  Non-convergence is reported in ``converged``,
+    not raised.  sm : kinematics.StrutMotion at (q, q̇, q̈), batch shape ``...``.
+
+    Each state of a batch iterates until it has converged itself (the result
+    of a state does not depend on the rest of the batch), and only the
+    torque-dependent part of Newton-Euler is re-evaluated
+    (:class:`FrictionResponse`); the iteration itself is ``friction.fixed_point``.
+
+    gravity : as for :func:`newton_euler` (only for the frictionless solve).
+    reactions : the frictionless :class:`Reactions` at ``sm`` when already
+        known (skips that solve).
+    tau_guess : None or (tau_a, tau_b), (..., 6, 3) [N·m] in W, broadcastable
+        (e.g. the result of the previous servo cycle): the iteration starts from
+        the reactions with these torques instead of the frictionless ones, and
+        needs fewer updates when they are close.  The fixed point is the same
+        within ``tol``.  (Torques at universal joint ends are ignored.)
+    q : (..., 6) or None, only for the Cartesian forces (E(φ, θ) (74), as in
+        :func:`newton_euler`).
+    """
+    react0 = newton_euler(model, sm, gravity=gravity, q=q) if reactions is None else reactions
+    lin = FrictionResponse.from_motion(model, sm, react0)
+    return fr.fixed_point(model, lin, sm.omega_s, sm.omega, tol=tol, max_iter=max_iter,
+                       omega_eps=omega_eps, tau_guess=tau_guess, q=q)
 
 
 # ---------------------------------------------------------------------------
@@ -890,7 +900,7 @@ def _id_single(model, q, qd, qdd, g, terms, fric=None):
 
 def _friction_single(model, K, ks, out, J1a, fa, w, gt, fric):
     """The friction fixed point (§10) for one pose on floats, from the fused
-    frictionless solution: :class:`_FrictionResponse` written out per strut
+    frictionless solution: :class:`FrictionResponse` written out per strut
     and driven by ``friction.fixed_point_floats``.  ``fric`` holds the friction
     module, tol, max_iter, omega_eps and the guess (tau_a, tau_b) or None.
     Returns ((ΔN, Δm, ΔFⁿ, Δfᵃ) per strut or None, converged, iterations, τ_a, τ_b)."""
@@ -1163,11 +1173,6 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
     use_fr = model.friction.enabled if friction is None else bool(friction)
     fric = None
     if use_fr:
-        try:
-            from . import friction as fr
-        except ImportError as e:  # the friction module is optional
-            raise ImportError('inverse_dynamics(friction=True) needs hexapod_control.friction '
-                              f'(solve_friction), which could not be imported: {e}') from e
         guess = _friction_guess(friction_guess)
         if _FLOAT_FRICTION_KW.issuperset(friction_kw):                        # else: solve_friction
             fric = (fr, friction_kw, None if guess is None or q.ndim > 1 else
@@ -1185,7 +1190,7 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
     elif use_fr:
         if '_n' in res:
             # a batch: the friction response from the fused solution and its geometry
-            lin = _FrictionResponse(model, q.shape[:-1], res['_n'], res['_l'], res['_Ri'],
+            lin = FrictionResponse(model, q.shape[:-1], res['_n'], res['_l'], res['_Ri'],
                                     res.get('_c'), res.get('_icn'),
                                     Reactions(**{k: res[k] for k in _REACTION_FIELDS}))
             fres = fr.fixed_point(model, lin, res['_ws'], res['_w'], tau_guess=guess, q=q,
@@ -1195,7 +1200,7 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
             if not np.array_equal(g, model.gravity):
                 friction_kw = dict(friction_kw, gravity=g)
             friction_kw.setdefault('reactions', Reactions(**{k: res[k] for k in _REACTION_FIELDS}))
-            fres = fr.solve_friction(model, sm, tau_guess=guess, q=q, **friction_kw)
+            fres = solve_friction(model, sm, tau_guess=guess, q=q, **friction_kw)
         rx = fres.reactions
         for key in _REACTION_FIELDS:
             res[key] = np.asarray(getattr(rx, key))

@@ -34,7 +34,7 @@ friction torques is balanced by nothing in this model (a real strut would
 start to spin): it is dropped, as in the paper.  Universal joints are
 frictionless here.
 
-The fixed point (reactions → torques → reactions): :func:`solve_friction`
+The fixed point (reactions → torques → reactions): ``dynamics.solve_friction``
 from a StrutMotion, :func:`fixed_point` on a given Newton-Euler response
 (batches, per state: a state stops when it has converged), and
 :func:`fixed_point_floats` for one state on Python floats (what
@@ -50,20 +50,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._linalg import cross as _cross
+
 __all__ = ['coulomb_torque', 'coulomb_torque_paper', 'joint_friction_torques',
-           'FrictionResult', 'solve_friction', 'fixed_point', 'fixed_point_floats']
+           'FrictionResult', 'fixed_point', 'fixed_point_floats']
 
 OMEGA_EPS = 1e-3          # rad/s, regularisation of the direction reversal
 
 
 def _dot(a, b):
     return np.einsum('...k,...k->...', a, b)
-
-
-def _cross(a, b):
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
 
 
 def _split(mu, R):
@@ -208,7 +204,7 @@ def _coulomb1(Rx, Ry, Rz, wx, wy, wz, mu, radius, omega_eps):
 
 def fixed_point_floats(forces, w_a, w_b, mu, radius, tol=1e-8, max_iter=50, omega_eps=OMEGA_EPS,
                        guess=None):
-    """The fixed point of :func:`solve_friction` for one state, on Python floats.
+    """The fixed point of ``dynamics.solve_friction`` for one state, on Python floats.
 
     forces(tau_a, tau_b) -> (f, R_a, R_b, ...): the Newton-Euler solution with
         the friction torques (lists of six 3-tuples [N·m], or None: zero), f
@@ -268,42 +264,13 @@ class FrictionResult:
     no_solution: np.ndarray
 
 
-def solve_friction(model, sm, tol=1e-8, max_iter=50, omega_eps=OMEGA_EPS, gravity=None,
-                   reactions=None, tau_guess=None, q=None) -> FrictionResult:
-    """Fixed-point iteration of §10: frictionless reactions → torques →
-    reactions … until the strut forces change by less than ``tol`` [N]
-    (relative to 1 + |f|).  Non-convergence is reported in ``converged``,
-    not raised.  sm : kinematics.StrutMotion at (q, q̇, q̈), batch shape ``...``.
-
-    Each state of a batch iterates until it has converged itself (the result
-    of a state does not depend on the rest of the batch), and only the
-    torque-dependent part of Newton-Euler is re-evaluated
-    (``dynamics._FrictionResponse``).
-
-    gravity : as for :func:`dynamics.newton_euler` (only for the frictionless solve).
-    reactions : the frictionless ``dynamics.Reactions`` at ``sm`` when already
-        known (skips that solve).
-    tau_guess : None or (tau_a, tau_b), (..., 6, 3) [N·m] in W, broadcastable
-        (e.g. the result of the previous servo cycle): the iteration starts from
-        the reactions with these torques instead of the frictionless ones, and
-        needs fewer updates when they are close.  The fixed point is the same
-        within ``tol``.  (Torques at universal joint ends are ignored.)
-    q : (..., 6) or None, only for the Cartesian forces (E(φ, θ) (74), as in
-        :func:`dynamics.newton_euler`).
-    """
-    from .dynamics import newton_euler, _FrictionResponse  # late: dynamics imports this lazily too
-    react0 = newton_euler(model, sm, gravity=gravity, q=q) if reactions is None else reactions
-    lin = _FrictionResponse.from_motion(model, sm, react0)
-    return fixed_point(model, lin, sm.omega_s, sm.omega, tol=tol, max_iter=max_iter,
-                       omega_eps=omega_eps, tau_guess=tau_guess, q=q)
-
-
 def fixed_point(model, lin, omega_s, omega, tol=1e-8, max_iter=50, omega_eps=OMEGA_EPS,
                 tau_guess=None, q=None) -> FrictionResult:
-    """The iteration of :func:`solve_friction` on a batch, given the Newton-Euler
-    response ``lin`` (``dynamics._FrictionResponse``, batch shape ``...``) and
-    the angular velocities of the struts ``omega_s`` (..., 6, 3) and of the
-    platform ``omega`` (..., 3) [rad/s] in W.  Arguments and result as there.
+    """The iteration of ``dynamics.solve_friction`` on a batch, given the
+    Newton-Euler response ``lin`` (``dynamics.FrictionResponse``, batch shape
+    ``...``: what the reactions are for given torques) and the angular
+    velocities of the struts ``omega_s`` (..., 6, 3) and of the platform
+    ``omega`` (..., 3) [rad/s] in W.  Arguments and result as there.
     """
     B, shape = lin.B, lin.shape
     mu, r = model.friction.coefficient, model.friction.ball_radius

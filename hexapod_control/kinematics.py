@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._linalg import cross as _cross, solve_one as _solve_small
 from .model import HexapodModel
 
 __all__ = [
@@ -31,21 +32,6 @@ __all__ = [
 ]
 
 
-_P1 = np.array([1, 2, 0])
-_P2 = np.array([2, 0, 1])
-
-
-def _cross(a, b):
-    """Cross product over the last axis, with fewer numpy calls than np.cross."""
-    if a.size + b.size <= 96:                       # a few vectors: fewest numpy calls
-        return a[..., _P1] * b[..., _P2] - a[..., _P2] * b[..., _P1]
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
-    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
-    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
-    return out
 
 
 def _dot(a, b):
@@ -292,24 +278,6 @@ def _lengths_jacobian_single(model, q, want_j=True):
     ql = q.tolist()
     l, LP, R = _single_lengths(model, ql, q[:3])
     return l, (_single_jacobian(model, l, LP, R, ql[4], ql[5]) if want_j else None)
-
-
-try:  # the gufunc behind np.linalg.solve, without its Python checks
-    from numpy.linalg import _umath_linalg as _ul
-    _solve1 = _ul.solve1
-except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
-    _solve1 = None
-
-
-def _solve_small(A, b):
-    """x = A⁻¹b for one (6, 6) system; non-finite x when A is singular."""
-    if _solve1 is not None:
-        with np.errstate(all='ignore'):
-            return _solve1(A, b)
-    try:
-        return np.linalg.solve(A, b)
-    except np.linalg.LinAlgError:
-        return np.full(b.shape, np.nan)
 
 
 def strut_lengths(model: HexapodModel, q):

@@ -43,9 +43,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._linalg import cross as _cross
 from .kinematics import euler_zxz_from_rotation, so3_exp
 from .toolpath import W_R_M, Arc, Dwell, End, Line, Pause, Source
-from .trajectory import _euler_derivatives, so3_log
+from .trajectory import euler_derivatives, so3_log
 
 __all__ = ['MotionLimits', 'PlanError', 'Plan', 'plan_program', 'Execution',
            'ROT_LENGTH', 'ONLINE_RESERVE']
@@ -114,16 +115,6 @@ class PlanError(ValueError):
 
 def _norm(a):
     return np.sqrt(np.einsum('...k,...k->...', a, a))
-
-
-def _cross(a, b):
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
-    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
-    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
-    return out
 
 
 def _mv(A, x):
@@ -1010,7 +1001,7 @@ class Plan:
 
     def _q(self, s, st):
         e = self._euler(s, st['RW'])
-        ed, edd, _ = _euler_derivatives(e, st['omW'], st['alW'])
+        ed, edd, _ = euler_derivatives(e, st['omW'], st['alW'])
         return (np.concatenate((st['po'], e), -1), np.concatenate((st['pod'], ed), -1),
                 np.concatenate((st['podd'], edd), -1))
 

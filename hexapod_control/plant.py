@@ -57,6 +57,7 @@ import numpy as np
 
 from . import dynamics as dyn
 from . import kinematics as kin
+from ._linalg import expm as _expm, solve_batch as _gusolve
 
 __all__ = ['forward_dynamics', 'forward_dynamics_cartesian', 'PlantState', 'initial_state', 'step',
            'simulate', 'SimulationResult', 'Energy', 'plant_energy', 'potential_energy',
@@ -325,45 +326,6 @@ def step(model, state: PlantState, voltages, dt: float, friction: bool = False,
 # ---------------------------------------------------------------------------
 
 FROZEN_WINDOW = 4e-3      # s, default coefficient window of FrozenPlant (refresh period)
-
-_TAYLOR8 = np.array((1 / 24, 1 / 120, 1 / 720, 1 / 5040, 1 / 40320))
-_TAYLOR8_THETA = 0.25     # Σₖ₌₉ θᵏ/k! ≈ 1e-11: the relative truncation of e^X per step
-
-
-def _expm(Z):
-    """e^Z of a small square matrix (n, n), e.g. hF of a step: Taylor of
-    degree 8 by Paterson-Stockmeyer (4 products) on Z/2^s, then s squarings.
-
-    s is chosen with the bound of Al-Mohy & Higham (2009, Thm 4.2):
-    ‖Σₖ₌₉ Xᵏ/k!‖ ≤ Σₖ₌₉ αᵏ/k! with α = max(‖X³‖^{1/3}, ‖X⁴‖^{1/4}) (1-norms),
-    which follows the spectral radius rather than ‖X‖ for the non-normal
-    electromechanical blocks; s makes α ≤ 0.25, a truncation ≤ 1e-11 relative.
-    """
-    n = Z.shape[0]
-    Z2 = Z @ Z
-    Z3 = Z2 @ Z
-    Z4 = Z2 @ Z2
-    alpha = max(float(np.abs(Z3).sum(0).max()) ** (1 / 3), float(np.abs(Z4).sum(0).max()) ** 0.25)
-    s = max(0, int(math.ceil(math.log2(alpha / _TAYLOR8_THETA)))) if alpha > _TAYLOR8_THETA else 0
-    if s:
-        f = 0.5 ** s
-        X, X2, X3, X4 = Z * f, Z2 * (f * f), Z3 * f ** 3, Z4 * f ** 4
-    else:
-        X, X2, X3, X4 = Z, Z2, Z3, Z4
-    inner = X4 * _TAYLOR8[4] + X3 * _TAYLOR8[3] + X2 * _TAYLOR8[2] + X * _TAYLOR8[1]
-    inner.flat[::n + 1] += _TAYLOR8[0]
-    E = X4 @ inner + X3 * (1 / 6) + X2 * 0.5 + X                    # Σₖ₌₁⁸ Xᵏ/k!
-    E.flat[::n + 1] += 1.0
-    for _ in range(s):
-        E = E @ E
-    return E
-
-
-try:  # the gufunc behind np.linalg.solve, without its Python checks (as kinematics does)
-    from numpy.linalg import _umath_linalg as _ul
-    _gusolve = _ul.solve
-except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
-    _gusolve = np.linalg.solve
 
 
 @functools.lru_cache(maxsize=16)

@@ -28,7 +28,7 @@ from .kinematics import euler_rate_matrix_dot, euler_zxz_from_rotation, rotation
 
 __all__ = [
     'TrapezoidalProfile', 'LinearMove', 'CirclePath', 'circle_path', 'so3_log',
-    'euler_rates_from_angular', 'euler_rate_matrix_ddot',
+    'euler_rates_from_angular', 'euler_rate_matrix_ddot', 'euler_derivatives',
     'CIRCLE_RADIUS', 'CIRCLE_FEED', 'CIRCLE_ACCEL', 'CIRCLE_TILT', 'CIRCLE_CENTER',
     'CIRCLE_ORIENTATION',
 ]
@@ -192,7 +192,7 @@ def _mv(A, x):
     return np.einsum('...ij,...j->...i', A, x)
 
 
-def _euler_derivatives(e, w, al, ald=None):
+def euler_derivatives(e, w, al, ald=None):
     """(ė, ë, e⃛) from the Euler angles e and ω, α, α̇ (all (..., 3), in W).
 
     ė = E⁻¹ω; ë = E⁻¹(α − Ė ė) (5); e⃛ = E⁻¹(α̇ − 2Ė ë − Ë ė); ald None -> 0.
@@ -286,7 +286,7 @@ class LinearMove:
         e = self._orientation(s)
         w = sd[..., None] * self.r                           # ω = r ṡ
         al = sdd[..., None] * self.r                         # α = r s̈
-        ed, edd, eddd = _euler_derivatives(e, w, al)         # α̇ = r s⃛ = 0 inside phases
+        ed, edd, eddd = euler_derivatives(e, w, al)         # α̇ = r s⃛ = 0 inside phases
         q = np.concatenate((x, e), -1)
         done = t >= self.duration
         if np.any(done):

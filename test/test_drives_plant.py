@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from hexapod_control import _linalg
 from hexapod_control import drives
 from hexapod_control import dynamics as dyn
 from hexapod_control import kinematics as kin
@@ -366,7 +367,7 @@ def test_expm_matches_a_long_series():
     for Z in (rng.normal(size=(25, 25)) * 0.05, rng.normal(size=(25, 25)) * 0.5,
               np.triu(rng.normal(size=(18, 18)) * 30.0, 1) - 0.4 * np.eye(18)):
         E = reference(Z)
-        assert np.max(np.abs(plant._expm(Z) - E)) < 1e-12 * np.max(np.abs(E))
+        assert np.max(np.abs(_linalg.expm(Z) - E)) < 1e-12 * np.max(np.abs(E))
 
 
 def _vigorous(model):

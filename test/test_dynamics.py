@@ -1,7 +1,6 @@
 """Dynamics (docs/equations.md §6–8) against independent mechanics: potential and
 kinetic energy computed body by body from the kinematics alone, power balance
 along trajectories, and the equation-by-equation Newton-Euler reference."""
-import sys
 import warnings
 
 import numpy as np
@@ -529,24 +528,9 @@ def test_friction_hook_power_and_paper_form(spin_model):
         assert_allclose(dtau, T_f, rtol=0, atol=1e-10 * np.abs(T_f).max())
 
 
-def test_friction_module_missing_is_a_clear_error(monkeypatch):
-    m = make_model('US')                                                        # μ = 0.1: friction on
-    # block the import even after another test imported it: `from . import friction`
-    # finds the package attribute first, so remove that too (both restored afterwards)
-    import hexapod_control
-    monkeypatch.delattr(hexapod_control, 'friction', raising=False)
-    monkeypatch.setitem(sys.modules, 'hexapod_control.friction', None)
-    with pytest.raises(ImportError, match='solve_friction'):
-        dyn.inverse_dynamics(m, m.home_pose, np.zeros(6), np.zeros(6))
-    r = dyn.inverse_dynamics(m, m.home_pose, np.zeros(6), np.zeros(6), friction=False)
-    assert np.all(np.isfinite(r.strut_forces))
-
-
 def test_inverse_dynamics_with_friction():
     """With the shipped μ = 0.1 (friction on by default): converged, the term split
     still sums to τ_m/K_a, the friction term is F − F(friction off) and non-zero."""
-    fr = pytest.importorskip('hexapod_control.friction')
-    assert hasattr(fr, 'solve_friction')
     m = make_model('US')
     q, qd, qdd = random_states(m, 8, seed=121, vmax=0.5, amax=2.0)
     r = dyn.inverse_dynamics(m, q, qd, qdd)
@@ -565,7 +549,7 @@ def test_inverse_dynamics_with_friction():
 
 @pytest.mark.parametrize('layout', LAYOUTS)
 def test_friction_one_pose_on_floats_equals_numpy(layout):
-    """One pose: the float fixed point equals friction.solve_friction on numpy
+    """One pose: the float fixed point equals dynamics.solve_friction on numpy
     (same iteration count, every field, the term split), and a batch equals its
     poses one by one (each state converges on its own)."""
     fr = pytest.importorskip('hexapod_control.friction')
@@ -575,7 +559,7 @@ def test_friction_one_pose_on_floats_equals_numpy(layout):
     assert batch.friction_tau_a.shape == (12, 6, 3) and batch.friction_tau_b.shape == (12, 6, 3)
     for k in range(12):
         one = dyn.inverse_dynamics(m, q[k], qd[k], qdd[k])
-        ref = fr.solve_friction(m, kin.strut_motion(m, q[k], qd[k], qdd[k]), q=q[k])
+        ref = dyn.solve_friction(m, kin.strut_motion(m, q[k], qd[k], qdd[k]), q=q[k])
         assert bool(one.friction_converged) and one.friction_iterations == ref.iterations
         assert one.friction_iterations == batch.friction_iterations[k]
         for f in REACTION_FIELDS:
@@ -667,8 +651,9 @@ def test_single_pose_internals(monkeypatch):
         assert np.all(np.isnan(dyn._solve_small(np.zeros((6, 6)), b.tolist())))
         assert np.array(dyn._solve_small(np.zeros((6, 6)), B.tolist())).shape == (6, 3)
     # without numpy's LAPACK gufuncs (another numpy layout): np.linalg.solve, same answers
-    monkeypatch.setattr(dyn, '_gesv', None)
-    monkeypatch.setattr(dyn, '_gesv1', None)
+    from hexapod_control import _linalg
+    monkeypatch.setattr(_linalg, '_gesv', None)
+    monkeypatch.setattr(_linalg, '_gesv1', None)
     assert np.array_equal(dyn._solve_small(A, b.tolist()), np.linalg.solve(A, b))
     assert np.all(np.isnan(dyn._solve_small(np.zeros((6, 6)), B.tolist())))
     one = dyn.inverse_dynamics(m, q[0], qd[0], qdd[0])

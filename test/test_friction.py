@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from hexapod_control import dynamics as dyn
 from hexapod_control import friction as fr
 
 
@@ -120,11 +121,11 @@ def test_batch_states_converge_independently(friction_case):
     from hexapod_control import dynamics as dyn
     from hexapod_control import kinematics as kin
     m, q, qd, qdd, sm = friction_case
-    res = fr.solve_friction(m, sm, q=q)
+    res = dyn.solve_friction(m, sm, q=q)
     assert res.converged.all() and res.iterations.min() >= 1
     assert res.iterations.max() > res.iterations.min()               # they do differ
     for k in (0, 7, 39):
-        one = fr.solve_friction(m, kin.strut_motion(m, q[k], qd[k], qdd[k]), q=q[k])
+        one = dyn.solve_friction(m, kin.strut_motion(m, q[k], qd[k], qdd[k]), q=q[k])
         assert one.iterations == res.iterations[k]
         assert_allclose(one.reactions.strut_forces, res.reactions.strut_forces[k], rtol=1e-11, atol=1e-9)
         assert_allclose(one.tau_a, res.tau_a[k], rtol=1e-11, atol=1e-12)
@@ -147,18 +148,18 @@ def test_warm_start_same_forces_fewer_iterations(friction_case):
     m, q, qd, qdd, sm = friction_case
     dt = 1e-3
     q0, qd0 = q - dt * qd, qd - dt * qdd                             # the previous cycle
-    prev = fr.solve_friction(m, kin.strut_motion(m, q0, qd0, qdd), q=q0)
-    cold = fr.solve_friction(m, sm, q=q)
-    warm = fr.solve_friction(m, sm, q=q, tau_guess=(prev.tau_a, prev.tau_b))
+    prev = dyn.solve_friction(m, kin.strut_motion(m, q0, qd0, qdd), q=q0)
+    cold = dyn.solve_friction(m, sm, q=q)
+    warm = dyn.solve_friction(m, sm, q=q, tau_guess=(prev.tau_a, prev.tau_b))
     assert warm.converged.all()
     assert np.all(warm.iterations <= cold.iterations) and warm.iterations.sum() < cold.iterations.sum()
     F = cold.reactions.strut_forces
     assert_allclose(warm.reactions.strut_forces, F, rtol=0, atol=1e-7 * (1 + np.abs(F).max()))
     # started at the fixed point itself: one update confirms it
-    again = fr.solve_friction(m, sm, q=q, tau_guess=(cold.tau_a, cold.tau_b))
+    again = dyn.solve_friction(m, sm, q=q, tau_guess=(cold.tau_a, cold.tau_b))
     assert np.all(again.iterations == 1)
     assert_allclose(again.reactions.strut_forces, F, rtol=0, atol=1e-8 * (1 + np.abs(F).max()))
     # a guess broadcast over the batch
-    one = fr.solve_friction(m, sm, q=q, tau_guess=(cold.tau_a[0], cold.tau_b[0]))
+    one = dyn.solve_friction(m, sm, q=q, tau_guess=(cold.tau_a[0], cold.tau_b[0]))
     assert one.converged.all()
     assert_allclose(one.reactions.strut_forces, F, rtol=0, atol=1e-7 * (1 + np.abs(F).max()))

@@ -150,3 +150,113 @@ def test_ci_entry_point_is_executable():
                             capture_output=True, text=True)
     if staged.returncode == 0 and staged.stdout.strip():
         assert staged.stdout.split()[0] == '100755', 'git records .ci/run without +x'
+
+
+# The package's layers, lowest first: a module imports only from its own layer
+# or below, and the imports form no circle.
+LAYERS = (
+    {'_linalg', 'timing', 'plausibility', 'brakes', 'cdr', 'model'},
+    {'kinematics', 'toolpath', 'gcode'},
+    {'friction', 'dynamics', 'trajectory'},
+    {'drives', 'plant', 'control', 'motion', 'drivecheck', 'executive'},
+    {'contract', 'conversions'},
+    {'nodes'},
+    {'tools'},
+)
+# upward imports still to remove, each with the reason it is there
+UPWARD_ALLOWED = {
+    ('model', 'kinematics'): 'the home check runs inverse kinematics at load (from_dict)',
+}
+
+
+def _package_imports():
+    """{module: {(imported module, private names taken, line)}} over the
+    package's .py files (relative imports, also those inside functions);
+    ``kin._name`` attribute reads of an imported module count as private names."""
+    pkg = ROOT / PKG
+    out = {}
+    for f in sorted(pkg.rglob('*.py')):
+        rel = f.relative_to(pkg).with_suffix('')
+        mod = '.'.join(rel.parts[:-1] if rel.name == '__init__' else rel.parts)
+        here = mod.split('.')[:-1] if rel.name != '__init__' else mod.split('.')
+        tree = ast.parse(f.read_text())
+        edges, aliases = set(), {}
+        for n in ast.walk(tree):
+            if isinstance(n, ast.ImportFrom) and n.level:
+                base = here[:len(here) - (n.level - 1)] if n.level > 1 else here
+                target = [p for p in base + (n.module.split('.') if n.module else []) if p]
+                if n.module is None:                       # from . import kinematics as kin
+                    for a in n.names:
+                        name = '.'.join(target + [a.name])
+                        edges.add((name, (), n.lineno))
+                        aliases[a.asname or a.name] = name
+                else:
+                    private = tuple(a.name for a in n.names
+                                    if a.name.startswith('_') and not a.name.startswith('__'))
+                    edges.add(('.'.join(target), private, n.lineno))
+        for n in ast.walk(tree):
+            if (isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+                    and n.value.id in aliases and n.attr.startswith('_')
+                    and not n.attr.startswith('__')):
+                edges.add((aliases[n.value.id], (n.attr,), n.lineno))
+        out[mod] = edges
+    return out
+
+
+def _layer(mod: str) -> int:
+    top = mod.split('.')[0]
+    for i, names in enumerate(LAYERS):
+        if top in names:
+            return i
+    raise AssertionError(f'{mod}: in no layer of LAYERS (add it where it belongs)')
+
+
+def test_imports_point_down_the_layers_without_circles_or_private_names():
+    """model → kinematics → dynamics/friction → drives/plant/control/motion →
+    the ROS boundary (contract, conversions) → nodes → tools: every import
+    points down (or stays in its layer), none forms a circle, and no module
+    takes another's private names (``_x``; a private *module* such as
+    ``_linalg`` is the place for shared helpers)."""
+    imports = _package_imports()
+    problems = []
+    graph = {m: set() for m in imports}
+    for mod, edges in imports.items():
+        for target, private, line in edges:
+            if target not in imports:
+                continue                                   # a package (nodes, tools) itself
+            if target != mod:
+                graph[mod].add(target)
+            a, b = mod.split('.')[0], target.split('.')[0]
+            if _layer(target) > _layer(mod) and (a, b) not in UPWARD_ALLOWED:
+                problems.append(f'{mod}:{line} imports {target}, a higher layer')
+            if private and target.split('.')[-1] != mod.split('.')[-1]:
+                problems.append(f'{mod}:{line} takes private {", ".join(private)} of {target}')
+    # circles: strongly connected components of more than one module
+    index, low, stack, on, sccs = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                sccs.append(sorted(comp))
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    allowed_circles = [sorted(p) for p in UPWARD_ALLOWED]
+    problems += [f'import circle: {" ⇄ ".join(c)}' for c in sccs if c not in allowed_circles]
+    assert not problems, '\n'.join(problems)

@@ -38,14 +38,15 @@ import sys
 import threading
 from typing import Dict, Iterable, List, Optional
 
-__all__ = ['message_definition', 'McapWriter', 'read_back', 'SEPARATOR', 'TAIL']
+__all__ = ['message_definition', 'McapWriter', 'read_back', 'split_type', 'message_class', 'SEPARATOR',
+           'TAIL']
 
 SEPARATOR = '=' * 80
 _SEQ_RE = re.compile(r'^sequence<([^,>]+)(?:,\s*\d+)?>$')
 _ARR_RE = re.compile(r'^(.+)\[\d*\]$')
 
 
-def _split_type(type_name: str):
+def split_type(type_name: str):
     """'pkg/msg/Type' or 'pkg/Type' -> ('pkg', 'Type')."""
     parts = type_name.split('/')
     if len(parts) == 3 and parts[1] == 'msg':
@@ -55,7 +56,8 @@ def _split_type(type_name: str):
     raise ValueError(f'not a message type name: {type_name!r} (expected pkg/msg/Type)')
 
 
-def _message_class(pkg: str, name: str):
+def message_class(pkg: str, name: str):
+    """The Python class of message ``pkg/msg/name`` (imports ``pkg.msg``)."""
     return getattr(importlib.import_module(f'{pkg}.msg'), name)
 
 
@@ -85,7 +87,7 @@ def _msg_text(pkg: str, name: str) -> str:
 def _nested_types(pkg: str, name: str) -> List[str]:
     """'pkg/Type' of each non-primitive field of pkg/msg/name, in field order."""
     out = []
-    for t in _message_class(pkg, name).get_fields_and_field_types().values():
+    for t in message_class(pkg, name).get_fields_and_field_types().values():
         m = _SEQ_RE.match(t)
         if m:
             t = m.group(1)
@@ -103,7 +105,7 @@ def message_definition(type_name: str) -> str:
     The root's ``.msg`` text, then each nested type once (depth-first, in
     field order), as rosbag2 writes it.
     """
-    pkg, name = _split_type(type_name)
+    pkg, name = split_type(type_name)
     parts = [_msg_text(pkg, name).rstrip('\n')]
     seen = set()
     stack = list(reversed(_nested_types(pkg, name)))
@@ -112,7 +114,7 @@ def message_definition(type_name: str) -> str:
         if dep in seen:
             continue
         seen.add(dep)
-        dpkg, dname = _split_type(dep)
+        dpkg, dname = split_type(dep)
         parts.append(f'{SEPARATOR}\nMSG: {dpkg}/{dname}\n{_msg_text(dpkg, dname).rstrip(chr(10))}')
         stack.extend(reversed(_nested_types(dpkg, dname)))
     return '\n'.join(parts) + '\n'
@@ -203,7 +205,7 @@ class McapWriter:
         with self._lock:
             if topic in self._channels:
                 return
-            pkg, name = _split_type(type_name)
+            pkg, name = split_type(type_name)
             full = f'{pkg}/msg/{name}'
             if full not in self._schemas:
                 self._schemas[full] = self._writer.register_schema(

@@ -201,7 +201,7 @@ def fig8(summary, out: Path) -> str:
     s = _circle_series(summary)
     run = 'feedforward' if 'feedforward' in s else next(iter(s))
     v = s[run]
-    from ._report import TERM_LABEL, TERM_ORDER
+    from ._analysis import TERM_LABEL, TERM_ORDER
 
     def draw(ax, i):
         total = None

@@ -29,10 +29,7 @@ from ..conversions import header_stamp_ns
 
 __all__ = ['analyse', 'write_outputs', 'table', 'read_topics']
 
-TERM_ORDER = ('gravity', 'damping', 'rigid_inertial', 'actuator_inertial', 'coriolis', 'friction')
-TERM_LABEL = {'gravity': 'gravity', 'damping': 'damping', 'rigid_inertial': 'inertial (rigid body)',
-              'actuator_inertial': 'inertial (actuator)', 'coriolis': 'Coriolis/centripetal',
-              'friction': 'friction'}
+TERM_ORDER, TERM_LABEL = an.TERM_ORDER, an.TERM_LABEL
 
 
 # ------------------------------------------------------------------ reading

@@ -108,8 +108,8 @@ class Recorder:
                           history=HistoryPolicy.KEEP_LAST, depth=self.queue)
 
     def _subscribe(self, name, type_name, qos):
-        from ._mcap import _message_class, _split_type
-        msg_type = _message_class(*_split_type(type_name))
+        from ._mcap import message_class, split_type
+        msg_type = message_class(*split_type(type_name))
         clock = self.node.get_clock()
         writer = self.writer
         holder = {}
