@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import sys
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -51,7 +52,8 @@ __all__ = [
     'IDLE', 'MOVING', 'QUEUED', 'DONE', 'REJECTED', 'RUNNING', 'HOLDING', 'HELD', 'ABORTED',
     'WAITING', 'TARGET_STEP_TOO_LARGE', 'PLAN_FAILED', 'PATH_PREFIX', 'BUSY', 'PROGRAM_ACTIVE',
     'NO_PROGRAM', 'BAD_OVERRIDE', 'NOT_STARTED', 'ESTIMATE_NON_FINITE', 'ESTIMATE_STALE',
-    'ESTIMATE_AHEAD', 'ESTIMATE_PREFIX', 'START_TIMEOUT',
+    'ESTIMATE_AHEAD', 'ESTIMATE_PREFIX', 'START_TIMEOUT', 'BackgroundPlanner',
+    'INTERNAL_PLANNING_ERROR', 'PLANNING_SWITCH_INTERVAL',
 ]
 
 IDLE, MOVING, QUEUED, DONE, REJECTED = 'idle', 'moving', 'queued', 'done', 'rejected'
@@ -190,6 +192,90 @@ class _ProgramRun:
     last_state: str = RUNNING
     last_line: int = 0
 
+
+
+INTERNAL_PLANNING_ERROR = 'INTERNAL_PLANNING_ERROR'
+# while a plan is made beside the servo loop, the interpreter hands the GIL
+# over this often (s) instead of every 5 ms, so a tick waits at most that long
+PLANNING_SWITCH_INTERVAL = 0.0005
+
+
+class BackgroundPlanner:
+    """Real time: an :class:`Executive`'s planning on one thread beside the
+    servo loop — a program (:meth:`Executive.prepare_program`) or a target
+    (:meth:`Executive.target_job` → :meth:`Executive.plan_target`), never both
+    at once — with the results put in place between ticks by :meth:`poll`.
+
+    While anything is being planned the interpreter's switch interval is
+    ``switch_interval`` [s] (the servo thread waits at most that long for the
+    GIL), and the previous one is restored when nothing is.  A planner that
+    raises (a bug) gives an ``INTERNAL_PLANNING_ERROR`` rejection of what it
+    planned, and the exception is handed to the caller to report.
+    """
+
+    def __init__(self, executive: Executive, switch_interval: float = PLANNING_SWITCH_INTERVAL):
+        self.exec = executive
+        self.switch_interval = float(switch_interval)
+        self._restore = sys.getswitchinterval()
+        self._pool = None
+        self.program = None                     # the future of a program's plan
+        self.target = None                      # (job, future) of a target's plan
+
+    def _submit(self, fn, arg):
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix='ik_planner')
+        if self.program is None and self.target is None:
+            self._restore = sys.getswitchinterval()
+            sys.setswitchinterval(self.switch_interval)
+        return self._pool.submit(fn, arg)
+
+    def _idle(self):
+        if self.program is None and self.target is None:
+            sys.setswitchinterval(self._restore)
+
+    def submit_program(self, text: str) -> None:
+        """Plan the program that :meth:`Executive.begin_program` accepted."""
+        self.program = self._submit(self.exec.prepare_program, text)
+
+    def poll(self) -> list:
+        """After a tick: start (or reject) a program whose plan is ready,
+        install a target plan that is ready, and submit the target job the
+        executive says is due.  Returns [(topic, Status, exception or None)]
+        ('program' or 'pose_target') for the caller to publish and report."""
+        out = []
+        fut = self.program
+        if fut is not None and fut.done():
+            self.program = None
+            self._idle()
+            err = fut.exception()
+            result = (('rejected', INTERNAL_PLANNING_ERROR, f'{type(err).__name__}: {err}', 0, 0)
+                      if err is not None else fut.result())
+            out.append(('program', self.exec.finish_program(result), err))
+        if self.target is not None:
+            job, fut = self.target
+            if not fut.done():
+                return out
+            self.target = None
+            self._idle()
+            err = fut.exception()
+            result = ((None, INTERNAL_PLANNING_ERROR, f'{type(err).__name__}: {err}')
+                      if err is not None else fut.result())
+            st = self.exec.install_target(job, result)
+            if st is not None or err is not None:
+                out.append(('pose_target', st, err))
+        job = self.exec.target_job()
+        if job is not None:
+            self.target = (job, self._submit(self.exec.plan_target, job))
+        return out
+
+    def close(self) -> None:
+        """Stop the thread (a plan under way is abandoned) and restore the
+        switch interval."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+        self.program = self.target = None
+        sys.setswitchinterval(self._restore)
 
 class StartGate:
     """Which pose estimate an executive may start from, and how long the wait
@@ -605,6 +691,18 @@ class Executive:
             return ('rejected', code, reason, line, 0)
         # its tables are built here too, not in the servo tick that starts it
         return ('ok', prog.lines, motion.Execution(plan, self.period))
+
+    WARM_UP_PROGRAM = 'G91 G1 X0.01 F600\nG1 X-0.01\nM2\n'
+
+    def warm_up(self) -> None:
+        """Parse and plan :attr:`WARM_UP_PROGRAM` (a 10 mm move there and back)
+        on a scratch Executive of the same machine and settings at the hold
+        pose — this one is not touched — so that the planner's imports and
+        first calls are paid now (real time: before the servo loop starts),
+        not beside the servo timer when the first program comes."""
+        scratch = Executive(self.model, self.hold, self.period, self.limits, 1, self.setup,
+                            self.motion_limits, self.drive_check)
+        scratch.submit_program(self.WARM_UP_PROGRAM)
 
     def finish_program(self, result) -> Status:
         """Start the prepared program (running) or report its rejection."""

@@ -360,3 +360,101 @@ def test_the_start_gate_times_out_says_why_and_still_accepts_afterwards(model):
     assert 'START_TIMEOUT' not in g.message(101.0)            # before the timeout: waiting only
     assert g.offer(model.home_pose, now, now) is None
     assert g.open and not g.timed_out(200.0) and 'started at the measured pose' in g.message(200.0)
+
+
+def _poll_until(planner, want, timeout=120.0):
+    """planner.poll() until it returned ``want`` results; all of them."""
+    import time
+    got = []
+    deadline = time.monotonic() + timeout
+    while len(got) < want and time.monotonic() < deadline:
+        got += planner.poll()
+        time.sleep(0.005)
+    assert len(got) >= want, got
+    return got
+
+
+def test_background_planner_starts_a_program_and_restores_the_switch_interval(model):
+    """A program planned on the thread: poll() starts it (running) and, once
+    nothing is planned, the interpreter's switch interval is what it was."""
+    import sys
+    from hexapod_control import motion
+    from hexapod_control.toolpath import load_setup
+    ex = exe.Executive(model, model.home_pose, T, setup=load_setup(),
+                       motion_limits=motion.MotionLimits())
+    before = sys.getswitchinterval()
+    planner = exe.BackgroundPlanner(ex, switch_interval=before / 4)
+    try:
+        text = 'G21 G90 G61\nG10 L2 P2 X0 Y0 Z0 A0 B0 C0\nG55\nG1 X5 F600\nM2\n'
+        assert ex.begin_program(text) is None
+        planner.submit_program(text)
+        assert sys.getswitchinterval() == pytest.approx(before / 4)
+        [(topic, st, err)] = _poll_until(planner, 1)
+        assert (topic, st.state, err) == ('program', exe.RUNNING, None), st
+        assert sys.getswitchinterval() == pytest.approx(before)
+        run_until_idle(ex)
+        assert ex.status.state == exe.DONE
+    finally:
+        planner.close()
+    assert sys.getswitchinterval() == pytest.approx(before)
+
+
+def test_background_planner_turns_a_planner_bug_into_a_rejection(model, monkeypatch):
+    """A planner that raises: the program is rejected as INTERNAL_PLANNING_ERROR
+    and the exception is handed back for the node to report; nothing moves."""
+    from hexapod_control import motion
+    from hexapod_control.toolpath import load_setup
+    ex = exe.Executive(model, model.home_pose, T, setup=load_setup(),
+                       motion_limits=motion.MotionLimits())
+
+    def broken(text):
+        raise ZeroDivisionError('a planner bug')
+    monkeypatch.setattr(ex, 'prepare_program', broken)
+    planner = exe.BackgroundPlanner(ex)
+    try:
+        text = 'G21 G90\nG1 X5 F600\nM2\n'
+        assert ex.begin_program(text) is None
+        planner.submit_program(text)
+        [(topic, st, err)] = _poll_until(planner, 1)
+        assert topic == 'program' and st.state == exe.REJECTED
+        assert st.reason == exe.INTERNAL_PLANNING_ERROR and 'a planner bug' in st.text, st
+        assert isinstance(err, ZeroDivisionError)
+        assert not ex.busy
+    finally:
+        planner.close()
+
+
+def test_background_planner_plans_offered_targets_and_the_last_one_is_reached(model):
+    """offer_target (real time) + poll() after each tick: the targets are
+    planned on the thread and installed between ticks; the newest is reached."""
+    import time
+    ex = exe.Executive(model, model.home_pose, T)
+    planner = exe.BackgroundPlanner(ex)
+    goals = [model.home_pose + np.array([0.002 * k, 0, 0, 0, 0, 0]) for k in (1, 2, 3)]
+    try:
+        for k, g in enumerate(goals):
+            assert ex.offer_target(g, k + 1).state == exe.QUEUED
+        seen = []
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline:
+            ex.advance(NS)
+            seen += planner.poll()
+            if not ex.busy and ex.inbox is None and planner.target is None and seen:
+                break
+            time.sleep(0.0005)
+        assert all(t == 'pose_target' and e is None for t, _, e in seen), seen
+        assert any(s.state == exe.MOVING for _, s, _ in seen), seen
+        np.testing.assert_allclose(ex.hold, goals[-1], atol=1e-9)
+    finally:
+        planner.close()
+
+
+def test_warm_up_leaves_the_executive_as_it_was(model):
+    from hexapod_control import motion
+    from hexapod_control.toolpath import load_setup
+    ex = exe.Executive(model, model.home_pose, T, setup=load_setup(),
+                       motion_limits=motion.MotionLimits())
+    before = (ex.status, ex.seq, ex.hold.copy(), ex.busy)
+    ex.warm_up()
+    assert (ex.status, ex.seq, ex.busy) == (before[0], before[1], before[3])
+    np.testing.assert_array_equal(ex.hold, before[2])

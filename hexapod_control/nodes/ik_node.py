@@ -35,7 +35,6 @@ plant starts at the same home pose: deterministic).
 from __future__ import annotations
 
 import math
-import sys
 import time
 
 import numpy as np
@@ -43,8 +42,8 @@ import numpy as np
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
-from ..executive import (MOVING, QUEUED, REJECTED, RUNNING, Executive, StartGate, TargetLimits,
-                         program_config, program_id)
+from ..executive import (MOVING, QUEUED, REJECTED, RUNNING, BackgroundPlanner, Executive,
+                         StartGate, TargetLimits, program_config, program_id)
 from ..timing import ClockGuard
 from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, LateTicks, ParameterError,
                      ParamSpec, run)
@@ -53,10 +52,6 @@ NODE_NAME = 'ik_node'
 
 MAX_PROGRAM_BYTES = 4_000_000       # a String larger than this is refused unparsed
 PROGRAM_TOO_LARGE = 'PROGRAM_TOO_LARGE'
-INTERNAL_PLANNING_ERROR = 'INTERNAL_PLANNING_ERROR'
-# while a program is planned beside the servo timer, the interpreter hands the
-# GIL over this often (s) instead of every 5 ms, so a tick waits at most that long
-PLANNING_SWITCH_INTERVAL = 0.0005
 
 
 class IkNode(HexapodNode):
@@ -166,10 +161,7 @@ class IkNode(HexapodNode):
         self.ticks = 0
         self.late = LateTicks(p.control_period)      # real-time timer ticks
         self.target_guard = self.stamp_guard(allow_zero=True)
-        self.planner = None                   # real time: the thread that plans programs
-        self.planning = None                  # its future
-        self.target_planning = None           # real time: (job, future) of a target's plan
-        self.switch_interval = sys.getswitchinterval()
+        self.planner = None if self.sim_time else BackgroundPlanner(self.exec)
 
         frame = p.world_frame
         self.w_cart = cdr.TrajectoryWriter(self.pose_names, frame)      # serialized once per tick
@@ -188,7 +180,7 @@ class IkNode(HexapodNode):
         self.sub_estimate = (self.subscription('pose_estimate', self.on_estimate)
                              if wait else None)
         if not self.sim_time:
-            self.warm_up()
+            self.exec.warm_up()           # the planner's first calls paid before the servo loop
         if self.sim_time:
             self.subscription('clock', self.on_clock)
         else:
@@ -284,62 +276,15 @@ class IkNode(HexapodNode):
         else:
             # real time: the servo ticks go on (holding) while another thread
             # plans; the tick that finds the plan ready starts it
-            sys.setswitchinterval(PLANNING_SWITCH_INTERVAL)
-            self.planning = self.planner_pool().submit(self.exec.prepare_program, text)
-
-    def warm_up(self):
-        """Real time: parse and plan a one-line program before the servo loop
-        starts, so the imports and first calls of the planner are paid here and
-        not beside the servo timer when the first program comes."""
-        from ..executive import Executive as _E
-        e = _E(self.model, self.exec.hold, self.p.control_period, self.exec.limits, 1,
-               self.exec.setup, self.exec.motion_limits, self.exec.drive_check)
-        e.submit_program('G91 G1 X0.01 F600\nG1 X-0.01\nM2\n')
+            self.planner.submit_program(text)
 
     def poll_planning(self):
-        """Real time, after a tick: start (or reject) a program whose plan is ready."""
-        fut = self.planning
-        if fut is None or not fut.done():
-            return
-        self.planning = None
-        sys.setswitchinterval(self.switch_interval)
-        try:
-            result = fut.result()
-        except Exception as e:  # noqa: BLE001 - a planner bug must not kill the node
-            self.fault('program', e)
-            result = ('rejected', INTERNAL_PLANNING_ERROR, f'{type(e).__name__}: {e}', 0, 0)
-        self.report(self.exec.finish_program(result), 'program')
-
-    def poll_target_planning(self):
-        """Real time, after a tick: install a target plan that is ready, and
-        start the one the executive says is due (never in the tick itself)."""
-        tp = self.target_planning
-        if tp is not None:
-            job, fut = tp
-            if not fut.done():
-                return
-            self.target_planning = None
-            if self.planning is None:
-                sys.setswitchinterval(self.switch_interval)
-            try:
-                result = fut.result()
-            except Exception as e:  # noqa: BLE001 - a planner bug must not kill the node
-                self.fault('pose_target', e)
-                result = (None, INTERNAL_PLANNING_ERROR, f'{type(e).__name__}: {e}')
-            st = self.exec.install_target(job, result)
-            if st is not None:
-                self.report(st, 'pose_target')
-        job = self.exec.target_job()
-        if job is not None:
-            sys.setswitchinterval(PLANNING_SWITCH_INTERVAL)
-            self.target_planning = (job, self.planner_pool().submit(self.exec.plan_target, job))
-
-    def planner_pool(self):
-        """The one planner thread (programs and targets; never both at once)."""
-        if self.planner is None:
-            from concurrent.futures import ThreadPoolExecutor
-            self.planner = ThreadPoolExecutor(1, thread_name_prefix='ik_planner')
-        return self.planner
+        """Real time, after a tick: put the planner thread's results in place."""
+        for topic, status, err in self.planner.poll():
+            if err is not None:
+                self.fault(topic, err)
+            if status is not None:
+                self.report(status, topic)
 
     def on_override(self, msg):
         refused = self.exec.set_override(msg.data)
@@ -379,14 +324,12 @@ class IkNode(HexapodNode):
         self.late.tick()
         self.exec.prefetch()
         self.tick(self.get_clock().now().nanoseconds)
-        if self.planning is not None:
-            self.poll_planning()
-        self.poll_target_planning()
+        self.poll_planning()
         self.diag.after_cycle()
 
     def destroy_node(self):
         if self.planner is not None:
-            self.planner.shutdown(wait=False, cancel_futures=True)
+            self.planner.close()
         return super().destroy_node()
 
     def tick(self, t_ns: int):
