@@ -317,7 +317,9 @@ class TestRos2Run:
         hz = terminals('ros2', 'topic', 'hz', '/strut_feedback')
         m = hz.wait_output(r'average rate: ([0-9.]+)', timeout=90)
         assert float(m.group(1)) > 0
-        assert hz.ctrl_c() in (0, signal.SIGINT)      # no count option; ros2cli exits 2 on Ctrl-C
+        # no count option: Ctrl-C ends it (exit 2, or 1 when ros2cli's own wait set
+        # races its context's shutdown: "failed to initialize wait set", its bug, not ours)
+        assert hz.ctrl_c() in (0, 1, signal.SIGINT)
 
     def test_ros2_param_describe_and_a_refused_set(self, run_graph):
         r = until(('ros2', 'param', 'describe', '/feedforward_node', 'kp'),

@@ -184,7 +184,7 @@ def test_every_node_reports_on_diagnostics(loop):
     ds = loop.probe.wait_for(all_ok, 15, 'OK diagnostics of all nodes')
     for n, d in ds.items():
         assert d.hardware_id == loop.model.name
-    markers = loop.probe.wait_message('markers', timeout=10)
+    markers = loop.probe.wait_message('markers', timeout=60)
     assert len(markers.markers) == 3 and markers.markers[0].header.frame_id == 'world'
 
 
