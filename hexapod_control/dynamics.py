@@ -901,10 +901,10 @@ def _id_single(model, q, qd, qdd, g, terms, fric=None):
 def _friction_single(model, K, ks, out, J1a, fa, w, gt, fric):
     """The friction fixed point (§10) for one pose on floats, from the fused
     frictionless solution: :class:`FrictionResponse` written out per strut
-    and driven by ``friction.fixed_point_floats``.  ``fric`` holds the friction
-    module, tol, max_iter, omega_eps and the guess (tau_a, tau_b) or None.
+    and driven by ``friction.fixed_point_floats``.  ``fric`` holds the keywords
+    (tol, max_iter, omega_eps) and the guess (tau_a, tau_b) or None.
     Returns ((ΔN, Δm, ΔFⁿ, Δfᵃ) per strut or None, converged, iterations, τ_a, τ_b)."""
-    fr, kw, guess = fric
+    kw, guess = fric
     m1, m12 = K['m1'], K['m1'] + K['m2']
     gx, gy, gz = gt
     lay = K['layout']
@@ -1175,7 +1175,7 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
     if use_fr:
         guess = _friction_guess(friction_guess)
         if _FLOAT_FRICTION_KW.issuperset(friction_kw):                        # else: solve_friction
-            fric = (fr, friction_kw, None if guess is None or q.ndim > 1 else
+            fric = (friction_kw, None if guess is None or q.ndim > 1 else
                     tuple(np.broadcast_to(np.asarray(t, dtype=float), (6, 3)) for t in guess))
     res = _fused(model, q, qd, qdd, g, terms, fric)
     fr_conv = np.ones(q.shape[:-1], bool) if q.ndim > 1 else np.True_
