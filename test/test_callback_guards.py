@@ -9,6 +9,7 @@
   must not be negative`` and killed ik, fk and feedforward_node) is refused
   as BAD_CLOCK, the node clock does not go back, the nodes keep ticking.
 """
+import contextlib
 import os
 import signal
 import time
@@ -95,18 +96,34 @@ def test_stop_signals_record_the_first_signal_and_count_the_rest():
             signal.signal(s, h)
 
 
-def test_an_exception_in_a_callback_is_counted_and_the_node_goes_on():
+@contextlib.contextmanager
+def _private_node(prefix: str):
+    """A HexapodNode on its own rclpy context (no process, no other node on it):
+    yields (node, context); the node is destroyed and the context shut down after."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.experimental import EventsExecutor
-    from std_msgs.msg import Bool
 
-    from hexapod_control.nodes.common import ERROR, HexapodNode, INTERNAL_ERROR
+    from hexapod_control.nodes.common import HexapodNode
 
     ctx = Context()
     rclpy.init(context=ctx, args=[])
     try:
-        node = HexapodNode(f'guard_test_{os.getpid()}', context=ctx)
+        node = HexapodNode(f'{prefix}_{os.getpid()}', context=ctx)
+        try:
+            yield node, ctx
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_an_exception_in_a_callback_is_counted_and_the_node_goes_on():
+    from rclpy.experimental import EventsExecutor
+    from std_msgs.msg import Bool
+
+    from hexapod_control.nodes.common import ERROR, INTERNAL_ERROR
+
+    with _private_node('guard_test') as (node, ctx):
         topic = f'/guard_test_{os.getpid()}'
         got = []
 
@@ -135,9 +152,6 @@ def test_an_exception_in_a_callback_is_counted_and_the_node_goes_on():
         level, msg, _ = node._reported_status()
         assert level == ERROR and 'internal errors' in msg
         ex.shutdown()
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def test_a_stopping_node_acts_on_no_more_input():
@@ -145,17 +159,10 @@ def test_a_stopping_node_acts_on_no_more_input():
     before the executor returns is not acted on: a drive_enable false that
     reaches the plant between its signal and its stop must not change its
     state (and log a WARN after the signal)."""
-    import rclpy
-    from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Bool
 
-    from hexapod_control.nodes.common import HexapodNode
-
-    ctx = Context()
-    rclpy.init(context=ctx, args=[])
-    try:
-        node = HexapodNode(f'stopping_test_{os.getpid()}', context=ctx)
+    with _private_node('stopping_test') as (node, ctx):
         topic = f'/stopping_test_{os.getpid()}'
         got = []
         node.create_subscription(Bool, topic, lambda m: got.append(m.data), 10)
@@ -174,9 +181,6 @@ def test_a_stopping_node_acts_on_no_more_input():
             ex.spin_once(timeout_sec=0.02)
         assert len(got) == n and False not in got, got
         ex.shutdown()
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def _clock(ns: int, sec: int | None = None):
