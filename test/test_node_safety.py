@@ -272,8 +272,10 @@ def test_feedforward_reports_its_own_latency_in_real_time(launcher, probe):
     p50, p99, mx = (float(v[f'setpoint_to_voltage_{k}_ms']) for k in ('p50', 'p99', 'max'))
     assert 0.0 < p50 <= p99 <= mx < 1000.0, v                  # ms, causal and plausible
     assert 0 <= int(v['setpoint_to_voltage_over_period']) <= int(v['setpoint_to_voltage_n'])
+    # every setpoint's age counts, also those that made no voltages (before the
+    # first feedback, or overtaken under 'latest'): positive and plausible only
     age, cb = float(v['setpoint_age_mean_ms']), float(v['setpoint_callback_mean_ms'])
-    assert 0.0 < age <= mx and 0.0 < cb < 1000.0, v            # the delivery is part of it
+    assert 0.0 < age < 1000.0 and 0.0 < cb < 1000.0, v
 
 
 def test_nodes_freeze_the_start_up_heap_and_report_collections(launcher, probe):

@@ -366,7 +366,10 @@ def _run_case(case, exe, m):
             assert jumps == 0, (d.message, v)
         else:                                # the old way: home, 100+ mm from the machine
             np.testing.assert_allclose(q_first, home, atol=1e-12)
-            assert jumps > 0, (d.message, v)
+            # counted on the next /diagnostics after the jump, however late that is
+            m.diag('feedforward_node',
+                   lambda d, v: int(v.get('rejected.setpoint_cartesian.SETPOINT_JUMP', 0)) > 0,
+                   'feedforward_node counting the restarted ik_node\'s jump')
         # still on the brakes: they wait for the operator's re-enable
         d, v = _values(m.probe, 'plant_node')
         assert v.get('stop') == 'COMMAND_TIMEOUT', d.message
