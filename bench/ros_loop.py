@@ -227,7 +227,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.wait(lambda: mon.pub_target.get_subscription_count() > 0, 30, 'ik_node subscription')
         mon.wait(lambda: mon.n_v > 50, 30, 'feedforward flowing')
         mon.wait(lambda: all(n in mon.diag for n in COUNTERS), 10, 'diagnostics of every node')
-        gc.collect()                    # as the nodes do (common.run): the start-up heap frozen
+        gc.collect()                    # as the nodes do (nodes.runner.run): the start-up heap frozen
         gc.freeze()                     # (~30 ms: before the settling, not into the window)
         mon.spin(1.0)                                           # settle after start-up
         c0 = counters(mon.diag)
@@ -302,7 +302,7 @@ def main(argv=None) -> int:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_LOG_DIR'] = str(tmp / 'ros_log')
     from hexapod_control.model import load_model
-    from hexapod_control.nodes.common import set_realtime_priority
+    from hexapod_control.process import set_realtime_priority
     model = load_model()
     if args.priority > 0:
         refused = set_realtime_priority(args.priority + PRIORITY_OFFSET['monitor'])   # the probe

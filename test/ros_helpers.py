@@ -227,7 +227,7 @@ class Probe:
             self.executor.spin_once(timeout_sec=timeout)
         except RuntimeError as e:
             # the experimental EventsExecutor occasionally fails to hand one event
-            # to Python under load ("Unable to convert call argument"; common.run
+            # to Python under load ("Unable to convert call argument"; runner.run
             # survives it the same way): that message is lost, the probe goes on
             if not self.rclpy.ok(context=self.context):
                 raise

@@ -43,7 +43,7 @@ class _Recorder:
 
 def test_throttled_log_takes_every_severity_through_one_key():
     import rclpy.logging
-    from hexapod_control.nodes.common import ThrottledLog
+    from hexapod_control.nodes.reporting import ThrottledLog
     log = ThrottledLog(rclpy.logging.get_logger(f'throttled_log_test_{os.getpid()}'), period=0.0)
     for _ in range(2):                         # each severity twice: the call sites are reused
         assert log.warn('k', 'warn line')
@@ -55,7 +55,7 @@ def test_throttled_log_takes_every_severity_through_one_key():
 
 
 def test_throttled_log_throttles_per_key_and_counts_the_suppressed():
-    from hexapod_control.nodes.common import ThrottledLog
+    from hexapod_control.nodes.reporting import ThrottledLog
     rec = _Recorder()
     log = ThrottledLog(rec, period=3600.0)
     assert log.warn('a', 'first')
@@ -71,7 +71,7 @@ def test_throttled_log_throttles_per_key_and_counts_the_suppressed():
 
 
 def test_stop_signals_record_the_first_signal_and_count_the_rest():
-    from hexapod_control.nodes.common import StopSignals
+    from hexapod_control.process import StopSignals
     before = {s: signal.getsignal(s) for s in StopSignals.SIGNALS}
     calls = []
     try:
@@ -103,7 +103,7 @@ def _private_node(prefix: str):
     import rclpy
     from rclpy.context import Context
 
-    from hexapod_control.nodes.common import HexapodNode
+    from hexapod_control.nodes.base import HexapodNode
 
     ctx = Context()
     rclpy.init(context=ctx, args=[])
@@ -121,7 +121,7 @@ def test_an_exception_in_a_callback_is_counted_and_the_node_goes_on():
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Bool
 
-    from hexapod_control.nodes.common import ERROR, INTERNAL_ERROR
+    from hexapod_control.nodes.reporting import ERROR, INTERNAL_ERROR
 
     with _private_node('guard_test') as (node, ctx):
         topic = f'/guard_test_{os.getpid()}'

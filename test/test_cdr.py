@@ -102,7 +102,7 @@ def _raw_inputs():
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
 
-    from hexapod_control.nodes.common import RawInput
+    from hexapod_control.nodes.inputs import RawInput
     wj = cdr.JointStateWriter(NAMES)
     wt = cdr.TrajectoryWriter(POSE, 'world')
     wf = cdr.Float64ArrayWriter(6)

@@ -87,7 +87,7 @@ def _raw_inputs(bounds):
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
 
-    from hexapod_control.nodes.common import RawInput
+    from hexapod_control.nodes.inputs import RawInput
     return {
         'cartesian': (RawInput.trajectory(POSE, 'world', JointTrajectory, bounds.cartesian),
                       cdr.TrajectoryWriter(POSE, 'world').encode,

@@ -279,7 +279,7 @@ def test_feedforward_reports_its_own_latency_in_real_time(launcher, probe):
 
 
 def test_nodes_freeze_the_start_up_heap_and_report_collections(launcher, probe):
-    """common.run freezes what start-up built (gc.freeze): /diagnostics says how
+    """runner.run freezes what start-up built (gc.freeze): /diagnostics says how
     many objects, and counts the collections of the loop and their longest pause."""
     require_install('ik_node')
     launcher.start('ik_node')

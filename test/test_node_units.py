@@ -210,7 +210,7 @@ def _node(ctx, overrides=()):
 
 
 def _specs():
-    from hexapod_control.nodes.common import ParamSpec
+    from hexapod_control.nodes.params import ParamSpec
     return (ParamSpec('gain', 1.0, 'a gain', 'N/m', range=(0.0, 10.0)),
             ParamSpec('rate', 0.5, 'a rate', 's', positive=True),
             ParamSpec('table', [0.0] * 18, 'a flat 6x3 table', 'm', length=18),
@@ -231,7 +231,7 @@ def _specs():
 def test_parameter_set_refused_with_reason(ros_context, name, value, pattern):
     from rclpy.parameter import Parameter
 
-    from hexapod_control.nodes.common import declare_parameters
+    from hexapod_control.nodes.params import declare_parameters
     node = _node(ros_context)
     try:
         p = declare_parameters(node, _specs())
@@ -254,7 +254,7 @@ def test_parameter_set_refused_with_reason(ros_context, name, value, pattern):
     (('rate', 1), 'write doubles with a dot'),
 ])
 def test_bad_override_refused_at_startup(ros_context, override, fragment):
-    from hexapod_control.nodes.common import ParameterError, declare_parameters
+    from hexapod_control.nodes.params import ParameterError, declare_parameters
     node = _node(ros_context, [override])
     try:
         with pytest.raises(ParameterError, match=fragment):
@@ -334,7 +334,7 @@ def test_params_file_names_only_declared_parameters(node):
     from importlib import import_module
 
     from hexapod_control.model import load_model
-    from hexapod_control.nodes.common import COMMON_PARAMS
+    from hexapod_control.nodes.params import COMMON_PARAMS
     mod = import_module(f'hexapod_control.nodes.{node}')
     cls = next(v for v in vars(mod).values() if isinstance(v, type) and hasattr(v, 'PARAMS')
                and v.__module__ == mod.__name__)

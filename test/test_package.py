@@ -155,7 +155,7 @@ def test_ci_entry_point_is_executable():
 # The package's layers, lowest first: a module imports only from its own layer
 # or below, and the imports form no circle.
 LAYERS = (
-    {'_linalg', 'timing', 'plausibility', 'brakes', 'cdr', 'model'},
+    {'_linalg', 'timing', 'process', 'plausibility', 'brakes', 'cdr', 'model'},
     {'kinematics', 'toolpath', 'gcode'},
     {'friction', 'dynamics', 'trajectory'},
     {'drives', 'plant', 'control', 'motion', 'drivecheck', 'executive'},

@@ -8,7 +8,8 @@
 Each node is a thin adapter: parse (hexapod_control.conversions) -> one core
 call -> publish.  Topic names, types and QoS come from the topic contract
 (hexapod_control.contract); parameters are declared once, with description,
-unit and range, in each node's ``PARAMS`` (see common.ParamSpec); the shared
-plumbing (parameters, diagnostics, watchdogs, the executor loop) is in
-``common``.  See the README and docs/parameters.md.
+unit and range, in each node's ``PARAMS`` (see params.ParamSpec); the shared
+plumbing is split by concern — ``params``, ``reporting`` (diagnostics, log),
+``inputs``, ``base`` (HexapodNode), ``runner`` (the executor loop) — and
+``common`` re-exports it in one import.  See the README and docs/parameters.md.
 """

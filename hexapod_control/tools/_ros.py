@@ -5,7 +5,7 @@ A tool is a short-lived rclpy program: ``--ros-args`` (namespace, remaps,
 It spins an EventsExecutor with a *finite* timeout (its untimed spin never
 dispatches timers and ignores SIGTERM in this rclpy build, ROS_NOTES) until
 its own condition, a deadline, SIGINT or SIGTERM.  Signals are the tool's
-own (``nodes.common.StopSignals``, rclpy's handlers off): a signal only sets
+own (``process.StopSignals``, rclpy's handlers off): a signal only sets
 ``stopped``; the tool leaves its loop, destroys its node and only then shuts
 the context down, so nothing runs on a dead context and no traceback is
 printed.
@@ -108,7 +108,7 @@ class ToolContext:
         from rclpy.experimental import EventsExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        from ..nodes.common import StopSignals
+        from ..process import StopSignals
         self._signals = StopSignals().install()
         self._signals.on_stop = self._on_signal
         rclpy.init(args=self.argv, signal_handler_options=SignalHandlerOptions.NO)

@@ -862,7 +862,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
         with _ros.ToolContext('demo', demo_argv, node_factory=make_node) as t:
             dn = holder['dn']
             if not sim and args.priority > 0:
-                from ..nodes.common import set_realtime_priority
+                from ..process import set_realtime_priority
                 refused = set_realtime_priority(args.priority)
                 if refused:
                     print(f'[demo] {refused}', file=sys.stderr, flush=True)

@@ -4,7 +4,7 @@
 the nodes declare and read:
 
 * ``docs/parameters.md`` — every node's parameters (the ``ParamSpec``s of
-  ``nodes/common.py`` and of each node's ``PARAMS``, defaults resolved for the
+  ``nodes/params.py`` and of each node's ``PARAMS``, defaults resolved for the
   shipped machine file) and the value each shipped params file
   ``config/<node>.yaml`` sets;
 * ``docs/topics.md`` — every topic and service of ``msg_configs/topics.yaml``
@@ -47,7 +47,7 @@ def node_specs(model=None) -> dict:
     """{'common': [ParamSpec...], node: [ParamSpec...]}: the declared specs, callable
     defaults resolved for ``model`` (default: the shipped machine file)."""
     from hexapod_control.model import load_model
-    from hexapod_control.nodes.common import COMMON_PARAMS, machine_file_spec
+    from hexapod_control.nodes.params import COMMON_PARAMS, machine_file_spec
     model = load_model() if model is None else model
     out = {'common': [machine_file_spec(), *COMMON_PARAMS]}
     for node in NODES:
