@@ -13,7 +13,7 @@ encapsulation header ``00 01 00 00``, then the fields in declaration order,
 each primitive aligned to its size (float64 to 8) counted from the end of
 the header, strings as uint32 length (with the NUL) + bytes + NUL, sequences
 as uint32 count + elements.  Padding is written as zeros.  The layouts are
-those of common_interfaces (Jazzy): test/test_cdr.py checks every writer
+those of common_interfaces (Jazzy): test/ros/test_cdr.py checks every writer
 against rclpy's own deserializer.
 
 Reading: :class:`LayoutReader` parses a message laid out exactly as a

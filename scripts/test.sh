@@ -10,7 +10,7 @@ cd "$ROOT"
 # shellcheck disable=SC1091
 source scripts/env.sh
 
-# The real ros2 CLI and ros2 launch for test/test_cli.py, from ../shared/tools
+# The real ros2 CLI and ros2 launch for test/nodes/test_cli.py, from ../shared/tools
 # where it exists (without it those tests skip, saying so).  Installed once per
 # venv: a stamp of the installer and its sources skips it afterwards.
 ros2_tools() {

@@ -1,71 +1,59 @@
-"""Shared fixtures: the shipped machine, its layout variants, random poses."""
-import copy
-import os
+"""Fixtures of the whole suite; plain helpers live in ``_helpers`` (core) and
+``ros_helpers`` (processes, the probe), importable from every test folder."""
+import sys
+from pathlib import Path
 
-import numpy as np
 import pytest
-import yaml
 
-from hexapod_control import kinematics as kin
-from hexapod_control.model import HexapodModel
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-MACHINE_FILE = os.path.join(REPO, 'config', 'hexapod.yaml')
-
-
-def machine_dict():
-    """The shipped machine file as a fresh, mutable dict."""
-    with open(MACHINE_FILE, encoding='utf-8') as f:
-        return yaml.safe_load(f)
-
-
-def make_model(layout='US', **overrides):
-    """The shipped machine with joint layout 'US', 'SU' or 'SS'.
-
-    For 'SU' the platform universal axes are the shipped base axes expressed
-    in P at home (so each is still perpendicular to its strut at home).
-    ``overrides`` replace top-level sections (deep-merged one level).
-    """
-    d = machine_dict()
-    if layout == 'SU':
-        base = HexapodModel.from_dict(machine_dict())
-        R_home = kin.rotation_zxz(base.home_pose[3:])
-        d['joints'] = {'base': 'spherical', 'platform': 'universal',
-                       'universal_axes': (base.joints.universal_axes @ R_home).tolist()}
-    elif layout == 'SS':
-        d['joints'] = {'base': 'spherical', 'platform': 'spherical'}
-    for k, v in overrides.items():
-        if isinstance(v, dict) and isinstance(d.get(k), dict):
-            d[k] = {**copy.deepcopy(d[k]), **v}
-        else:
-            d[k] = v
-    return HexapodModel.from_dict(d)
+from _helpers import MACHINE_FILE, make_model  # noqa: E402 (the path above first)
 
 
 @pytest.fixture(scope='session')
 def model():
+    """The shipped machine (config/hexapod.yaml)."""
+    from hexapod_control.model import HexapodModel
     return HexapodModel.from_yaml(MACHINE_FILE)
 
 
 @pytest.fixture(scope='session', params=['US', 'SU', 'SS'])
 def layout_model(request):
+    """The shipped machine in each joint layout."""
     return make_model(request.param)
 
 
-def random_poses(model, n, seed=0, dx=0.25, da=0.25):
-    """n seeded random poses around home that pass ``kinematics.reachable``: (n, 6)."""
-    rng = np.random.default_rng(seed)
-    out = []
-    while sum(len(o) for o in out) < n:
-        q = model.home_pose + rng.uniform(-1, 1, (4 * n, 6)) * np.array([dx] * 3 + [da] * 3)
-        out.append(q[kin.reachable(model, q)])
-    return np.concatenate(out)[:n]
+@pytest.fixture
+def launcher(request):
+    """Starts installed executables; stops every one of them after the test."""
+    from ros_helpers import Launcher
+    la = Launcher()
+    request.addfinalizer(la.shutdown)
+    return la
 
 
-def random_states(model, n, seed=0, vmax=0.3, amax=2.0):
-    """(q, q̇, q̈) with q reachable: three (n, 6) arrays."""
-    rng = np.random.default_rng(seed + 1000)
-    q = random_poses(model, n, seed)
-    qd = rng.uniform(-vmax, vmax, (n, 6))
-    qdd = rng.uniform(-amax, amax, (n, 6))
-    return q, qd, qdd
+@pytest.fixture(scope='module')
+def module_launcher(request):
+    """A launcher shared by the tests of one module."""
+    from ros_helpers import Launcher
+    la = Launcher()
+    request.addfinalizer(la.shutdown)
+    return la
+
+
+@pytest.fixture
+def probe():
+    """A probe node in a private Context, closed after the test."""
+    from ros_helpers import Probe
+    p = Probe()
+    yield p
+    p.close()
+
+
+@pytest.fixture(scope='module')
+def module_probe():
+    """A probe shared by the tests of one module."""
+    from ros_helpers import Probe
+    p = Probe()
+    yield p
+    p.close()

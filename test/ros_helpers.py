@@ -6,7 +6,7 @@ environment of scripts/env.sh (scripts/test.sh exported it: unique
 ROS_DOMAIN_ID, LOCALHOST discovery, ROS_LOG_DIR in a temp dir), with its
 output in a log file.  ``stop()`` sends SIGINT, then SIGTERM and SIGKILL
 after timeouts.  The ``launcher`` fixtures stop every process they started
-in a finalizer, also when the test fails.
+in a finalizer, also when the test fails (conftest.py).
 
 ``Probe`` is an rclpy node in a private Context (so it never touches the
 default context of anything else), spun by an EventsExecutor (finite timeouts) in the
@@ -142,20 +142,6 @@ class Launcher:
 
     def shutdown(self) -> dict:
         return {p.exe: p.stop() for p in reversed(self.procs)}
-
-
-@pytest.fixture
-def launcher(request):
-    la = Launcher()
-    request.addfinalizer(la.shutdown)
-    return la
-
-
-@pytest.fixture(scope='module')
-def module_launcher(request):
-    la = Launcher()
-    request.addfinalizer(la.shutdown)
-    return la
 
 
 # ------------------------------------------------------------------ probe ----
@@ -322,17 +308,3 @@ def diagnostics_of(probe: Probe, node_name: str):
             if st.name.split('/')[-1] == node_name:
                 return st
     return None
-
-
-@pytest.fixture
-def probe():
-    p = Probe()
-    yield p
-    p.close()
-
-
-@pytest.fixture(scope='module')
-def module_probe():
-    p = Probe()
-    yield p
-    p.close()

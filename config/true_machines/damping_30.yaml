@@ -2,7 +2,7 @@
 # more viscous damping in the drives than the controller's model (bearings,
 # nut, seals run stiffer: the damping term V_a of the strut, (82), scales with
 # both).  The plant runs this file, the controller config/hexapod.yaml; nothing
-# else differs (test/test_true_machines.py).
+# else differs (test/core/test_true_machines.py).
 #   drive.screw_damping  1.0e-3 -> 1.3e-3 N·m·s/rad
 #   drive.motor_damping  5.0e-4 -> 6.5e-4 N·m·s/rad
 #   name

@@ -1,6 +1,6 @@
 # A "true machine" for the demo's --true-machine: config/hexapod.yaml with a
 # payload the controller's model does not know.  The plant runs this file, the
-# controller config/hexapod.yaml; nothing else differs (test/test_true_machines.py).
+# controller config/hexapod.yaml; nothing else differs (test/core/test_true_machines.py).
 #   platform.mass            150 -> 180 kg (+20 %)
 #   platform.inertia         x 1.2 (the same shape, 20 % heavier)
 #   platform.center_of_mass  [0, 0, -0.30] -> [0.02, 0, -0.325] m in P: 20 mm

@@ -13,7 +13,7 @@ the nodes declare and read:
   ``<!-- BEGIN generated: ... -->`` and ``<!-- END generated: ... -->`` lines.
 
 ``--check`` writes nothing and exits 1 (naming the stale files) when any of
-them differs from what would be generated; test/test_docs.py runs it.
+them differs from what would be generated; test/tools/test_docs.py runs it.
 Generated text depends on the sources only (no absolute paths, no host).
 """
 from __future__ import annotations

@@ -240,7 +240,7 @@ APT_COMMANDS = {
 def test_every_ros2_command_of_the_readme_apt_section_is_run_here():
     """Each ``ros2`` command the README's apt section tells users to type is
     one of APT_COMMANDS, whose tests (in this file) run it."""
-    readme = (Path(__file__).resolve().parents[1] / 'README.md').read_text()
+    readme = (Path(__file__).resolve().parents[2] / 'README.md').read_text()
     section = readme.split('## On an apt-installed ROS 2 Jazzy', 1)[1].split('\n## ', 1)[0]
     section = re.sub(r'(^|\s)# .*', '', section, flags=re.M)           # shell comments
     commands = [' '.join(c.split()) for c in re.findall(r'(ros2 [^`\n#\\$)"]+)', section)]

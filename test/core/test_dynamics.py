@@ -10,7 +10,7 @@ from numpy.testing import assert_allclose
 from hexapod_control import dynamics as dyn
 from hexapod_control import kinematics as kin
 from hexapod_control.model import HexapodModel
-from conftest import machine_dict, make_model, random_states
+from _helpers import machine_dict, make_model, random_states
 
 LAYOUTS = ['US', 'SU', 'SS']
 REACTION_FIELDS = ('strut_forces', 'cartesian_forces', 'axial', 'normal', 'universal_moments', 'N',

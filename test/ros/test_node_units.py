@@ -10,7 +10,7 @@ from hexapod_control import conversions as cv
 from hexapod_control import kinematics as kin
 from hexapod_control.contract import Contract, ContractError, load_contract
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NODES = ROOT / 'hexapod_control' / 'nodes'
 
 

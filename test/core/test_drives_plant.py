@@ -12,7 +12,7 @@ from hexapod_control import kinematics as kin
 from hexapod_control import plant
 from hexapod_control import trajectory as tr
 
-from conftest import make_model, random_states
+from _helpers import make_model, random_states
 
 # A lossless mechanism: no viscous drive damping, no joint friction.
 LOSSLESS = dict(drive={'screw_damping': 0.0, 'motor_damping': 0.0}, friction={'coefficient': 0.0})

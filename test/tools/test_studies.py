@@ -8,7 +8,7 @@ from numpy.testing import assert_allclose
 
 from hexapod_control.tools import studies
 
-from conftest import MACHINE_FILE
+from _helpers import MACHINE_FILE
 
 TERMS = ('rigid_inertial', 'actuator_inertial', 'coriolis', 'damping', 'gravity')
 

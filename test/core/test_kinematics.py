@@ -4,7 +4,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from hexapod_control import kinematics as kin
-from conftest import make_model, random_poses, random_states
+from _helpers import make_model, random_poses, random_states
 
 # The paper's example: pose (30), its strut lengths (31) printed with 4 decimals.
 Q_PAPER = np.array([0.2, 0.3, -0.4, 0.1, -1.4, 0.1])

@@ -16,8 +16,7 @@ from hexapod_control import conversions as cv
 from hexapod_control import kinematics as kin
 from hexapod_control.model import load_model
 
-from ros_helpers import LIB, ROOT, SHARE, Launcher, Probe, diagnostics_of, launcher, probe, \
-    require_install  # noqa: F401 - fixtures
+from ros_helpers import LIB, ROOT, SHARE, Launcher, Probe, diagnostics_of, require_install
 
 NAMES = [f'strut_{i}' for i in range(1, 7)]
 POSE = ['x', 'y', 'z', 'phi', 'theta', 'psi']

@@ -12,7 +12,7 @@ import yaml
 
 from hexapod_control.tools import bringup, graph
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MACHINE = str(ROOT / 'config' / 'hexapod.yaml')
 
 
@@ -121,7 +121,7 @@ def test_friction_summary_names_both_sides():
 
 
 def test_friction_report_of_the_nodes():
-    from conftest import make_model
+    from _helpers import make_model
     from hexapod_control.nodes.reporting import friction_report
     from hexapod_control.model import load_model
     model = load_model()

@@ -107,7 +107,7 @@ def test_float_fixed_point_never_converges_on_nan():
 @pytest.fixture(scope='module', params=['US', 'SU', 'SS'])
 def friction_case(request):
     """A layout with friction on (μ = 0.1) and 40 random states."""
-    from conftest import make_model, random_states
+    from _helpers import make_model, random_states
     from hexapod_control import kinematics as kin
     m = make_model(request.param)
     q, qd, qdd = random_states(m, 40, seed=131, vmax=0.5, amax=3.0)

@@ -12,7 +12,7 @@ from hexapod_control import dynamics as dyn
 from hexapod_control import kinematics as kin
 from hexapod_control import trajectory as tr
 
-from conftest import make_model, random_poses
+from _helpers import make_model, random_poses
 
 DT = 1e-3
 OFFSET = 0.37e-3            # sample phase: no sample on a profile corner

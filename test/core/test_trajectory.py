@@ -8,7 +8,7 @@ from numpy.testing import assert_allclose
 from hexapod_control import kinematics as kin
 from hexapod_control import trajectory as tr
 
-from conftest import random_poses
+from _helpers import random_poses
 
 H = 1e-5            # central-difference step [s]; error O(H²·q⁽⁴⁾) + O(eps/H) ≈ 1e-10
 

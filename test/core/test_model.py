@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from hexapod_control.model import HexapodModel, ModelError, load_model
-from conftest import MACHINE_FILE, machine_dict
+from _helpers import MACHINE_FILE, machine_dict
 
 
 def test_shipped_file_loads(model):

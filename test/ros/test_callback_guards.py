@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from ros_helpers import SHARE, Probe, diagnostics_of, launcher, require_install  # noqa: F401
+from ros_helpers import SHARE, Probe, diagnostics_of, require_install
 
 
 class _Recorder:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ros_helpers import LIB, Probe, module_launcher, require_install  # noqa: F401 (fixture)
+from ros_helpers import LIB, Probe, require_install
 
 from hexapod_control.tools import target as target_tool
 from hexapod_control.tools._mcap import SEPARATOR, message_definition

@@ -10,7 +10,7 @@ import pytest
 from hexapod_control.contract import load_contract
 from hexapod_control.tools import gen_docs
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / 'README.md'
 DOCS = ROOT / 'docs'
 # Written on other branches (safety, G-code, motion planning): links to them

@@ -21,7 +21,7 @@ from hexapod_control import kinematics as kin
 from hexapod_control.model import load_model, share_file
 from hexapod_control.tools import _analysis as an
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 VARIANTS = ROOT / 'config' / 'true_machines'
 
 # file -> {key: (controller value, plant value)} besides 'name'
