@@ -4,8 +4,8 @@ Data files under config/, msg_configs/ and launch/ are globbed when setup.py run
 new file there is installed by the next ``colcon build`` without editing this
 file (scripts/setup.sh rebuilds whenever one of them changes).
 """
-import os
 from glob import glob
+import os
 
 from setuptools import find_packages, setup
 

@@ -50,13 +50,13 @@ from __future__ import annotations
 import argparse
 import gc
 import os
+from pathlib import Path
 import random
 import signal
 import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 

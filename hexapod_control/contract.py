@@ -21,10 +21,10 @@ contract needs only PyYAML.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import functools
 import importlib
 import re
-from dataclasses import dataclass, field
 from typing import Mapping
 
 __all__ = ['ContractError', 'TopicSpec', 'ServiceSpec', 'Contract', 'default_contract_file', 'load_contract']

@@ -44,8 +44,8 @@ direction|), R times that for the voltage.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 

@@ -20,14 +20,14 @@ frame's orientation in Gk, so in M::
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import re
-from dataclasses import dataclass
 
 import numpy as np
 
-from .toolpath import (Arc, Blend, Dwell, End, EXACT_STOP, Line, Pause, Setup, Source,
-                       abc_from_rotation, rotation_abc)
+from .toolpath import (abc_from_rotation, Arc, Blend, Dwell, End, EXACT_STOP, Line,
+                       Pause, rotation_abc, Setup, Source)
 
 __all__ = ['GCodeError', 'Program', 'parse', 'MM', 'INCH']
 

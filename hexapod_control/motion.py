@@ -38,14 +38,14 @@ How (docs/motion.md has the full account):
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
 from ._linalg import cross as _cross
 from .kinematics import euler_zxz_from_rotation, so3_exp
-from .toolpath import W_R_M, Arc, Dwell, End, Line, Pause, Source
+from .toolpath import Arc, Dwell, End, Line, Pause, Source, W_R_M
 from .trajectory import euler_derivatives, so3_log
 
 __all__ = ['MotionLimits', 'PlanError', 'Plan', 'plan_program', 'Execution',

@@ -46,8 +46,8 @@ numpy only; the check itself (raising the refusal) is
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Mapping
 
 import numpy as np

@@ -12,9 +12,9 @@ machine would have.
 from __future__ import annotations
 
 import bisect
+from collections.abc import Sequence
 import math
 import time
-from collections.abc import Sequence
 
 __all__ = ['PeriodClock', 'ClockGuard', 'Watchdog', 'LateTicks', 'WindowStats', 'WindowSamples']
 

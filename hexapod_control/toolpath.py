@@ -25,9 +25,9 @@ the FIXED axes X, then Y, then Z: ``R = Rz(C) · Ry(B) · Rx(A)``.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import math
 import os
-from dataclasses import dataclass, field
 from typing import Mapping, Union
 
 import numpy as np

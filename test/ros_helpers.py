@@ -15,14 +15,14 @@ matching helpers wait for discovery instead of sleeping.
 """
 from __future__ import annotations
 
+from collections import deque
 import itertools
 import os
+from pathlib import Path
 import signal
 import subprocess
 import tempfile
 import time
-from collections import deque
-from pathlib import Path
 
 import pytest
 

@@ -13,13 +13,13 @@ line of every child also goes there, prefixed ``[<name>] `` (bringup).
 from __future__ import annotations
 
 import atexit
+from dataclasses import dataclass, field
 import os
+from pathlib import Path
 import signal
 import subprocess
 import threading
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import List, Optional, Sequence
 
 __all__ = ['package_prefix', 'executable', 'Child', 'ProcessGroup', 'ChildDied']

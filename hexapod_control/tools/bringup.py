@@ -26,10 +26,10 @@ from __future__ import annotations
 
 import argparse
 import os
+from pathlib import Path
 import signal
 import sys
 import time
-from pathlib import Path
 
 from . import graph
 

@@ -64,11 +64,11 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 

@@ -35,9 +35,9 @@ This module imports neither rclpy nor launch at module level.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import math
 import os
-from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
 import yaml

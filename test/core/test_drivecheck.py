@@ -2,17 +2,16 @@
 import math
 
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
+import pytest
 
+from _helpers import make_model, random_poses
 from hexapod_control import control
 from hexapod_control import drivecheck as dc
 from hexapod_control import drives
 from hexapod_control import dynamics as dyn
 from hexapod_control import kinematics as kin
 from hexapod_control import trajectory as tr
-
-from _helpers import make_model, random_poses
 
 DT = 1e-3
 OFFSET = 0.37e-3            # sample phase: no sample on a profile corner

@@ -3,7 +3,7 @@ clock's pace whatever the timer's lateness (the rule plant_node steps by)."""
 import numpy as np
 import pytest
 
-from hexapod_control.timing import PeriodClock
+from hexapod_control.timing import ClockGuard, PeriodClock
 
 P = 4_000_000
 S = 1_000_000_000
@@ -63,9 +63,6 @@ def test_bad_arguments_are_refused(args):
 
 
 # ----------------------------------------------------------- ClockGuard ----
-
-from hexapod_control.timing import ClockGuard  # noqa: E402
-
 
 def test_clock_guard_passes_a_regular_clock_and_repeats():
     g = ClockGuard(10 * P)

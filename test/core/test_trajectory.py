@@ -2,13 +2,12 @@
 import math
 
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
-
-from hexapod_control import kinematics as kin
-from hexapod_control import trajectory as tr
+import pytest
 
 from _helpers import random_poses
+from hexapod_control import kinematics as kin
+from hexapod_control import trajectory as tr
 
 H = 1e-5            # central-difference step [s]; error O(H²·q⁽⁴⁾) + O(eps/H) ≈ 1e-10
 

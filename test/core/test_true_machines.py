@@ -10,8 +10,8 @@ ones, with the documented factors, so a change of config/hexapod.yaml that is
 not carried into a variant fails here.
 """
 import math
-import re
 from pathlib import Path
+import re
 
 import numpy as np
 import pytest

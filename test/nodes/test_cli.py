@@ -16,19 +16,18 @@ from __future__ import annotations
 import importlib.util
 import itertools
 import os
+from pathlib import Path
 import re
 import shutil
 import signal
 import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ros_helpers import LIB, Probe, SHARE, log_dir, require_install
-
 from hexapod_control import conversions as cv
+from ros_helpers import LIB, log_dir, Probe, require_install, SHARE
 
 NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 CFG = SHARE / 'config'

@@ -41,8 +41,7 @@ import pytest
 
 from hexapod_control import conversions as cv
 from hexapod_control.model import load_model
-
-from ros_helpers import SHARE, Launcher, Probe, diagnostics_of, require_install
+from ros_helpers import diagnostics_of, Launcher, Probe, require_install, SHARE
 
 NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 SEED = 20261218

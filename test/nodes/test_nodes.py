@@ -15,8 +15,7 @@ from hexapod_control import conversions as cv
 from hexapod_control import dynamics as dyn
 from hexapod_control import kinematics as kin
 from hexapod_control.model import load_model
-
-from ros_helpers import Launcher, Probe, SHARE, diagnostics_of, require_install
+from ros_helpers import diagnostics_of, Launcher, Probe, require_install, SHARE
 
 NODES = ('ik_node', 'fk_node', 'feedforward_node', 'plant_node')
 POS_TOL = 10e-6          # m, closed loop at the target

@@ -17,9 +17,9 @@ import pytest
 from hexapod_control import conversions as cv
 from hexapod_control.executive import program_id
 from hexapod_control.model import load_model
-from hexapod_control.toolpath import W_R_M, load_setup
+from hexapod_control.toolpath import load_setup, W_R_M
 from hexapod_control.tools._analysis import segment_distance
-from ros_helpers import LIB, SHARE, Launcher, Probe, require_install
+from ros_helpers import Launcher, LIB, Probe, require_install, SHARE
 
 NODES = ('ik_node', 'fk_node', 'feedforward_node', 'plant_node')
 CONTOUR_TOL = 10e-6      # m: the closed loop stays this close to the programmed path

@@ -42,8 +42,8 @@ every wait is on a condition with a generous deadline.  Per case the
 largest motion after the kill and the times to recover are printed (``-s``;
 docs/safety.md has the table).
 """
-import time
 from collections import deque
+import time
 
 import numpy as np
 import pytest
@@ -51,8 +51,7 @@ import pytest
 from hexapod_control import conversions as cv
 from hexapod_control.model import load_model
 from hexapod_control.tools import graph
-
-from ros_helpers import Launcher, Probe, diagnostics_of, require_install
+from ros_helpers import diagnostics_of, Launcher, Probe, require_install
 
 RATE = 250.0
 PERIOD = 1.0 / RATE

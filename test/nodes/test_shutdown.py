@@ -42,7 +42,7 @@ import time
 
 import pytest
 
-from ros_helpers import LIB, ROOT, SHARE, NodeProcess, Probe, log_dir, require_install
+from ros_helpers import LIB, log_dir, NodeProcess, Probe, require_install, ROOT, SHARE
 
 NODES = ('plant_node', 'fk_node', 'feedforward_node', 'ik_node')    # signalling order
 ROUNDS = int(os.environ.get('HEXAPOD_SHUTDOWN_ROUNDS', '1'))

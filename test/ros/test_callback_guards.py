@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from ros_helpers import SHARE, Probe, diagnostics_of, require_install
+from ros_helpers import diagnostics_of, Probe, require_install, SHARE
 
 
 class _Recorder:

@@ -19,15 +19,14 @@ feedback-only run.
 import json
 import math
 import os
-import subprocess
 from pathlib import Path
+import subprocess
 
 import numpy as np
 import pytest
 
-from ros_helpers import LIB, fail_unless_demo_ok, require_install
-
 from hexapod_control.control import DESIGN_BANDWIDTH_HZ
+from ros_helpers import fail_unless_demo_ok, LIB, require_install
 
 
 @pytest.fixture(scope='module')

@@ -29,11 +29,10 @@ import subprocess
 
 import pytest
 
-from ros_helpers import LIB, fail_unless_demo_ok, require_install
-
-from hexapod_control.model import share_file
 from hexapod_control.control import DESIGN_BANDWIDTH_HZ
+from hexapod_control.model import share_file
 from hexapod_control.tools._plots import line_labels
+from ros_helpers import fail_unless_demo_ok, LIB, require_install
 
 
 @pytest.fixture(scope='module')

@@ -38,9 +38,8 @@ import subprocess
 
 import pytest
 
-from ros_helpers import LIB, fail_unless_demo_ok, require_install
-
 from hexapod_control.control import design_bandwidth
+from ros_helpers import fail_unless_demo_ok, LIB, require_install
 
 RATE = 250.0
 

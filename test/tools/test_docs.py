@@ -1,8 +1,8 @@
 """The documentation: generated files current, links that resolve, the README
 within its brief, the paper's numbers in docs/equations.md equal to the
 machine file and the code, no measurements in parameter descriptions."""
-import re
 from pathlib import Path
+import re
 
 import numpy as np
 import pytest

@@ -3,9 +3,9 @@ without processes: nodes, params files, per-mode parameters, friction on both
 sides or neither, argument checks, and the launch files built from it."""
 import importlib.util
 import itertools
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import yaml

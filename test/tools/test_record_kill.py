@@ -13,10 +13,10 @@ recorder runs (it is valid then too) holds what was published up to a
 flush period ago; SIGKILL leaves a contiguous prefix of the stream, never
 less than what was already in the file; SIGINT leaves every message.
 """
-import signal
-import time
 from contextlib import contextmanager
 from pathlib import Path
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -24,7 +24,6 @@ import pytest
 from hexapod_control import conversions as cv
 from hexapod_control.tools import _mcap
 from hexapod_control.tools.record import FLUSH_PERIOD
-
 from ros_helpers import Launcher, Probe, require_install
 
 NAMES = [f'strut_{i}' for i in range(1, 7)]

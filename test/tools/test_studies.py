@@ -3,12 +3,11 @@ import csv
 import json
 
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
-
-from hexapod_control.tools import studies
+import pytest
 
 from _helpers import MACHINE_FILE
+from hexapod_control.tools import studies
 
 TERMS = ('rigid_inertial', 'actuator_inertial', 'coriolis', 'damping', 'gravity')
 

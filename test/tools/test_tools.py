@@ -8,17 +8,16 @@ nodes, the plant in lockstep (scripts/test.sh isolates the ROS domain).
 import json
 import math
 import os
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ros_helpers import LIB, Probe, require_install
-
 from hexapod_control.tools import target as target_tool
-from hexapod_control.tools._mcap import SEPARATOR, message_definition
+from hexapod_control.tools._mcap import message_definition, SEPARATOR
+from ros_helpers import LIB, Probe, require_install
 
 NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 
