@@ -210,7 +210,8 @@ COUNTERS = {'plant_node': ('steps', 'late_cycles', 'steps_on_previous_command'),
 
 def counters(diag: dict) -> dict:
     """node -> (stamp [ns], cycles, late cycles, stale cycles) from the latest
-    /diagnostics of each (0 for a counter the node does not have)."""
+    /diagnostics of each (0 for a counter the node does not have).
+    """
     out = {}
     for node, (n_key, *keys) in COUNTERS.items():
         t, vals = diag[node]

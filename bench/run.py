@@ -198,7 +198,8 @@ def bench_drivecheck(model):
 
 def _contour_program(n):
     """n small G1 segments (≈ 0.05 mm) along a 7-lobed contour of ≈ 30 mm
-    radius, G64 P0.01 mm: a CAM-like part program."""
+    radius, G64 P0.01 mm: a CAM-like part program.
+    """
     from hexapod_control.toolpath import Blend, Line, Source
     ph = np.linspace(0.0, 2 * np.pi * n / 4000.0, n + 1)
     r = 0.03 + 0.005 * np.sin(7 * ph)

@@ -25,7 +25,8 @@ _P2 = np.array([2, 0, 1])
 
 def cross(a, b):
     """Cross product over the last axis of a, b: (..., 3) (broadcast), with
-    fewer numpy calls than np.cross."""
+    fewer numpy calls than np.cross.
+    """
     if a.size + b.size <= 96:                       # a few vectors: fewest numpy calls
         return a[..., _P1] * b[..., _P2] - a[..., _P2] * b[..., _P1]
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -46,7 +47,8 @@ except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
 
 def solve_one(A, b):
     """x = A⁻¹b for one system: A (n, n), b (n,) → (n,); non-finite x when A
-    is singular."""
+    is singular.
+    """
     if _gesv1 is not None:
         with np.errstate(all='ignore'):
             return _gesv1(A, b)
@@ -58,7 +60,8 @@ def solve_one(A, b):
 
 def solve_one_list(A, b):
     """:func:`solve_one` for b (n,) or (n, k) (array or nested lists), as a
-    list; an exactly singular A gives NaN, never an exception or a warning."""
+    list; an exactly singular A gives NaN, never an exception or a warning.
+    """
     if _gesv is not None:
         with np.errstate(all='ignore'):                               # singular: NaN, no warning
             x = (_gesv1 if len(b) and not hasattr(b[0], '__len__') else _gesv)(A, b)

@@ -48,14 +48,16 @@ def header_stamp_ns(raw) -> int:
     """Stamp [ns] of a serialized message that starts with a std_msgs/Header
     (or a rosgraph_msgs/Clock): int32 sec, uint32 nanosec right after the
     4-byte encapsulation header (byte 1 = 1: little-endian).  For raw
-    subscriptions that need only the stamp of a servo-rate message."""
+    subscriptions that need only the stamp of a servo-rate message.
+    """
     sec, nsec = _STAMP.unpack_from(raw, 4) if raw[1] == 1 else struct.unpack_from('>iI', raw, 4)
     return sec * _NS + nsec
 
 
 class _Layout:
     """A message under construction: bytes with CDR alignment and the offsets
-    of its variable parts (name -> (offset, count of float64))."""
+    of its variable parts (name -> (offset, count of float64)).
+    """
 
     def __init__(self):
         self.buf = bytearray(ENCAPSULATION)
@@ -129,7 +131,8 @@ class _Template:
 
 class JointStateWriter:
     """sensor_msgs/JointState with fixed ``names`` (and ``frame_id``);
-    ``encode(stamp_ns, position, velocity, effort)``, a None field empty."""
+    ``encode(stamp_ns, position, velocity, effort)``, a None field empty.
+    """
 
     def __init__(self, names: Sequence[str], frame_id: str = ''):
         self.names = tuple(names)
@@ -160,7 +163,8 @@ class JointStateWriter:
 
 class TrajectoryWriter:
     """trajectory_msgs/JointTrajectory with one point (positions, velocities,
-    accelerations; effort empty; time_from_start 0) and fixed ``names``."""
+    accelerations; effort empty; time_from_start 0) and fixed ``names``.
+    """
 
     def __init__(self, names: Sequence[str], frame_id: str = ''):
         n = len(names)
@@ -187,7 +191,8 @@ class TrajectoryWriter:
 
 class PoseStampedWriter:
     """geometry_msgs/PoseStamped in ``frame_id``: ``encode(stamp_ns, xyz, xyzw)``
-    (position [m], unit quaternion (x, y, z, w))."""
+    (position [m], unit quaternion (x, y, z, w)).
+    """
 
     def __init__(self, frame_id: str):
         lay = _Layout()
@@ -202,7 +207,8 @@ class PoseStampedWriter:
 
 class TwistStampedWriter:
     """geometry_msgs/TwistStamped in ``frame_id``: ``encode(stamp_ns, twist)``,
-    twist (6,) = [linear x y z; angular x y z]."""
+    twist (6,) = [linear x y z; angular x y z].
+    """
 
     def __init__(self, frame_id: str):
         lay = _Layout()
@@ -216,7 +222,8 @@ class TwistStampedWriter:
 
 class Float64ArrayWriter:
     """std_msgs/Float64MultiArray: one dimension ``label`` of size n (stride n,
-    data_offset 0), ``encode(values)``."""
+    data_offset 0), ``encode(values)``.
+    """
 
     def __init__(self, n: int, label: str = 'strut'):
         lay = _Layout()
@@ -243,7 +250,8 @@ class LayoutReader:
     arrays equal: encapsulation, frame_id, names, counts, padding) and every
     value is finite; else None (the caller parses it the general way).
 
-    ``hits`` / ``misses`` count the two outcomes."""
+    ``hits`` / ``misses`` count the two outcomes.
+    """
 
     __slots__ = ('size', 'fixed', 'stamp', 'arrays', 'hits', 'misses')
 

@@ -49,6 +49,7 @@ class TopicSpec:
     key of ``frames`` (or None); joints: key of ``joint_names`` (or None);
     units, description: documentation; extra: any other fields (e.g. terms).
     """
+
     key: str
     name: str
     type: str
@@ -69,6 +70,7 @@ class ServiceSpec:
     type: ``pkg/srv/Type``; description, units: documentation; extra: any
     other fields (servers, clients).
     """
+
     key: str
     name: str
     type: str
@@ -80,7 +82,9 @@ class ServiceSpec:
 @dataclass(frozen=True)
 class Contract:
     """The parsed contract: topics and services by key, QoS profiles, frames
-    and joint names."""
+    and joint names.
+    """
+
     topics: Mapping[str, TopicSpec]
     qos_profiles: Mapping[str, Mapping]
     frames: Mapping[str, str]
@@ -128,7 +132,8 @@ class Contract:
         node's real-time subscription (``reader_depth`` when the profile has
         one: the backlog a node that fell behind works through;
         ``reader_reliability``: best_effort spares the writer the
-        acknowledgements of a reader that only wants the newest sample)."""
+        acknowledgements of a reader that only wants the newest sample).
+        """
         p = dict(self.qos_profiles[self.topic(key).qos])
         if reader:
             p['depth'] = p.get('reader_depth', p.get('depth', 10))
@@ -215,7 +220,8 @@ def _entry(where: str, key: str, t, required, seen: dict, name_ok, name_rule: st
     """The checks every topic and service entry shares: a mapping with the
     ``required`` keys, a name that passes ``name_ok`` (else ``name_rule`` says
     why) and is not taken by another entry (``seen``: name -> key, updated).
-    Returns the name."""
+    Returns the name.
+    """
     if not isinstance(t, Mapping):
         raise ContractError(f'{where}: must be a mapping')
     for req in required:

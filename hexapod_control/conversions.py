@@ -115,7 +115,8 @@ class StampGuard:
     (``STAMP_AHEAD``) or more than ``age`` [s] behind (``STAMP_STALE``).
     :meth:`check` never changes the guard; only :meth:`accept` does, so a
     refused stamp advances nothing.  ``allow_zero``: a zero stamp means
-    "unstamped" (``ros2 topic pub`` default) and is not compared."""
+    "unstamped" (``ros2 topic pub`` default) and is not compared.
+    """
 
     def __init__(self, allow_zero: bool = False, lead: float = STAMP_LEAD, age: float = STAMP_AGE):
         self.last = None
@@ -138,7 +139,8 @@ class StampGuard:
 
     def check(self, ns: int, now_ns: int | None = None) -> None:
         """Refuse ``ns`` before the last accepted stamp, then (with ``now_ns``)
-        outside the window."""
+        outside the window.
+        """
         if self.allow_zero and ns == 0:
             return
         if ns < 0:
@@ -167,7 +169,8 @@ class StampGuard:
 
 def check_box(a, box, what: str) -> None:
     """Refuse ``a`` (n,) outside ``box`` (a plausibility.Box, or None: no
-    check) with ``IMPLAUSIBLE``, naming the element and the bound."""
+    check) with ``IMPLAUSIBLE``, naming the element and the bound.
+    """
     if box is None:
         return
     k = box.violation(a)
@@ -223,7 +226,8 @@ def quaternion_from_euler_zxz(e) -> np.ndarray:
     """Unit quaternion (x, y, z, w), w >= 0, of W_R_P = Rz(φ)Rx(θ)Rz(ψ),
     e = (φ, θ, ψ) [rad]: the product qz(φ) qx(θ) qz(ψ) in closed form (what
     :func:`quaternion_from_rotation` of ``kinematics.rotation_zxz(e)`` gives,
-    without the matrix)."""
+    without the matrix).
+    """
     phi, theta, psi = (float(a) for a in e)
     c, s = math.cos(0.5 * theta), math.sin(0.5 * theta)
     p, m = 0.5 * (phi + psi), 0.5 * (phi - psi)
@@ -267,7 +271,8 @@ def pose_stamped_to_msg(q, stamp_ns: int, frame_id: str):
 
 def pose_stamped_bytes(writer, q, stamp_ns: int) -> bytes:
     """Serialized PoseStamped of q (6,) [X, Y, Z, φ, θ, ψ] by a
-    :class:`hexapod_control.cdr.PoseStampedWriter` (its frame)."""
+    :class:`hexapod_control.cdr.PoseStampedWriter` (its frame).
+    """
     return writer.encode(stamp_ns, q[:3], quaternion_from_euler_zxz(q[3:]))
 
 
@@ -332,7 +337,8 @@ def trajectory_from_msg(msg, names: Sequence[str], frame_id: str | None = None,
                         bounds: Mapping | None = None):
     """(positions, velocities, accelerations), each (n,), from a one-point
     JointTrajectory whose joint_names are ``names``; ``bounds``: field name
-    -> Box (``InputBounds.cartesian`` or ``.struts``)."""
+    -> Box (``InputBounds.cartesian`` or ``.struts``).
+    """
     n = len(names)
     _check_frame(msg, frame_id, 'trajectory')
     _check_names(msg.joint_names, names, 'trajectory')
@@ -422,7 +428,8 @@ def float_array_from_msg(msg, n: int = 6, label: str = 'strut',
                          bounds: Mapping | None = None) -> np.ndarray:
     """(n,) from a Float64MultiArray; an empty layout (``ros2 topic pub``) is
     accepted, otherwise it must be one dimension ``label`` of size n.
-    ``bounds``: {'data': Box} (``InputBounds.voltages``)."""
+    ``bounds``: {'data': Box} (``InputBounds.voltages``).
+    """
     v = _vector(msg.data, n, 'data', (bounds or {}).get('data'))
     dims = msg.layout.dim
     if dims and (len(dims) != 1 or dims[0].size != n or dims[0].label not in (label, '')
@@ -458,7 +465,8 @@ def _fmt(v: Any) -> str:
 def diagnostic_status(name: str, level: int, message: str, hardware_id: str = '',
                       values: Mapping[str, Any] | None = None):
     """diagnostic_msgs/DiagnosticStatus; ``values`` become KeyValue strings
-    (floats with 9 significant digits, bools as true/false)."""
+    (floats with 9 significant digits, bools as true/false).
+    """
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
     st = DiagnosticStatus()
     st.level = bytes([int(level)])
@@ -493,7 +501,8 @@ def strut_markers(base_points, platform_points_w, stamp_ns: int, frame_id: str,
                   ns: str = 'hexapod', strut_width: float = 0.03):
     """visualization_msgs/MarkerArray: the six struts (LINE_LIST, id 0), the
     platform hexagon (LINE_STRIP, id 1) and the base hexagon (id 2).
-    base_points, platform_points_w: (6, 3) bᵢ and aᵢ in W [m]."""
+    base_points, platform_points_w: (6, 3) bᵢ and aᵢ in W [m].
+    """
     from geometry_msgs.msg import Point
     from std_msgs.msg import ColorRGBA
     from visualization_msgs.msg import Marker, MarkerArray

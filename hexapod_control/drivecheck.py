@@ -119,6 +119,7 @@ class DriveReport:
         signed value there [A or V] and that limit [A or V] (a NaN value —
         singular pose — counts as the worst).
     """
+
     current: np.ndarray
     voltage: np.ndarray
     current_margin: np.ndarray
@@ -196,6 +197,7 @@ class DriveTerms:
     resistance [Ω], inductance [H], current_limit [A], voltage_limit [V]:
         the motor's.
     """
+
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
@@ -218,7 +220,8 @@ class DriveTerms:
 
     def current(self, k=1.0):
         """i (N, 6) [A] without friction, the path traversed k times slower
-        (k scalar or (N,) ≥ 1: locally uniform)."""
+        (k scalar or (N,) ≥ 1: locally uniform).
+        """
         x = self._x(k)
         return (self.A * x + self.B) * x + self.C
 
@@ -230,7 +233,8 @@ class DriveTerms:
 
     def _exits(self, margin):
         """x* (N, 12) per sample for [current of struts 0-5, voltage of 0-5],
-        and the two tightened limits (N, 6) [A], [V]."""
+        and the two tightened limits (N, 6) [A], [V].
+        """
         margin = _margin(margin)
         R, L = self.resistance, self.inductance
         fb = self.friction_bound
@@ -250,7 +254,8 @@ class DriveTerms:
         """k (N,) ≥ 1: the smallest stretch after which |i| ≤ margin·current_limit
         and |v| ≤ margin·voltage_limit (each tightened by the friction bound)
         hold at k and at every k' > k; inf where they fail at rest or a
-        coefficient is not finite (singular pose)."""
+        coefficient is not finite (singular pose).
+        """
         x = self._exits(margin)[0].min(axis=1)
         with np.errstate(divide='ignore'):
             return 1.0 / x
@@ -258,7 +263,8 @@ class DriveTerms:
     def binding(self, margin: float = 0.9):
         """(k, strut, limit): :meth:`scaling`'s k (N,), and per sample the strut
         (N,) int 0-5 and the limit (N,) str 'current' | 'voltage' that sets it;
-        where k = 1, the one using the largest fraction of its limit."""
+        where k = 1, the one using the largest fraction of its limit.
+        """
         x, lim_i, lim_v = self._exits(margin)
         n = x.shape[0]
         j = np.argmin(x, axis=1)
@@ -300,7 +306,8 @@ def _first_exit(p3, p2, p1, p0, lim):
     [0, 1] splits at the real roots of P' into at most three pieces on each of
     which P is monotone, so |P| peaks at their ends: the first end beyond the
     limit closes the piece that holds the exit, found there by a bracketing
-    secant (Illinois) search that keeps its feasible end."""
+    secant (Illinois) search that keeps its feasible end.
+    """
     x = np.ones_like(p0)
     finite = np.isfinite(p3) & np.isfinite(p2) & np.isfinite(p1) & np.isfinite(p0) & np.isfinite(lim)
     bad0 = ~(np.abs(p0) <= lim) | ~finite
@@ -332,7 +339,8 @@ def _exit_point(coef, lo, hi):
     """Root of the cubic g = coef (g(t) = ((c₃t + c₂)t + c₁)t + c₀, each (S,)),
     increasing on [lo, hi] with g(lo) ≤ 0 < g(hi), vectorised: Illinois regula
     falsi, every fourth step a bisection; returns the bracket's feasible end
-    (g ≤ 0) once the bracket is a few ulps wide."""
+    (g ≤ 0) once the bracket is a few ulps wide.
+    """
     out = lo.copy()
     act = np.arange(lo.size)
     glo, ghi = _poly(*coef, lo), _poly(*coef, hi)

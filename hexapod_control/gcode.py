@@ -80,6 +80,7 @@ class Program:
     after the program's G10 L2 changes; lines: number of lines of ``text``;
     text: the program as given.
     """
+
     blocks: tuple
     setup: Setup
     lines: int
@@ -110,7 +111,8 @@ _SIMPLE_WORD = re.compile(r'([A-Za-z])[ \t]*([+-]?(?:\d+\.?\d*|\.\d+))')
 
 def _lex(line: str, lineno: int):
     """Words of one line: [(letter, value, col, text)], value None for an unsupported
-    letter; ``None`` for a '%' line.  Raises GCodeError (MALFORMED) for bad syntax."""
+    letter; ``None`` for a '%' line.  Raises GCodeError (MALFORMED) for bad syntax.
+    """
     if _SIMPLE_LINE.fullmatch(line):       # only supported words, no comment: the fast path
         out = []
         for m in _SIMPLE_WORD.finditer(line):
@@ -399,7 +401,8 @@ class _Interpreter:
 
     def _modes(self, gs, nonmodal, val, used, lineno, src):
         """The G words after F and before the motion: G4, plane, G43/G49, G54-G59,
-        G61/G64, G90/G91, G90.1/G91.1, G10 L2."""
+        G61/G64, G90/G91, G90.1/G91.1, G10 L2.
+        """
         unit = self.unit
         # dwell
         if nonmodal == 'G4':

@@ -82,6 +82,7 @@ class MotionLimits:
     blend is ``tolerance / ROT_LENGTH`` rad; jerk_limited: False gives
     trapezoidal speed profiles (no jerk limit, the paper's study).
     """
+
     feed_max: float = 0.25
     acceleration: float = 2.0
     jerk: float = 40.0
@@ -102,7 +103,8 @@ class MotionLimits:
 class PlanError(ValueError):
     """A program the planner refuses: ``code`` (stable: 'bad_block',
     'discontinuous', 'unreachable', 'limits', 'drive'), ``source``
-    (toolpath.Source: line, col) and ``reason``; str() = 'line:col: reason'."""
+    (toolpath.Source: line, col) and ``reason``; str() = 'line:col: reason'.
+    """
 
     def __init__(self, code: str, source: Source | None, reason: str):
         self.code = code
@@ -394,7 +396,8 @@ class _Path:
     def evaluate(self, s, order=3, idx=None):
         """Path at s (T,): dict p, dp, ddp, dddp (T, 3) arc-length derivatives of
         the tool tip in M; R (T, 3, 3) M_R_T; w, dw, ddw (T, 3) angular
-        velocity per metre of s and its derivatives in M; tool (T, 3); idx (T,)."""
+        velocity per metre of s and its derivatives in M; tool (T, 3); idx (T,).
+        """
         s = np.asarray(s, float)
         T = s.shape[0]
         if idx is None:
@@ -462,7 +465,8 @@ class _Path:
 
     def _u_of_s(self, b, sg):
         """Bézier parameter u at arc length sg along blends b: cubic Hermite
-        interpolation of u(s) between the table nodes (du/ds = 1/|B'|)."""
+        interpolation of u(s) between the table nodes (du/ds = 1/|B'|).
+        """
         tab = self.tab[b]
         x = np.clip(sg, 0.0, tab[:, -1])
         j = np.clip((tab <= x[:, None]).sum(-1) - 1, 0, _BT - 1)
@@ -528,7 +532,8 @@ def _make_blend(m1, m2, d1, d2, tol, tol_ang):
     """Quintic G2 blend between the end of move m1 and the start of move m2:
     (C (6, 3), d1, d2) with the cut lengths d1, d2 (along m1's end and m2's
     start) shrunk until the deviation from the programmed path is ≤ tol
-    (position) and the orientation blend stays within tol_ang, or None."""
+    (position) and the orientation blend stays within tol_ang, or None.
+    """
     both_lines = m1.kind == _LINE and m2.kind == _LINE
     dW = float(np.linalg.norm(m2.W - m1.W))
     if dW > 0:
@@ -574,7 +579,8 @@ def _seg_dist(X, A, B):
 def _run_corners(run, limits):
     """Blends of the corners of a run of moves: (cuts (n, 2) [m] cut from the
     start / end of each move, per corner None (smooth), 'stop' or (C, d1, d2)).
-    Line-line corners in closed form, vectorised; others by _make_blend."""
+    Line-line corners in closed form, vectorised; others by _make_blend.
+    """
     m = len(run)
     cuts = np.zeros((m, 2))
     data = [None] * (m - 1)
@@ -675,7 +681,8 @@ def _run_corners(run, limits):
 def _build(blocks, limits, feed_max, setup):
     """Parse blocks into moves and waits: returns (path, timeline) where the
     timeline is a list of ('sec', s0, s1, src) / ('dwell', seconds, src) /
-    ('pause', optional, src) / ('end', src)."""
+    ('pause', optional, src) / ('end', src).
+    """
     items = []
     mvs = []
     for blk in blocks:
@@ -775,7 +782,8 @@ def _build(blocks, limits, feed_max, setup):
 
 class _Machine:
     """What the planner needs of the machine: strut geometry and limits, the
-    cell's machine origin, and the planning limits (with the online reserve)."""
+    cell's machine origin, and the planning limits (with the online reserve).
+    """
 
     def __init__(self, model, setup, limits: MotionLimits):
         self.model = model
@@ -797,7 +805,8 @@ class _Machine:
     def state(self, ev, sd, sdd, sddd, want_struts=True):
         """Motion at path points ev (``_Path.evaluate``) moved with ṡ, s̈, s⃛ (T,):
         tool tip v, a, j (T, 3) in M; ω, α, ζ (T, 3) in M; platform po, pod, podd
-        (T, 3) in W; R_W (T, 3, 3) = W_R_P; ω_W, α_W (T, 3); struts ld, ldd (T, 6)."""
+        (T, 3) in W; R_W (T, 3, 3) = W_R_P; ω_W, α_W (T, 3); struts ld, ldd (T, 6).
+        """
         sd, sdd, sddd = (np.asarray(x, float)[:, None] for x in (sd, sdd, sddd))
         p, dp, ddp, dddp = ev['p'], ev['dp'], ev['ddp'], ev['dddp']
         v = dp * sd
@@ -832,7 +841,8 @@ class _Machine:
 
 def _limit_curve(mach, path, ev, st1):
     """v_lim (G,) [m/s of s] and a_t (G,) [m/s² of s] on the grid from the
-    path's derivatives ``ev`` and the motion ``st1`` at ṡ = 1, s̈ = 0."""
+    path's derivatives ``ev`` and the motion ``st1`` at ṡ = 1, s̈ = 0.
+    """
     lim = mach.lim
     inf = math.inf
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -877,7 +887,8 @@ def _passes(sg, vlim, at, stop):
 class _Profile:
     """s(t) on knots t_k = k·h: S, V, A (K+1,), jerk Jk (K+1,) per step (last 0);
     raw positions Sraw (K+1,); pauses [(k, line, optional)], waits (dwells)
-    [(k0, k1, line)]."""
+    [(k0, k1, line)].
+    """
 
 
 def _build_profile(sg, v, timeline, gidx, h, Ns):
@@ -885,7 +896,8 @@ def _build_profile(sg, v, timeline, gidx, h, Ns):
     section, resample the raw profile on the knots (stretched to a whole
     number of steps, scaled to its exact length), then average its
     acceleration over Ns[section] steps (exact integration: piecewise-linear
-    acceleration), followed by the rest that lets the filter come to rest."""
+    acceleration), followed by the rest that lets the filter come to rest.
+    """
     Sl, Vl, Al, Jl, Rl = [], [], [], [], []
     pauses, waits = [], []
     k = 0
@@ -1008,7 +1020,8 @@ class Plan:
     def sample(self, t):
         """(q, q̇, q̈) at times t (T,) [s]: each (T, 6) [X, Y, Z, φ, θ, ψ] in W
         [m, rad] and their rates (Euler-angle rates).  Before 0 / after
-        ``duration``: rest at the start / end.  Pauses take no plan time."""
+        ``duration``: rest at the start / end.  Pauses take no plan time.
+        """
         t = np.atleast_1d(np.asarray(t, float))
         s, _, _, st = self._eval_t(t)
         return self._q(s, st)
@@ -1016,7 +1029,8 @@ class Plan:
     def tip(self, t):
         """(p_tip (T, 3) in M [m], M_R_T (T, 3, 3)) at times t (T,) [s]: the tip of
         the tool in use at each time (at a tool change, where the platform is at
-        rest, the new tool's)."""
+        rest, the new tool's).
+        """
         t = np.atleast_1d(np.asarray(t, float))
         s = _profile_at(self._P, t)[0]
         ev = self._path.evaluate(s, order=0)
@@ -1028,7 +1042,8 @@ class Plan:
         'accel' [m/s²], 'jerk' [m/s³]: of the tip of the tool in use at each time,
         tool (T, 3) [m] that tool's tip in P, feed_programmed [m/s] (the piece's
         F, or feed_max for G0, capped at feed_max; inf on a pure reorientation,
-        which the angular limits govern)."""
+        which the angular limits govern).
+        """
         t = np.atleast_1d(np.asarray(t, float))
         s, sd, ev, st = self._eval_t(t)
         line = self._path.line[ev['idx']].copy()
@@ -1081,7 +1096,8 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
     drive_check: optional callable(q (N, 6), q̇, q̈) -> k (N,) ≥ 1, the factor
     by which time must be stretched at each sample to keep the drives within
     their limits; the planner slows the feed where k > 1 and replans.
-    Raises :class:`PlanError` (line, column, reason)."""
+    Raises :class:`PlanError` (line, column, reason).
+    """
     limits = limits or MotionLimits()
     period = float(period)
     if not (math.isfinite(period) and period > 0):
@@ -1252,7 +1268,8 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
 
 def _quintic_basis(f):
     """Quintic Hermite basis at f ∈ [0, 1]: rows value, d/df, d²/df² (3, 6) for
-    the coefficients [y0, y0', y0'', y1, y1', y1''] (derivatives in f)."""
+    the coefficients [y0, y0', y0'', y1, y1', y1''] (derivatives in f).
+    """
     f2 = f * f
     f3 = f2 * f
     f4 = f3 * f
@@ -1336,7 +1353,8 @@ class Execution:
     # ---- controls ------------------------------------------------------------
     def set_override(self, f):
         """Feed override 0.0 .. 2.0 (clipped); takes effect from the next tick,
-        at once before the first (the plan starts at rest: nothing to ramp)."""
+        at once before the first (the plan starts at rest: nothing to ramp).
+        """
         f = float(f)
         if not math.isfinite(f):
             raise ValueError('override must be finite')
@@ -1378,7 +1396,8 @@ class Execution:
 
     def step(self, dt):
         """Advance motion time by dt [s] (≥ 0): (q, q̇, q̈) (6,) each at the new
-        time, platform in W [m, rad] and rates."""
+        time, platform in W [m, rad] and rates.
+        """
         dt = float(dt)
         if not (dt >= 0 and math.isfinite(dt)):
             raise ValueError(f'dt must be finite and >= 0 (got {dt})')

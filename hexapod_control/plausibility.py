@@ -61,6 +61,7 @@ ANGLE_BOUND = 2 * math.pi     # rad, |φ|, |θ|, |ψ|
 @dataclass(frozen=True)
 class Box:
     """Per-element inclusive bounds ``lo`` (n,) ≤ a ≤ ``hi`` (n,) of one field."""
+
     lo: tuple
     hi: tuple
 
@@ -77,7 +78,8 @@ class Box:
     def violation(self, a) -> int | None:
         """Index of the first element of ``a`` (m,), m ≤ n, outside the box's
         first m elements (NaN is outside), or None.  On Python floats: about
-        1 µs for six values."""
+        1 µs for six values.
+        """
         vals = a.tolist() if isinstance(a, np.ndarray) else list(a)
         for k, (x, lo, hi) in enumerate(zip(vals, self.lo, self.hi)):
             if not lo <= x <= hi:
@@ -95,6 +97,7 @@ class InputBounds:
     voltage [V].  The message views (``cartesian``, ``struts``,
     ``joint_state``, ``voltages``) map message field names to boxes.
     """
+
     pose: Box
     pose_rate: Box
     pose_acc: Box

@@ -22,7 +22,8 @@ __all__ = ['StopSignals', 'GcPauses', 'parse_cpu_list', 'check_cpu_list', 'set_c
 
 def parse_cpu_list(text: str) -> set[int]:
     """CPUs of a Linux cpu list ('1', '0-1', '0,2-3'; '' = none) as a set;
-    ValueError with the reason when malformed."""
+    ValueError with the reason when malformed.
+    """
     cpus: set[int] = set()
     for part in filter(None, (p.strip() for p in str(text).split(','))):
         lo, _, hi = part.partition('-')
@@ -48,7 +49,8 @@ def check_cpu_list(value) -> str | None:
 def _each_thread(apply, refused: str) -> str | None:
     """``apply(tid)`` for every thread of this process (Linux; threads created
     later inherit what their creator has).  None on success, else ``refused``
-    with the OS's reason."""
+    with the OS's reason.
+    """
     try:
         tids = [int(t) for t in os.listdir('/proc/self/task')]
     except OSError:
@@ -71,7 +73,8 @@ def set_cpu_affinity(cpus: set[int]) -> str | None:
 
 def set_realtime_priority(priority: int) -> str | None:
     """SCHED_FIFO ``priority`` for every thread of this process.  None on
-    success, else the reason.  0 restores normal scheduling (SCHED_OTHER)."""
+    success, else the reason.  0 restores normal scheduling (SCHED_OTHER).
+    """
     policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
     return _each_thread(lambda tid: os.sched_setscheduler(tid, policy, os.sched_param(priority)),
                         f'SCHED_FIFO {priority} refused ({{}}); running with normal scheduling')
@@ -82,7 +85,8 @@ class GcPauses:
     longest pause [s] (``gc.callbacks``; costs nothing between collections).
     ``nodes.runner.run`` freezes the start-up heap (``gc.freeze``), so in the loop a
     collection scans only what the loop allocated; these counters on
-    /diagnostics show whether that holds."""
+    /diagnostics show whether that holds.
+    """
 
     def __init__(self):
         self.count = 0
@@ -100,7 +104,8 @@ class GcPauses:
 
     def reset(self) -> None:
         """Start counting (after the freeze); reads the frozen count once: it is a
-        walk over the frozen objects, too slow for every report."""
+        walk over the frozen objects, too slow for every report.
+        """
         self.count, self.longest = 0, 0.0
         self.frozen = gc.get_freeze_count()
 

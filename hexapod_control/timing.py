@@ -50,7 +50,8 @@ class PeriodClock:
 
     def advance(self, now_ns: int) -> int:
         """Periods to step at a tick at ``now_ns`` [ns]; ``t_ns`` moves on by
-        them (and to ``now_ns`` after a gap beyond ``max_periods``)."""
+        them (and to ``now_ns`` after a gap beyond ``max_periods``).
+        """
         P = self.period_ns
         n = (now_ns - self.t_ns + P // 2) // P
         if n < 1:
@@ -67,7 +68,8 @@ class PeriodClock:
 
     def resync(self, now_ns: int) -> None:
         """Put the simulated time at ``now_ns`` without stepping (the machine
-        stands still: on its brakes)."""
+        stands still: on its brakes).
+        """
         self.t_ns = int(now_ns)
 
 
@@ -136,7 +138,8 @@ class ClockGuard:
 class Watchdog:
     """Time since the last ``feed()`` on the steady clock: ``expired`` once
     ``timeout`` [s] passed without one (never expired before the first feed
-    unless ``armed``)."""
+    unless ``armed``).
+    """
 
     def __init__(self, timeout: float, armed: bool = False):
         self.timeout = timeout
@@ -162,7 +165,8 @@ class Watchdog:
 class LateTicks:
     """Counts the ticks of a ``period`` [s] timer that came more than 1.5
     periods after the previous one (steady clock): ``tick()`` in the timer's
-    callback, ``count`` the late ones so far."""
+    callback, ``count`` the late ones so far.
+    """
 
     def __init__(self, period: float):
         self.period = period
@@ -179,7 +183,8 @@ class LateTicks:
 class WindowStats:
     """Mean and largest of a duration [s] over one /diagnostics report window:
     ``add(x)`` on the hot path (three operations), ``report(name)`` ->
-    {name_mean_ms, name_max_ms} and a new window."""
+    {name_mean_ms, name_max_ms} and a new window.
+    """
 
     __slots__ = ('n', 'total', 'largest')
 
@@ -206,7 +211,8 @@ class WindowSamples:
     name_n, name_over_period}: percentiles with numpy's default (linear)
     interpolation, on Python ints — np.percentile's first call imports
     numpy.ma, a stall of the servo loop at its first report — and the
-    count of samples over ``over_ns``; an empty window reports nothing."""
+    count of samples over ``over_ns``; an empty window reports nothing.
+    """
 
     __slots__ = ('samples', 'cap')
 

@@ -65,7 +65,8 @@ def rotation_abc(abc):
 
 def abc_from_rotation(R):
     """Inverse of :func:`rotation_abc`: R (..., 3, 3) -> (..., 3) [A, B, C] rad,
-    B ∈ [−π/2, π/2] (at B = ±π/2 only A ∓ C is defined: A = 0 is taken)."""
+    B ∈ [−π/2, π/2] (at B = ±π/2 only A ∓ C is defined: A = 0 is taken).
+    """
     R = np.asarray(R, dtype=float)
     sb = np.clip(-R[..., 2, 0], -1.0, 1.0)
     b = np.arcsin(sb)
@@ -89,6 +90,7 @@ def _ro(a) -> np.ndarray:
 @dataclass(frozen=True)
 class Source:
     """Where a move came from: 1-based line and column of the program text."""
+
     line: int
     col: int = 1
     text: str = ''
@@ -108,6 +110,7 @@ class Blend:
     naive_tolerance: G64 Q [m] (collinearity tolerance for merging tiny
     segments); with G64 P but no Q it is P (as LinuxCNC); None without P.
     """
+
     tolerance: float | None = None
     naive_tolerance: float | None = None
 
@@ -132,6 +135,7 @@ class Line:
     tool: (3,) tool tip in P [m] in force for this move.  blend: corner mode
     at its end.  source: program position.
     """
+
     start: np.ndarray
     end: np.ndarray
     R_start: np.ndarray
@@ -165,6 +169,7 @@ class Arc:
     helix · normal, helix [m] the displacement along the axis.
     Orientation, feed, duration, tool, blend, source as for :class:`Line`.
     """
+
     start: np.ndarray
     end: np.ndarray
     center: np.ndarray
@@ -199,6 +204,7 @@ class Arc:
 @dataclass(frozen=True)
 class Dwell:
     """G4: stand still for ``seconds`` [s]."""
+
     seconds: float
     source: Source = Source(0)
 
@@ -206,7 +212,9 @@ class Dwell:
 @dataclass(frozen=True)
 class Pause:
     """M0 (``optional`` False) / M1 (True): a program pause = a hold at rest
-    until ``resume``."""
+    until ``resume``.
+    """
+
     optional: bool = False
     source: Source = Source(0)
 
@@ -214,6 +222,7 @@ class Pause:
 @dataclass(frozen=True)
 class End:
     """M2 / M30: end of program."""
+
     source: Source = Source(0)
 
 
@@ -242,6 +251,7 @@ class Setup:
     tools: {tool number: (3,) tool tip in P [m]}; tool 0 (no tool, G49) is
     the point ``no_tool`` in P (default pₒ).
     """
+
     machine_origin: np.ndarray = field(default_factory=lambda: _ro(np.zeros(3)))
     work_offsets: Mapping[int, tuple] = field(default_factory=dict)
     tools: Mapping[int, np.ndarray] = field(default_factory=dict)
@@ -268,14 +278,16 @@ class Setup:
     def tip_to_platform(self, p_tip_M, R_M_T, tool):
         """Platform position pₒ (..., 3) in W [m] and W_R_P (..., 3, 3) of a tool-tip
         pose in M: p_tip_M (..., 3) [m], R_M_T (..., 3, 3), tool (3,) or (..., 3)
-        tip in P [m]."""
+        tip in P [m].
+        """
         R_W_P = W_R_M @ np.asarray(R_M_T, float)
         p_tip_W = self.machine_origin + np.einsum('ij,...j->...i', W_R_M, np.asarray(p_tip_M, float))
         return p_tip_W - np.einsum('...ij,...j->...i', R_W_P, np.asarray(tool, float)), R_W_P
 
     def platform_to_tip(self, p_o_W, R_W_P, tool):
         """Inverse of :meth:`tip_to_platform`: (p_tip_M (..., 3), R_M_T (..., 3, 3));
-        tool (3,) or (..., 3) tip in P [m]."""
+        tool (3,) or (..., 3) tip in P [m].
+        """
         R_W_P = np.asarray(R_W_P, float)
         p_tip_W = np.asarray(p_o_W, float) + np.einsum('...ij,...j->...i', R_W_P, np.asarray(tool, float))
         p_tip_M = np.einsum('ji,...j->...i', W_R_M, p_tip_W - self.machine_origin)
@@ -302,7 +314,8 @@ def _vec3(d: Mapping, key: str, path: str, default=None) -> np.ndarray:
 
 def setup_from_dict(d: Mapping) -> Setup:
     """A :class:`Setup` from a parsed setup YAML (see config/setup.yaml);
-    raises :class:`SetupError` naming the key."""
+    raises :class:`SetupError` naming the key.
+    """
     if not isinstance(d, Mapping):
         raise SetupError('(top)', f'expected a mapping, got {type(d).__name__}')
     known = {'machine_origin', 'work_offsets', 'tools', 'no_tool'}

@@ -113,7 +113,8 @@ class TrapezoidalProfile:
 
     def jerk(self, t):
         """Regular part of d³s/dt³ at t (shape T): zeros (the profile's jerk is
-        a Dirac impulse at each breakpoint and zero elsewhere)."""
+        a Dirac impulse at each breakpoint and zero elsewhere).
+        """
         return np.zeros(np.shape(t))
 
     def __repr__(self):
@@ -157,7 +158,8 @@ def so3_log(R):
 
 def euler_rates_from_angular(euler, w):
     """ė = E(φ, θ)⁻¹ ω in closed form.  euler (..., 3) [rad], ω (..., 3) in W
-    [rad/s] -> (..., 3) [rad/s].  Singular at sin θ = 0 (formulation singularity)."""
+    [rad/s] -> (..., 3) [rad/s].  Singular at sin θ = 0 (formulation singularity).
+    """
     euler = np.asarray(euler, dtype=float)
     w = np.asarray(w, dtype=float)
     cf, sf = np.cos(euler[..., 0]), np.sin(euler[..., 0])
@@ -305,7 +307,8 @@ class LinearMove:
     def jerk(self, t):
         """q⃛ (*T, 6) [m/s³, rad/s³] at t, the regular part (the profile's
         corner impulses are not represented): zero for position, and for the
-        angles e⃛ = E⁻¹(−2Ė ë − Ë ė) since α̇ = 0 inside each phase."""
+        angles e⃛ = E⁻¹(−2Ė ë − Ë ė) since α̇ = 0 inside each phase.
+        """
         return self._evaluate(t, True)
 
 
@@ -365,7 +368,8 @@ class CirclePath:
 
     def sample(self, t):
         """(q, q̇, q̈) at t (shape T): each (*T, 6).  ẋ = σ̇ t̂,
-        ẍ = σ̈ t̂ − (σ̇²/r) r̂; Euler rates and accelerations are zero."""
+        ẍ = σ̈ t̂ − (σ̇²/r) r̂; Euler rates and accelerations are zero.
+        """
         t, s, sd, sdd, rad, tan = self._frame(t)
         x = self.center + self.radius * rad
         xd = sd * tan
@@ -375,7 +379,8 @@ class CirclePath:
 
     def jerk(self, t):
         """q⃛ (*T, 6) at t, regular part: x⃛ = −(3σ̇σ̈/r) r̂ − (σ̇³/r²) t̂ (σ⃛ = 0
-        inside each phase; the impulses at the profile corners are not represented)."""
+        inside each phase; the impulses at the profile corners are not represented).
+        """
         t, s, sd, sdd, rad, tan = self._frame(t)
         r = self.radius
         xddd = -(3 * sd * sdd / r) * rad - (sd ** 3 / r ** 2) * tan

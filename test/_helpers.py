@@ -1,5 +1,6 @@
 """Plain helpers of the tests (no fixtures): the shipped machine file, the
-machine with another joint layout, seeded random poses and states."""
+machine with another joint layout, seeded random poses and states.
+"""
 import copy
 import os
 

@@ -44,7 +44,8 @@ def require_install(*executables):
 
 def fail_unless_demo_ok(out: Path, r) -> None:
     """pytest.fail with the demo's output and its processes' log tails unless
-    the demo run ``r`` (subprocess.CompletedProcess) exited 0."""
+    the demo run ``r`` (subprocess.CompletedProcess) exited 0.
+    """
     if r.returncode != 0:
         import pytest
         logs = ''
@@ -182,7 +183,8 @@ class Probe:
         recording seven servo-rate streams for minutes otherwise holds millions
         of message objects, and the collector's passes over them slowed the
         probe until its waits timed out); the reader keeps ``depth`` samples
-        (the contract's QoS otherwise), so a test busy computing loses nothing."""
+        (the contract's QoS otherwise), so a test busy computing loses nothing.
+        """
         topic = self.contract.name(key, **fields)
         if topic in self.msgs:
             return self.msgs[topic]
@@ -224,7 +226,8 @@ class Probe:
         ``poll`` s of spinning: spin_once takes one message, and a predicate
         over a recorded window (milliseconds) checked after every message kept
         the probe at ~35 messages/s per topic while the lockstep loop wrote
-        ~500: the writers' history (1000) wrapped and most of a move was lost."""
+        ~500: the writers' history (1000) wrapped and most of a move was lost.
+        """
         end = time.monotonic() + timeout
         while True:
             v = pred()
@@ -246,7 +249,8 @@ class Probe:
     def wait_publishers(self, key: str, timeout: float = 15.0, n: int = 1, **fields):
         """Wait until our subscription of ``key`` sees >= n publishers (the
         writers may not have matched our reader yet: for a stream that flows,
-        wait_message is the sure sign)."""
+        wait_message is the sure sign).
+        """
         self.sub(key, **fields)
         topic = self.contract.name(key, **fields)
         self.wait_for(lambda: self.node.count_publishers(topic) >= n, timeout,

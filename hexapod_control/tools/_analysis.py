@@ -23,7 +23,8 @@ TERM_LABEL = {'gravity': 'gravity', 'damping': 'damping', 'rigid_inertial': 'ine
 def circle_distance(p, center, normal, radius):
     """Distance (...,) [m] of points p (..., 3) from the circle (center (3,),
     unit normal (3,), radius): √(h² + (ρ − r)²), h the height above the
-    circle's plane and ρ the distance from its axis."""
+    circle's plane and ρ the distance from its axis.
+    """
     d = np.asarray(p, dtype=float) - np.asarray(center, dtype=float)
     n = np.asarray(normal, dtype=float)
     n = n / np.linalg.norm(n)
@@ -47,7 +48,8 @@ def path_distance(p, t, path, t_path, window: float, chunk: int = 2048):
     sampled as the polyline ``path`` (M, 3) at increasing times t_path (M,)
     [s], each point against the segments that start within ±window [s] of
     its time (a path that comes back near itself elsewhere is not taken for
-    it; window must cover the point's lag along the path)."""
+    it; window must cover the point's lag along the path).
+    """
     p = np.asarray(p, dtype=float).reshape(-1, 3)
     t = np.asarray(t, dtype=float).reshape(-1)
     A = np.asarray(path, dtype=float)
@@ -77,7 +79,8 @@ def path_distance(p, t, path, t_path, window: float, chunk: int = 2048):
 def skipped_ticks(stamps, period_ns: int) -> int:
     """Ticks missing from a stream stamped once per tick (int ns stamps (N,),
     any order, repeats allowed): the periods between consecutive distinct
-    stamps beyond one each."""
+    stamps beyond one each.
+    """
     u = np.unique(np.asarray(stamps, dtype=np.int64))
     if len(u) < 2:
         return 0
@@ -106,7 +109,8 @@ def unique_last(t):
 
 def match_stamps(ta, tb):
     """Indices (ia, ib) of the samples with equal stamps in ta, tb (int ns arrays,
-    each strictly increasing or with repeats: the last of a repeat wins)."""
+    each strictly increasing or with repeats: the last of a repeat wins).
+    """
     ua, ia = unique_last(ta)
     ub, ib = unique_last(tb)
     _, ja, jb = np.intersect1d(ua, ub, assume_unique=True, return_indices=True)

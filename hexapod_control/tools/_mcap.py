@@ -123,7 +123,8 @@ def message_definition(type_name: str) -> str:
 def _tail() -> bytes:
     """DataEnd (crc 0) + Footer (no summary: summary_start = summary_offset_start
     = 0, crc 0) + the closing magic: what makes the data written so far a
-    complete MCAP file."""
+    complete MCAP file.
+    """
     import struct
     data_end = struct.pack('<BQI', 0x0F, 4, 0)
     footer = struct.pack('<BQQQI', 0x02, 20, 0, 0, 0)
@@ -137,7 +138,8 @@ class _TailedFile:
     """The mcap writer's output stream: each write goes to the file at once
     (one ``os.pwrite``), followed by :data:`TAIL`, which the next write
     overwrites; ``tell`` is the position without the tail.  ``close`` cuts
-    the last tail off (the writer's own footer ends the file then)."""
+    the last tail off (the writer's own footer ends the file then).
+    """
 
     def __init__(self, path: str):
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)

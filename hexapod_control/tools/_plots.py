@@ -70,7 +70,8 @@ def path_figure(summary, out: Path) -> str:
 
 def feed_figure(summary, out: Path) -> str:
     """Commanded feed along the path and the strut limits' usage, per feed
-    profile, from the program's plan."""
+    profile, from the program's plan.
+    """
     plt = _plt()
     plans = summary['_plans']
     model = summary.get('_model')
@@ -98,7 +99,8 @@ def feed_figure(summary, out: Path) -> str:
 
 def line_labels(text: str) -> dict:
     """{text line (1-based, as the plan and motion_status count): label}: the
-    block's N word (``N30``) where it has one, else ``L<line>``."""
+    block's N word (``N30``) where it has one, else ``L<line>``.
+    """
     import re
     out = {}
     for k, ln in enumerate(text.splitlines(), 1):
@@ -116,7 +118,8 @@ def program_figure(path, samples, model, text: str, title: str, override: float 
     program ran at (F × override is drawn); reported: (s [m], feed [m/s])
     arrays of what ik_node reported on motion_status, or None; measured:
     (s [m], contour error [m], tracking error [m], s of the tracking samples
-    [m]) of a run, or None (the panel is left out).  Writes the PNG ``path``; returns its file name."""
+    [m]) of a run, or None (the panel is left out).  Writes the PNG ``path``; returns its file name.
+    """
     plt = _plt()
     info = samples.info
     s = np.asarray(info['s'], float) * 1e3
@@ -181,7 +184,8 @@ def _save(fig, out: Path, name: str, title: str) -> str:
 
 def _strut_panels(out: Path, name: str, title: str, ylabel: str, draw) -> str:
     """Six panels (2 x 3), one per strut, time on the circle along x;
-    ``draw(ax, i)`` plots strut i (0-based)."""
+    ``draw(ax, i)`` plots strut i (0-based).
+    """
     plt = _plt()
     fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
     for i, ax in enumerate(axes.flat):
@@ -262,7 +266,8 @@ def voltages_currents(summary, out: Path) -> str:
 
 def part_figure(summary, out: Path) -> str:
     """part_feed.png: the part program's feed along the path and its limits'
-    usage (the plan), what ik_node reported and the run's tool-tip errors."""
+    usage (the plan), what ik_node reported and the run's tool-tip errors.
+    """
     part = summary['_part']
     sp = part['samples']
     s_total = float(np.asarray(sp.info['s'], float)[-1])
@@ -304,7 +309,8 @@ def frames_figure(path, model, setup) -> str:
     and setup files: the machine at home seen from the side and from above —
     W (Y up), the G-code machine frame M (Z up) at its origin, the platform
     frame P, the G54 work frame (the paper's circle plane, tilted) and the
-    tip of tool 2.  Written to ``path`` (PNG); returns it."""
+    tip of tool 2.  Written to ``path`` (PNG); returns it.
+    """
     from .. import kinematics as kin
     from ..toolpath import W_R_M, rotation_abc
     plt = _plt()

@@ -33,7 +33,8 @@ class ChildDied(RuntimeError):
 
 def package_prefix() -> Path:
     """The install prefix of hexapod_control (ament index, as ``ros2 run`` finds it;
-    else ``<repo>/install/hexapod_control`` next to this source tree)."""
+    else ``<repo>/install/hexapod_control`` next to this source tree).
+    """
     try:
         from ament_index_python.packages import get_package_prefix
         return Path(get_package_prefix(PKG))

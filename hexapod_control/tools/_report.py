@@ -36,7 +36,8 @@ TERM_ORDER, TERM_LABEL = an.TERM_ORDER, an.TERM_LABEL
 
 def read_topics(path, wanted: dict):
     """{topic: (log_times (N,) int64, [messages])} for ``wanted`` = {topic: msg class},
-    read with the mcap reader and rclpy's deserialiser."""
+    read with the mcap reader and rclpy's deserialiser.
+    """
     from mcap.reader import make_reader
     from rclpy.serialization import deserialize_message
     out = {t: ([], []) for t in wanted}
@@ -73,7 +74,8 @@ def _efforts(msgs):
 
 def reconstruct_currents(model, v, ld_pairs, i0, period):
     """Motor currents (N + 1, 6) [A] through (95) from voltages v (N, 6) held
-    for one period each and strut rates at both ends of each period (N, 2, 6)."""
+    for one period each and strut rates at both ends of each period (N, 2, 6).
+    """
     mo = model.motor
     a = math.exp(-mo.resistance * period / mo.inductance)
     k = mo.back_emf_constant * model.drive.motor_rate_per_strut_rate
@@ -94,7 +96,8 @@ def _part_reference(model, part, period):
     """The part program's plan as the report needs it: its samples on the
     servo grid (run_program.sample_plan), the tool tip in P per sample (N, 3)
     [m], and the tool-tip path in W at a tenth of the period (the contour's
-    polyline: its chords sag ≤ v² T²/800 r, 0.1 nm for 4 mm arcs at 13 m/min)."""
+    polyline: its chords sag ≤ v² T²/800 r, 0.1 nm for 4 mm arcs at 13 m/min).
+    """
     from ..kinematics import rotation_zxz
     from ..toolpath import W_R_M
     from .run_program import sample_plan
@@ -117,7 +120,8 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
     windows; friction: 'off', 'compensated' or 'uncompensated'; part: the
     run 'part' ({'file', 'text', 'plan' (motion.Plan), 'setup'
     (toolpath.Setup), 'drive_friction', 'reported': [(fraction, feed [m/s],
-    override)] of its motion_status}) or None."""
+    override)] of its motion_status}) or None.
+    """
     from .. import dynamics as dyn
     from .. import plant
     from ..kinematics import rotation_zxz

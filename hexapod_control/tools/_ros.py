@@ -33,7 +33,8 @@ EXIT_INTERRUPTED = 130     # SIGINT / SIGTERM
 
 def split_ros_args(argv: Optional[Sequence[str]] = None):
     """(tool_args, full_argv): the arguments for argparse (ROS arguments
-    removed) and the full argv for ``rclpy.init``."""
+    removed) and the full argv for ``rclpy.init``.
+    """
     from rclpy.utilities import remove_ros_args
     argv = list(sys.argv if argv is None else argv)
     return remove_ros_args(argv)[1:], argv

@@ -152,7 +152,8 @@ def circle_program(settings: dict, fraction: float = 1.0, setup=None) -> str:
     the arc is a G2 in its XY plane; the tool is none (G49: the tool tip is
     pₒ), and A B C hold the platform at the circle's orientation.  Blocks:
     approach from where the machine is (home) to the start, dwell, the arc
-    (block N30, see :func:`circle_line`), dwell, back to the work origin's home point, dwell, M2."""
+    (block N30, see :func:`circle_line`), dwell, back to the work origin's home point, dwell, M2.
+    """
     from .. import kinematics as kin
     from ..toolpath import W_R_M, abc_from_rotation, load_setup, rotation_abc
     circle = _circle_from(settings, fraction)
@@ -198,7 +199,8 @@ class ProgramCircle:
     """The circle as the program commands it: the geometry of a CirclePath
     (centre, normal, radius, e1, e2, start angle, tilt, feed, orientation,
     turns, length) and the profile of the planned program over the circle's
-    window: ``sample(t)`` (t [s] from the circle's start) and ``duration``."""
+    window: ``sample(t)`` (t [s] from the circle's start) and ``duration``.
+    """
 
     def __init__(self, circle, plan, t0: float, t1: float, accel: float):
         self._c = circle
@@ -216,7 +218,8 @@ class ProgramCircle:
 
 def line_windows(plan, period: float) -> dict:
     """{program line: (first, last) program time [s] at which it is the current
-    line}, on the servo grid (plan.sample_info)."""
+    line}, on the servo grid (plan.sample_info).
+    """
     t = np.arange(0.0, plan.duration + period / 2, period)
     lines = np.asarray(plan.sample_info(t)['line'], dtype=int)
     out = {}
@@ -230,7 +233,8 @@ def line_windows(plan, period: float) -> dict:
 
 class DemoNode:
     """The demo's rclpy node: the clock gate (lockstep), program and target
-    requests, statuses, diagnostics and the true pose for the progress line."""
+    requests, statuses, diagnostics and the true pose for the progress line.
+    """
 
     def __init__(self, contract, model, sim: bool, period: float):
         from rclpy.node import Node
@@ -442,7 +446,8 @@ class Sequencer:
     def run_program(self, text: str, plan, period: float, circle_line: int | None = None):
         """One program through ik_node, from a held loop; returns the program's
         start time t0 [ns] (program time 0) and records its lines' windows
-        (the window of line ``circle_line`` is the phase 'circle')."""
+        (the window of line ``circle_line`` is the phase 'circle').
+        """
         dn = self.dn
         self.phase = 'program'
         self.circle_line = circle_line
@@ -509,7 +514,8 @@ class Sequencer:
         its first cycle and holds the machine where it is.  Then the operator's procedure
         (docs/safety.md): the setpoint to the machine (a target at its pose —
         the true pose here, the estimate on a machine), then reset_fault.
-        Returns the number of trips recovered (0 or 1)."""
+        Returns the number of trips recovered (0 or 1).
+        """
         dn = self.dn
         t0 = time.monotonic()
         self.wait(lambda: dn.diag.get('feedforward_node', (0, '', {}, 0))[3] > t0 + 0.2,
@@ -562,7 +568,8 @@ class Sequencer:
 
     def set_run(self, feedforward: bool, jerk_limited: bool):
         """All enable_<term> of feedforward_node (enable_friction on only when
-        the demo compensates the plant's friction) and ik_node's jerk_limited."""
+        the demo compensates the plant's friction) and ik_node's jerk_limited.
+        """
         from ..dynamics import TERM_KEYS
         self.set_parameters('feedforward_node', {
             f'enable_{t}': feedforward and (t != 'friction' or self.friction) for t in TERM_KEYS})
@@ -702,7 +709,8 @@ def friction_mode(setting, option=None) -> str:
     'uncompensated' (the plant simulates it, the controller does not know it).
     ``option``: the --friction value (None: not given) over ``setting``,
     config/demo.yaml's friction (false, true = compensated, or a mode);
-    ValueError for anything else."""
+    ValueError for anything else.
+    """
     v = setting if option is None else option
     if v is None or v is False:
         return 'off'
@@ -723,7 +731,8 @@ def _float(text) -> float:
 
 def part_file(value) -> Path:
     """The part program's file: ``value`` where it names a file, else the
-    package's config/<value> (demo.yaml's ``part_program: programs/...``)."""
+    package's config/<value> (demo.yaml's ``part_program: programs/...``).
+    """
     p = Path(value).expanduser()
     return p if p.is_file() else Path(share_file('config', str(value)))
 
@@ -731,7 +740,8 @@ def part_file(value) -> Path:
 def _plan_offline(text, model, period, ik_overrides: dict, jerk_limited: bool, start=None):
     """The plan ik_node makes of ``text`` from ``start`` (default home; its
     parameters: the params file, the demo's overrides): the phases' windows
-    come from it.  Returns (motion.Plan, toolpath.Setup, ik_node's parameters)."""
+    come from it.  Returns (motion.Plan, toolpath.Setup, ik_node's parameters).
+    """
     from ..executive import REJECTED, Executive, TargetLimits, program_config
     from .run_program import ik_parameters
     p = ik_parameters(None, model)
@@ -961,7 +971,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
 
 def _check_no_other_graph(contract, ns, listen: float = 1.5):
     """Refuse to start beside another graph publishing this package's topics in
-    the same ROS domain and namespace (their messages would mix with ours)."""
+    the same ROS domain and namespace (their messages would mix with ours).
+    """
     import rclpy
     from rclpy.context import Context
     ctx = Context()

@@ -45,7 +45,8 @@ def _node_class(module):
 
 def node_specs(model=None) -> dict:
     """{'common': [ParamSpec...], node: [ParamSpec...]}: the declared specs, callable
-    defaults resolved for ``model`` (default: the shipped machine file)."""
+    defaults resolved for ``model`` (default: the shipped machine file).
+    """
     from hexapod_control.model import load_model
     from hexapod_control.nodes.params import COMMON_PARAMS, machine_file_spec
     model = load_model() if model is None else model
@@ -217,7 +218,8 @@ def topics_md(contract=None) -> str:
 
 def splice(text: str, name: str, rows: list[str]) -> str:
     """``text`` with the block between the BEGIN/END markers of ``name`` replaced
-    by ``rows``; ValueError when the markers are missing."""
+    by ``rows``; ValueError when the markers are missing.
+    """
     begin = re.escape(_BEGIN.format(name, '').split(' (')[0])
     pat = re.compile(rf'^{begin} \(.*?\) -->\n.*?^{re.escape(_END.format(name))}$',
                      re.M | re.S)

@@ -62,6 +62,7 @@ class GraphError(ValueError):
 @dataclass(frozen=True)
 class Argument:
     """A launch argument (``name:=value``) / bringup option (``--name value``)."""
+
     name: str
     default: str
     description: str
@@ -92,7 +93,9 @@ DEFAULTS = {a.name: a.default for a in ARGUMENTS}
 @dataclass(frozen=True)
 class NodeSpec:
     """One node of the graph: ``ros2 run hexapod_control <executable> --ros-args
-    --params-file <params_file> -p k:=v ... -r __ns:=<namespace>``."""
+    --params-file <params_file> -p k:=v ... -r __ns:=<namespace>``.
+    """
+
     executable: str
     params_file: str
     parameters: Dict[str, object] = field(default_factory=dict)
@@ -172,7 +175,8 @@ def nodes(mode: str = 'realtime', namespace: str = '', machine_file: str = '', r
           friction='false', plant: bool = True) -> List[NodeSpec]:
     """The graph for these arguments (see the module docstring): plant_node,
     ik_node, fk_node, feedforward_node (``plant=False``: the last three, the
-    controller of controller.launch.py).  Raises GraphError for a bad argument."""
+    controller of controller.launch.py).  Raises GraphError for a bad argument.
+    """
     if mode not in MODES:
         raise GraphError(f'mode must be one of {", ".join(MODES)}, not {mode!r}')
     on = parse_bool(friction)
@@ -225,7 +229,8 @@ def friction_summary(specs: List[NodeSpec]) -> str:
 
 def launch_description(plant: bool = True):
     """The LaunchDescription of sim.launch.py (``plant=True``) or
-    controller.launch.py: the ARGUMENTS as launch arguments, then the nodes."""
+    controller.launch.py: the ARGUMENTS as launch arguments, then the nodes.
+    """
     from launch import LaunchDescription
     from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction
     from launch.substitutions import LaunchConfiguration

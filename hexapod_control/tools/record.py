@@ -47,7 +47,8 @@ CHUNK_SIZE = 1 << 20        # bytes (uncompressed), a chunk finished at this siz
 
 def contract_topics(contract, selection=None):
     """[(name, type_name, qos_key)] for contract keys / names in ``selection``
-    (None: all of the contract's topics, the feedforward terms expanded)."""
+    (None: all of the contract's topics, the feedforward terms expanded).
+    """
     out = []
     wanted = None if not selection else list(selection)
     by_name = {}
@@ -161,7 +162,8 @@ class Recorder:
 
     def matched(self) -> bool:
         """Every subscription whose topic has publishers on the graph is matched
-        with all of them (the recording misses nothing they publish from now on)."""
+        with all of them (the recording misses nothing they publish from now on).
+        """
         if self.pending:
             return False
         for topic, sub in self.subs.items():

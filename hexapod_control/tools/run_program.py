@@ -75,7 +75,8 @@ def _read(path):
 
 def ik_parameters(params_file=None, model=None) -> SimpleNamespace:
     """ik_node's parameter values: the ParamSpec defaults overlaid with a params
-    file (``/**`` or ``ik_node`` section), as attributes."""
+    file (``/**`` or ``ik_node`` section), as attributes.
+    """
     import yaml
     from ..model import share_file
     from ..nodes.ik_node import IkNode
@@ -103,7 +104,8 @@ def sample_plan(model, plan, period: float, drive_friction: bool = False) -> Sim
     speed_usage, accel_usage (N,): the largest |l̇| / strut_speed and |l̈| /
     strut_acceleration over the six struts (NaN without that limit in the
     machine file); current_usage, voltage_usage (N,): the largest |i| /
-    current_limit and |v| / voltage_limit."""
+    current_limit and |v| / voltage_limit.
+    """
     from .. import drivecheck
     from .. import kinematics as kin
     T = float(period)
@@ -127,7 +129,8 @@ def sample_plan(model, plan, period: float, drive_friction: bool = False) -> Sim
 def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None, say=print,
             name='program'):
     """Plan and check ``text`` offline as ik_node would; returns (exit code, figures dict).
-    ``name``: the program's name in the figure's title."""
+    ``name``: the program's name in the figure's title.
+    """
     from .. import kinematics as kin
     from ..executive import REJECTED, Executive, TargetLimits, program_config
     from ..model import load_model
@@ -200,7 +203,8 @@ def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None
 def _tip_peaks(p_tip, tool, T):
     """Peak |v|, |a|, |j| of the tool tip p_tip (N, 3) [m] sampled every T [s], by
     finite differences within each stretch of one tool, tool (N, 3) (the tip
-    jumps at a tool change, where the platform is at rest)."""
+    jumps at a tool change, where the platform is at rest).
+    """
     cut = np.flatnonzero(np.any(np.diff(tool, axis=0) != 0, axis=1)) + 1
     v_pk = a_pk = j_pk = 0.0
     for x in np.split(p_tip, cut):

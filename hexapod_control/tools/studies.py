@@ -111,7 +111,8 @@ def _lengths(model, q):
 
 def summarize(data, K_a):
     """Peak |x| and range (max − min) of every term per strut [N], and the
-    friction difference; a JSON-ready dict."""
+    friction difference; a JSON-ready dict.
+    """
     rows = {}
     for k in TERMS + ('total',):
         x = data['terms'][k] if k in data['terms'] else data['total']

@@ -172,7 +172,8 @@ def make_parser():
 
 def _remote_use_sim_time(t, topic, timeout):
     """use_sim_time of the node subscribed to ``topic`` (ik_node), asked
-    through its parameter service; None when it cannot be asked."""
+    through its parameter service; None when it cannot be asked.
+    """
     from rcl_interfaces.srv import GetParameters
     node = t.node
     infos = node.get_subscriptions_info_by_topic(topic)
@@ -198,7 +199,8 @@ def _use_graph_clock(t, contract, topic, timeout):
     sim-time targets and the other way round).  Unless the user set
     use_sim_time, ask ik_node for its use_sim_time; if it cannot be asked,
     follow /clock: switch sim time on when something publishes it.  With sim
-    time, wait for the first clock message."""
+    time, wait for the first clock message.
+    """
     from rclpy.parameter import Parameter
     node = t.node
     explicit = any('use_sim_time' in a for a in t.argv)

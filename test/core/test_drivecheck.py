@@ -51,7 +51,8 @@ def peak_fraction(model, rep, rows=slice(None)):
 @pytest.mark.parametrize('friction', [False, True])
 def test_report_is_what_the_servo_loop_commands(model, friction):
     """feedforward_node's chain at zero following error: inverse dynamics ->
-    ff = τ_m/K_a -> JointServo (di/dt over one period) gives the same i and v."""
+    ff = τ_m/K_a -> JointServo (di/dt over one period) gives the same i and v.
+    """
     traj = move(model, scale=2.5)
     t = np.arange(0.0, traj.duration, DT) + OFFSET
     q, qd, qdd, _ = samples(traj, t)
@@ -76,7 +77,8 @@ def test_report_is_what_the_servo_loop_commands(model, friction):
 
 def test_report_by_hand_from_the_strut_forces(model):
     """Strut forces, l̇, l̈ of the inverse dynamics -> (82)-(85), (94)-(96) written
-    out from the machine file's raw drive and motor data."""
+    out from the machine file's raw drive and motor data.
+    """
     traj = circle(scale=1.2)
     t = np.arange(0.0, traj.duration, DT) + OFFSET
     q, qd, qdd, _ = samples(traj, t)
@@ -101,7 +103,8 @@ def test_report_by_hand_from_the_strut_forces(model):
 def test_report_with_jerk_is_the_exact_time_derivative(model):
     """qddd given: v = R i + L di/dt + K_b θ̇_m with di/dt the time derivative of
     the current along the trajectory (central difference in time, independent
-    of the directional difference); on the circle's cruise q⃛ ≠ 0."""
+    of the directional difference); on the circle's cruise q⃛ ≠ 0.
+    """
     traj = circle()
     t0 = traj.profile.t_acc
     t = np.linspace(t0 + 0.05, t0 + traj.profile.t_cruise - 0.05, 40)
@@ -136,7 +139,8 @@ def potential_energy(model, q):
 
 def test_static_current_is_the_gravity_holding_current(model):
     """At rest i = K_a F / K_t with F the actuator forces of the static balance by
-    virtual work, (J⁻¹)ᵀ F = ∂U/∂q (U the potential energy), and v = R i."""
+    virtual work, (J⁻¹)ᵀ F = ∂U/∂q (U the potential energy), and v = R i.
+    """
     q = random_poses(model, 8, seed=3)
     z = np.zeros_like(q)
     rep = dc.drive_report(model, q, z, z)          # independent poses: no di/dt between them
@@ -192,7 +196,8 @@ def test_stretch_by_k_holds_and_is_tight(case, didt):
     """Stretch the whole trajectory by K = max k (the same path, feed/K, accel/K²):
     every sample within margin, the tightest one at margin; at 0.98 K some
     sample is beyond it; and the scaling law predicts the stretched currents
-    and voltages exactly."""
+    and voltages exactly.
+    """
     overrides, which, binds = CASES[case]
     model = make_model(**overrides)
     margin = 0.9
@@ -268,7 +273,8 @@ def test_slow_move_needs_no_stretch(model):
 @pytest.mark.parametrize('motor', [{'current_limit': 0.5}, {'voltage_limit': 0.5}])
 def test_gravity_alone_over_the_limit_is_infinite(motor):
     """Holding the platform needs ≈ 1.2 A (≈ 1.2 V at R = 1 Ω) per strut: with
-    a smaller limit no slowdown helps."""
+    a smaller limit no slowdown helps.
+    """
     model = make_model(motor=motor)
     traj = move(model, scale=4.0)
     t = np.arange(0.0, traj.duration, DT) + OFFSET
@@ -285,7 +291,8 @@ def test_gravity_alone_over_the_limit_is_infinite(motor):
 
 def test_partly_infinite_and_monotone(model):
     """A limit between the lightest and the heaviest holding current: inf only
-    where gravity alone is over it; finite k holds for every slower stretch."""
+    where gravity alone is over it; finite k holds for every slower stretch.
+    """
     q = random_poses(model, 200, seed=5)
     z = np.zeros_like(q)
     ig = np.abs(dc.drive_report(model, q, z, z).current).max(1)
@@ -308,7 +315,8 @@ def test_partly_infinite_and_monotone(model):
 
 def test_friction_bound_holds(model):
     """With friction: k at least the frictionless one, and the stretched
-    trajectory within margin with the friction term in the inverse dynamics."""
+    trajectory within margin with the friction term in the inverse dynamics.
+    """
     traj = move(model)
     t = times(traj)
     q, qd, qdd, _ = samples(traj, t)
@@ -326,7 +334,8 @@ def test_friction_bound_holds(model):
 
 def test_first_exit_against_a_dense_grid():
     """The root search: x* is the first point where |P| reaches the limit (on a
-    grid of 2·10⁴ points), for random cubics, quadratics and lines."""
+    grid of 2·10⁴ points), for random cubics, quadratics and lines.
+    """
     rng = np.random.default_rng(0)
     M = 600
     p = rng.normal(size=(4, M)) * rng.choice([0.0, 1.0, 10.0], size=(4, M))

@@ -660,7 +660,8 @@ _TOKENS = ['G0', 'G1', 'G2', 'G3', 'G4', 'G10', 'L2', 'P0', 'P1', 'P2', 'P-1', '
 
 def test_random_programs_give_a_program_or_a_gcode_error():
     """Seeded random token soup: never another exception; a parsed program is a connected
-    path of true circles (tool changes excepted), every feed move timed one way."""
+    path of true circles (tool changes excepted), every feed move timed one way.
+    """
     rng = np.random.default_rng(0)
     parsed = 0
     for _ in range(800):

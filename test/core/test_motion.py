@@ -42,7 +42,8 @@ def line(a, b, F=0.05, tol=None, n=1, R0=I3, R1=I3, tool=np.zeros(3)):
 
 def small_arcs(n=150, tol=1e-4, F=0.1, seed=1):
     """Chained G3 arcs of 2-4 mm diameter, each starting in a random direction
-    (corners of any angle between them), G64 P0.1 mm."""
+    (corners of any angle between them), G64 P0.1 mm.
+    """
     rng = np.random.default_rng(seed)
     p = np.zeros(3)
     nrm = np.array([0.0, 0.0, 1.0])
@@ -79,7 +80,8 @@ def reversals(n=8, F=0.1, tol=1e-4):
 
 def abc_moves(setup, n=10, F=0.05, tol=1e-4, seed=3):
     """Large A/B/C changes (up to 15-20°) with 0.2 mm of XYZ motion, tool 1
-    (0.35 m below pₒ) so that the platform sweeps while the tip barely moves."""
+    (0.35 m below pₒ) so that the platform sweeps while the tip barely moves.
+    """
     rng = np.random.default_rng(seed)
     p, R = np.zeros(3), I3
     out = []
@@ -169,7 +171,8 @@ def test_per_block_feed_is_respected(model, setup):
 
 def test_derivatives_are_consistent(plans, setup):
     """q from sample() is Setup.tip_to_platform of tip(); q̇, q̈ agree with the
-    finite differences of q (central, O(dt²))."""
+    finite differences of q (central, O(dt²)).
+    """
     for name in ('abc', 'small_arcs'):
         blocks, plan = plans[name]
         t, (x, R), (q, qd, qdd) = sampled(plan)
@@ -242,7 +245,8 @@ def _standstills(feed, eps=1e-5):
 
 def test_blends_do_blend(plans):
     """G64 P0.1: the feed drops to zero only at corners sharper than
-    MAX_BLEND_TURN; reversals stop exactly at each 180° corner."""
+    MAX_BLEND_TURN; reversals stop exactly at each 180° corner.
+    """
     blocks, plan = plans['small_arcs']
     sharp = sum(np.degrees(np.arccos(np.clip(_tangents(a)[1] @ _tangents(b)[0], -1, 1))) > 159.9
                 for a, b in zip(blocks[:-1], blocks[1:]))
@@ -272,7 +276,8 @@ def test_exact_stop_and_arc_accuracy(plans):
 
 def test_orientation_blend_and_pure_rotation(model, setup):
     """A pure reorientation (no tool-tip motion) is governed by the angular
-    limits; it is followed by blended moves with rotation."""
+    limits; it is followed by blended moves with rotation.
+    """
     R1 = rotation_abc(np.radians([30.0, 0.0, 0.0]))
     R2 = rotation_abc(np.radians([30.0, 8.0, 0.0]))
     b = [line([0, 0, 0], [0, 0, 0], 0.05, 1e-4, 1, I3, R1),
@@ -308,7 +313,8 @@ def test_trapezoidal_mode(model, setup):
 
 def test_drive_check_slows_the_feed_where_asked(model, setup):
     """A fake drive check that wants k = 2 wherever pₒ's X > 10 mm: the plan
-    halves the speed there, and its own check then passes (k ≤ 1)."""
+    halves the speed there, and its own check then passes (k ≤ 1).
+    """
     b = [line([0, 0, 0], [0.06, 0, 0], 0.1, None, 1)]
     x0 = setup.machine_origin[0] + 0.03
 
@@ -590,7 +596,8 @@ def test_tool_changes_plan_with_a_continuous_platform(tool_plan, model, setup):
 
 def test_tool_changes_land_each_tip_on_its_programmed_points(tool_plan, setup):
     """Each programmed end (G61: reached at rest) is reached by the platform pose that
-    puts THAT move's tool tip there, computed here by Setup.tip_to_platform."""
+    puts THAT move's tool tip there, computed here by Setup.tip_to_platform.
+    """
     prog, plan = tool_plan
     t, _, (q, _, _) = sampled(plan)
     RW = kin.rotation_zxz(q[:, 3:])
@@ -604,7 +611,8 @@ def test_tool_changes_land_each_tip_on_its_programmed_points(tool_plan, setup):
 
 def test_tool_change_stops_a_blended_run(model, setup):
     """Collinear G64 moves run through without slowing; a G43 H between two of them
-    is an exact stop (the tip jumps there): the feed is ~0 at the change."""
+    is an exact stop (the tip jumps there): the feed is ~0 at the change.
+    """
     def junction_feed(text, line_before):
         prog = parse_at_home(model, setup, text)
         plan = mo.plan_program(model, prog.setup, prog.blocks, LIM, DT)
@@ -628,7 +636,8 @@ def test_tool_change_stops_a_blended_run(model, setup):
 
 def test_a_tool_change_that_moves_the_platform_is_refused(model, setup):
     """The tip continuous across a change of tool means a platform jump of the tool
-    difference: refused as discontinuous, with the line."""
+    difference: refused as discontinuous, with the line.
+    """
     t1, t2 = setup.tool_tip(1), setup.tool_tip(2)
     b = [line([0, 0, -0.35], [0.01, 0, -0.35], n=4, tool=t1),
          line([0.01, 0, -0.35], [0.02, 0, -0.35], n=6, tool=t2)]

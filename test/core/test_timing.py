@@ -1,5 +1,6 @@
 """timing.PeriodClock: the real-time plant's simulated time keeps the wall
-clock's pace whatever the timer's lateness (the rule plant_node steps by)."""
+clock's pace whatever the timer's lateness (the rule plant_node steps by).
+"""
 import numpy as np
 import pytest
 
@@ -39,7 +40,8 @@ def test_a_gap_beyond_the_cap_is_not_simulated_but_the_clock_resyncs():
 
 def test_simulated_time_follows_the_wall_clock_under_random_lateness():
     """However the ticks are late (within the cap), the simulated time stays
-    within half a period of the wall clock and the steps add up to it."""
+    within half a period of the wall clock and the steps add up to it.
+    """
     rng = np.random.default_rng(7)
     c = PeriodClock(P, 0, 25)
     now, steps = 0, 0
@@ -91,7 +93,8 @@ def test_a_restarted_clock_is_adopted_after_a_few_consistent_ticks():
 
 def test_alternating_bogus_ticks_never_form_a_timeline():
     """Stray ticks at random far times, interleaved with the genuine clock,
-    never get adopted, and the genuine clock advances by its own steps only."""
+    never get adopted, and the genuine clock advances by its own steps only.
+    """
     rng = np.random.default_rng(11)
     g = ClockGuard(10 * P, adopt_after=5)
     t = 10 * S

@@ -19,7 +19,8 @@ def central(f, t, h=H):
 
 def interior_times(traj, n, seed, margin=1e-3):
     """n seeded random times inside (0, duration), at least ``margin`` s away
-    from every corner of the velocity profile (where q̈ jumps)."""
+    from every corner of the velocity profile (where q̈ jumps).
+    """
     rng = np.random.default_rng(seed)
     t = rng.uniform(0, traj.duration, 20 * n)
     bp = traj.profile.breakpoints
@@ -190,7 +191,8 @@ def test_linear_move_ends_exactly_at_goal(model):
 
 def test_linear_move_angles_stay_continuous_across_pi():
     """φ from 3.0 to −3.0 rad is a 0.28 rad turn through π: the angles must
-    not jump by 2π, and the end is the goal's rotation on the start's branch."""
+    not jump by 2π, and the end is the goal's rotation on the start's branch.
+    """
     q0 = np.array([0.0, 0.3, 0.0, 3.0, -1.5, 0.0])
     q1 = np.array([0.0, 0.3, 0.0, -3.0, -1.5, 0.0])
     mv = tr.LinearMove(q0, q1, **LIMITS)

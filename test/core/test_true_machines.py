@@ -104,7 +104,8 @@ def test_demo_options():
 def test_path_distance_matches_the_circle_distance():
     """A finely sampled circle as the polyline: the windowed distance equals
     the exact distance from the circle (analysis.circle_distance) within the
-    chords' sag, for points that lag or lead along it."""
+    chords' sag, for points that lag or lead along it.
+    """
     th = np.linspace(0.0, math.pi, 20001)
     path = np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], -1)
     rng = np.random.default_rng(0)
@@ -134,7 +135,8 @@ def pocket():
 
 def test_sample_plan_usage_is_that_of_the_sampled_struts(pocket):
     """The limits' usage against finite differences of the strut lengths (not
-    the planner's own rates): the plan keeps every strut within its limits."""
+    the planner's own rates): the plan keeps every strut within its limits.
+    """
     model, _text, plan, sp = pocket
     T = 1e-3
     L = kin.strut_lengths(model, sp.q)

@@ -50,7 +50,8 @@ def need_ros2(launch: bool = False):
 
 class Terminal:
     """One command as if typed in its own terminal: own process group, output
-    in a log file; ``ctrl_c()`` is SIGINT to the group."""
+    in a log file; ``ctrl_c()`` is SIGINT to the group.
+    """
 
     def __init__(self, *argv: str, env: dict | None = None):
         self.argv = [str(a) for a in argv]
@@ -209,7 +210,8 @@ def diag_values(probe, fqn: str, key: str, timeout=60.0) -> dict:
 
 def test_ros2_pkg_prefix_finds_the_params_files():
     """``CFG=$(ros2 pkg prefix hexapod_control)/share/hexapod_control/config``
-    (the README's apt section) holds the params files its commands name."""
+    (the README's apt section) holds the params files its commands name.
+    """
     need_ros2()
     r = run('ros2', 'pkg', 'prefix', 'hexapod_control', timeout=60)
     assert r.returncode == 0, r.stderr
@@ -238,7 +240,8 @@ APT_COMMANDS = {
 
 def test_every_ros2_command_of_the_readme_apt_section_is_run_here():
     """Each ``ros2`` command the README's apt section tells users to type is
-    one of APT_COMMANDS, whose tests (in this file) run it."""
+    one of APT_COMMANDS, whose tests (in this file) run it.
+    """
     readme = (Path(__file__).resolve().parents[2] / 'README.md').read_text()
     section = readme.split('## On an apt-installed ROS 2 Jazzy', 1)[1].split('\n## ', 1)[0]
     section = re.sub(r'(^|\s)# .*', '', section, flags=re.M)           # shell comments
@@ -254,7 +257,8 @@ def test_every_ros2_command_of_the_readme_apt_section_is_run_here():
 @pytest.fixture(scope='class')
 def run_graph():
     """The four nodes by ``ros2 run`` with their params files, lockstep (the
-    machine reaches a target at any machine load)."""
+    machine reaches a target at any machine load).
+    """
     need_ros2()
     extra = {'plant_node': ['-p', 'mode:=lockstep']}
     terms = {n: Terminal('ros2', 'run', 'hexapod_control', n, '--ros-args', '--params-file',
@@ -296,7 +300,8 @@ class TestRos2Run:
     def test_ros2_run_target_wait(self, run_graph):
         """The README's ``ros2 run hexapod_control target 20 300 0 mm --wait``
         (after the topic pub test: the machine is there already, and the same
-        target again must end in ``done`` too)."""
+        target again must end in ``done`` too).
+        """
         r = run('ros2', 'run', 'hexapod_control', 'target', '20', '300', '0', 'mm', '--wait',
                 timeout=180)
         assert r.returncode == 0 and 'done' in r.stdout.lower(), (r.returncode, r.stdout, r.stderr)
@@ -349,7 +354,8 @@ def test_ros2_launch_sim_real_time_default(terminals, probe):
     """sim.launch.py as shipped: the four nodes in real time, friction on neither
     side (both say so), and controller.launch.py friction:=true beside it in its
     own namespace: the three controller nodes, no plant, the controller
-    compensating μ = 0.1.  Ctrl-C: exit 0."""
+    compensating μ = 0.1.  Ctrl-C: exit 0.
+    """
     need_ros2(launch=True)
     sim = terminals('ros2', 'launch', 'hexapod_control', 'sim.launch.py')
     ctl = terminals('ros2', 'launch', 'hexapod_control', 'controller.launch.py', 'namespace:=/ctl',
@@ -379,7 +385,8 @@ def test_ros2_launch_sim_real_time_default(terminals, probe):
 
 def test_ros2_launch_sim_lockstep_in_a_namespace_reaches_a_target(terminals):
     """mode:=lockstep namespace:=/cell1: a target published with ros2 topic pub
-    is reached (motion_status done, pose_estimate at it); Ctrl-C: exit 0."""
+    is reached (motion_status done, pose_estimate at it); Ctrl-C: exit 0.
+    """
     need_ros2(launch=True)
     sim = terminals('ros2', 'launch', 'hexapod_control', 'sim.launch.py', 'mode:=lockstep',
                     'namespace:=/cell1')
@@ -412,7 +419,8 @@ def test_bringup_then_target_and_monitor(terminals):
     lockstep (``--mode lockstep``): the target is reached whatever the load of
     the host (in real time a loaded host's stall trips the drive watchdog, as
     it should; test_ros2_launch_sim_real_time_default starts and stops that
-    graph)."""
+    graph).
+    """
     require_install(*NODES, 'bringup', 'target', 'monitor')
     env = {'PATH': f'{LIB}{os.pathsep}{os.environ["PATH"]}'}      # scripts/env.sh does this
     up = terminals('bringup', '--mode', 'lockstep', env=env)

@@ -61,7 +61,8 @@ def _msg(type_name):
 
 class Hostile:
     """Seeded generator of hostile messages, serialized (bytes) for every
-    input topic; ``now_ns()`` gives the stamps a genuine message would carry."""
+    input topic; ``now_ns()`` gives the stamps a genuine message would carry.
+    """
 
     BAD = (math.nan, math.inf, -math.inf, 1e300, -1e300)
 
@@ -201,7 +202,8 @@ class Hostile:
 
     def garbage(self, key, data):
         """Truncated bytes or random bytes (after the CDR encapsulation header,
-        which the middleware checks before it sends anything) for key's type."""
+        which the middleware checks before it sends anything) for key's type.
+        """
         if self.rng.random() < 0.5 and len(data) > 8:
             return key, data[:int(self.rng.integers(4, min(16, len(data))))]
         return key, data[:4] + bytes(self.rng.integers(0, 256, int(self.rng.integers(1, 64)),
@@ -278,7 +280,8 @@ def graph(request):
 
 class VoltageTap:
     """Every motor_voltages message on the wire, serialized, so the probe's
-    own hostile ones (kept in ``injected``) are told apart exactly."""
+    own hostile ones (kept in ``injected``) are told apart exactly.
+    """
 
     def __init__(self, probe):
         from rclpy.serialization import deserialize_message
@@ -295,7 +298,8 @@ class VoltageTap:
     def controller_voltages(self):
         """(n, 6) the voltages the controller sent (the probe's own left out:
         the middleware pads a payload to 4 bytes, so trailing zeros do not
-        count; what does not deserialize is not the controller's)."""
+        count; what does not deserialize is not the controller's).
+        """
         own = {b.rstrip(b'\0') for b in self.injected}
         v = []
         for b in self.seen:
@@ -443,7 +447,8 @@ def test_hostile_input_at_the_servo_rate(graph):
 def _starved(plant) -> str:
     """Why the plant's record shows a loop starved of CPU ('' if it does
     not): a stall beyond the drive watchdog's time (simulated time skipped),
-    or most of its ticks late."""
+    or most of its ticks late.
+    """
     lost = float(plant.get('unsimulated_s', 0) or 0)
     late, steps = int(plant.get('late_cycles', 0) or 0), int(plant.get('steps', 1) or 1)
     if lost > 0 or late > 0.3 * steps:
@@ -455,7 +460,8 @@ def _operator_recovery(probe, tgt, frame) -> str:
     """docs/safety.md's procedure after a stop, when one happened: a
     following-error fault → a pose_target at pose_estimate, then
     feedforward's reset_fault; the plant on its brakes (drive watchdog) →
-    reset_fault re-enables the drives.  Returns what was done ('' if nothing)."""
+    reset_fault re-enables the drives.  Returns what was done ('' if nothing).
+    """
     from std_srvs.srv import Trigger
     ff, plant = _counts(probe, 'feedforward_node'), _counts(probe, 'plant_node')
     done = []

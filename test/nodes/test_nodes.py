@@ -48,7 +48,8 @@ class Loop:
 
     def next_stamp(self) -> int:
         """A target stamp on the nodes' (sim) clock, after the previous one: ik_node
-        refuses a stamp more than max_stamp_lead ahead of its clock."""
+        refuses a stamp more than max_stamp_lead ahead of its clock.
+        """
         self._stamp = max(self._stamp + 1, self.sim_ns())
         return self._stamp
 
@@ -542,7 +543,8 @@ def test_services_answer_while_the_lockstep_loop_runs_flat_out(loop):
     """An operator's parameter get and Trigger call are answered by every
     node while the lockstep loop runs as fast as the host lets it (a move in
     progress).  The deadline is the operator's (1 s, issue 15 §6) times a
-    margin for a shared host; the figures are printed (-s)."""
+    margin for a shared host; the figures are printed (-s).
+    """
     from std_srvs.srv import Trigger
     goal = loop.hold + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
     t_sent = time.monotonic()

@@ -32,7 +32,8 @@ LONG = PREAMBLE + 'G1 X{x} Y0 Z0 F6000\nG1 X0\nM2\n'
 
 def long_program(x_mm=150.0, tag=''):
     """A there-and-back line along X of M (0.1 m/s); ``tag`` (a comment) makes
-    the text, and so the program id, unique."""
+    the text, and so the program id, unique.
+    """
     return LONG.format(x=x_mm) + (f'({tag})\n' if tag else '')
 
 

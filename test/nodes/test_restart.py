@@ -136,7 +136,8 @@ class Machine:
 
     def record_all(self):
         """From now on also the estimates, setpoints and voltages: best effort,
-        a short queue (the probe must not fall behind, its replies neither)."""
+        a short queue (the probe must not fall behind, its replies neither).
+        """
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         c = self.probe.contract
@@ -168,7 +169,8 @@ class Machine:
         """Publish a pose_target at q; wait until it is done; returns its stamp.
         Sent again (the same message) until ik_node reports on it: a killed
         node's reader stays matched until its lease expires, so a publisher
-        that sees a subscriber may not yet see the restarted one."""
+        that sees a subscriber may not yet see the restarted one.
+        """
         pub = self.probe.wait_matched('pose_target', timeout=LONG)
         stamp = time.time_ns()
         msg = cv.pose_stamped_to_msg(q, stamp, 'world')
@@ -251,7 +253,8 @@ def test_a_killed_node_restarted_leaves_a_safe_machine_and_the_operator_brings_i
     for a machine, and the controller stops it (a following-error trip, the
     drive watchdog) — as test_demo_realtime.py accepts, such a stop before
     the kill is not this test's subject: the case starts again on a fresh
-    graph, at most ATTEMPTS times.  After the kill nothing is excused."""
+    graph, at most ATTEMPTS times.  After the kill nothing is excused.
+    """
     require_install(*graph.SIM_NODES)
     exe = case.split('-')[0]
     why = []

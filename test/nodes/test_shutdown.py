@@ -62,7 +62,8 @@ LINE = re.compile(r'^\[(DEBUG|INFO|WARN|ERROR|FATAL)\] \[(\d+\.\d+)\]')
 def stop_problems(text: str, t_signal: float, signame: str | None) -> list:
     """What is wrong with a process's output around a stop: a Traceback or
     FATAL anywhere, anything but INFO lines from the first line stamped at or
-    after ``t_signal`` (time.time()), no ``stopping (<signame>)`` line."""
+    after ``t_signal`` (time.time()), no ``stopping (<signame>)`` line.
+    """
     problems = [f'{bad!r} in the output' for bad in ('Traceback', 'FATAL', 'context is invalid')
                 if bad in text]
     after = False
@@ -95,7 +96,8 @@ def _wait_active(graph: dict, timeout: float = 90.0) -> list:
     feedforward's voltages are waited for too, but a node that latched a stop
     at the real-time start-up on a loaded host (a following-error trip: no
     voltages; a lost pose: no estimate) only has to report on /diagnostics.
-    Returns the quiet topics."""
+    Returns the quiet topics.
+    """
     from ros_helpers import diagnostics_of
     probe = Probe('shutdown')
     quiet = []
@@ -124,7 +126,8 @@ def _start_graph(start):
 
 def _stop_and_check(procs: dict, kind: str, second: bool, wait=lambda p, t: p.wait(t)) -> dict:
     """Signal every process (``procs``: name -> Popen-like with .pid), a second
-    signal 20 ms later if ``second``; returns name -> (rc, t_signal)."""
+    signal 20 ms later if ``second``; returns name -> (rc, t_signal).
+    """
     t_sig = {}
     for name, p in procs.items():
         t_sig[name] = time.time()
@@ -145,7 +148,8 @@ def _stop_and_check(procs: dict, kind: str, second: bool, wait=lambda p, t: p.wa
 
 def _tools():
     """monitor, record and target as a user starts them; target waits for an
-    ik_node in a namespace that has none (so it is still waiting when stopped)."""
+    ik_node in a namespace that has none (so it is still waiting when stopped).
+    """
     mcap = log_dir() / f'shutdown-{os.getpid()}-{time.monotonic_ns()}.mcap'
     specs = {
         'monitor': (['--plain', '--rate', '5'], [], '--- frame 1'),

@@ -99,7 +99,8 @@ def test_stop_signals_record_the_first_signal_and_count_the_rest():
 @contextlib.contextmanager
 def _private_node(prefix: str):
     """A HexapodNode on its own rclpy context (no process, no other node on it):
-    yields (node, context); the node is destroyed and the context shut down after."""
+    yields (node, context); the node is destroyed and the context shut down after.
+    """
     import rclpy
     from rclpy.context import Context
 
@@ -158,7 +159,8 @@ def test_a_stopping_node_acts_on_no_more_input():
     """After the stop signal (run() sets ``stopping``) a message that arrives
     before the executor returns is not acted on: a drive_enable false that
     reaches the plant between its signal and its stop must not change its
-    state (and log a WARN after the signal)."""
+    state (and log a WARN after the signal).
+    """
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Bool
 

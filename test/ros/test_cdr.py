@@ -1,6 +1,7 @@
 """The CDR writers (hexapod_control.cdr) against rclpy's own (de)serializer:
 every field of every writer's bytes reads back as written, and rclpy reads
-them as the message the conversions module builds from the same values."""
+them as the message the conversions module builds from the same values.
+"""
 import math
 
 import numpy as np
@@ -135,7 +136,8 @@ def test_raw_input_reads_the_writers_layout_by_offsets_and_equals_the_general_pa
     """A message as our writers lay it out is read by offsets (the reader hits)
     and gives bit for bit what rclpy's deserializer + the validating conversion
     give; rclpy's own serialization of the same message gives the same values
-    whichever path it takes."""
+    whichever path it takes.
+    """
     from rclpy.serialization import serialize_message
     _, inp, enc, build, _ = _raw_inputs()[which]
     rng = np.random.default_rng(which)
@@ -159,7 +161,8 @@ def test_raw_input_reads_the_writers_layout_by_offsets_and_equals_the_general_pa
 @pytest.mark.parametrize('which', [0, 1, 2])
 def test_raw_input_refuses_with_the_general_paths_reasons(which):
     """NaN/inf, wrong names, frame or lengths miss the reader and are refused by
-    the general path with its code."""
+    the general path with its code.
+    """
     from rclpy.serialization import serialize_message
     name, inp, enc, build, _ = _raw_inputs()[which]
     z = np.zeros(6)
@@ -193,7 +196,8 @@ def test_raw_input_refuses_with_the_general_paths_reasons(which):
 
 def test_raw_bytes_cross_dds_unchanged_and_hit_the_reader():
     """Bytes published by a writer arrive at a raw subscription as they were
-    sent (Fast DDS, in one process), so the nodes' readers take the offset path."""
+    sent (Fast DDS, in one process), so the nodes' readers take the offset path.
+    """
     import time
 
     import rclpy

@@ -1,6 +1,7 @@
 """The input rules without processes: plausibility bounds of every field, the
 stamp window, the brake latch of the drives, and feedforward_node's cycle
-(in-process, no spinning): a numerical failure ends in the hold for its stamp."""
+(in-process, no spinning): a numerical failure ends in the hold for its stamp.
+"""
 import math
 
 import numpy as np
@@ -54,7 +55,8 @@ def test_bounds_follow_the_machine(model, bounds):
 def test_every_reachable_pose_and_the_shipped_motion_are_plausible(model, bounds):
     """Random poses that check_pose accepts, and the circle of the demo
     sampled with its rates, lie well inside the boxes: the bounds refuse no
-    genuine input."""
+    genuine input.
+    """
     from hexapod_control.trajectory import circle_path
     rng = np.random.default_rng(0)
     Q = model.home_pose + rng.uniform(-1, 1, (4000, 6)) * [0.8, 0.6, 0.8, 0.6, 0.4, 0.6]
@@ -131,7 +133,8 @@ def test_a_huge_finite_value_in_any_field_is_refused_as_implausible(model, bound
     """1e300 (and -1e300, and a value just past the bound) in every element of
     every field of every servo-rate input is refused with IMPLAUSIBLE, on the
     offset path (our writers' layout) and on the general one (rclpy's
-    objects) alike; the genuine message passes both."""
+    objects) alike; the genuine message passes both.
+    """
     inp, enc, fields = _raw_inputs(bounds)[which]
     good = _genuine(model, which)
     raw = enc(S, *good) if path == 'offsets' else _general(which, good, S)
@@ -156,7 +159,8 @@ def test_a_huge_finite_value_in_any_field_is_refused_as_implausible(model, bound
 
 def test_feedback_effort_nan_is_refused_and_an_empty_effort_accepted(model, bounds):
     """The effort nobody reads must still be finite when present (offset and
-    general path); an empty one (a publisher without force sensing) passes."""
+    general path); an empty one (a publisher without force sensing) passes.
+    """
     from rclpy.serialization import serialize_message
     inp, enc, _ = _raw_inputs(bounds)['feedback']
     l = kin.strut_lengths(model, model.home_pose)
@@ -209,7 +213,8 @@ def test_pose_targets_outside_the_box_are_refused_before_any_computation(model, 
 
 def test_stamp_window_refuses_without_advancing():
     """Ahead of the clock by more than the lead, or behind it by more than the
-    age: refused, and the guard is as it was — the genuine stream goes on."""
+    age: refused, and the guard is as it was — the genuine stream goes on.
+    """
     g = cv.StampGuard(lead=1.0, age=10.0)
     now = 1000 * S
     g.take(now - S, now)
@@ -238,7 +243,8 @@ def test_stamp_window_refuses_without_advancing():
 
 def test_a_negative_stamp_is_never_a_time():
     """On sim time the clock starts near 0, so a stamp of -5 s lies within the
-    age of the window: refused all the same, before it is compared."""
+    age of the window: refused all the same, before it is compared.
+    """
     g = cv.StampGuard(allow_zero=True, lead=1.0, age=10.0)
     for bad in (-5 * S, -1):
         with pytest.raises(cv.InputError) as e:
@@ -251,7 +257,8 @@ def test_a_negative_stamp_is_never_a_time():
 def test_stamp_window_poisoning_by_one_future_message():
     """The attack of issue 15: one message stamped a year ahead, then the
     genuine stream. Without the window the stream is 'backwards' for a year;
-    with it the poison is refused and every genuine stamp is taken."""
+    with it the poison is refused and every genuine stamp is taken.
+    """
     year = 365 * 86400 * S
     old = cv.StampGuard(lead=1e9, age=1e9)          # a window that lets everything in
     new = cv.StampGuard()
@@ -344,7 +351,8 @@ class _Pub:
 def ff_node():
     """feedforward_node in a private context on sim time (stamp sync, as in
     lockstep), never spun: the test calls its callbacks with serialized
-    messages and reads what it published."""
+    messages and reads what it published.
+    """
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
@@ -374,7 +382,8 @@ def test_a_numeric_failure_in_a_cycle_sends_the_hold_for_its_stamp(ff_node, mode
     voltages for its stamp — the hold of the last regulated pose at rest,
     equal to a normal cycle there — marks the stamp done and counts it; the
     next stamp is computed normally.  (Before: FloatingPointError after the
-    stamp was marked done, no voltages, the lockstep loop stopped.)"""
+    stamp was marked done, no voltages, the lockstep loop stopped.)
+    """
     from hexapod_control.nodes import feedforward_node as ffm
     node = ff_node
     _lockstep(node, model, 1_000_000)
@@ -419,7 +428,8 @@ def test_hostile_setpoints_leave_the_lockstep_cycle_untouched(ff_node, model):
     """A setpoint with a 1e300 rate at the current stamp, and one stamped a
     year ahead, are refused (IMPLAUSIBLE, STAMP_AHEAD) before anything is
     computed or remembered; the genuine setpoint of that stamp is then
-    computed as if they had never come."""
+    computed as if they had never come.
+    """
     node = ff_node
     _lockstep(node, model, 1_000_000)
     z = np.zeros(6)
@@ -443,7 +453,8 @@ def test_a_following_error_hold_holds_where_the_struts_stand_after_a_watchdog_st
     voltage, the drives on their brakes), but the lengths it holds are the
     first measured ones when the feedback returns — not the ones from before
     the stop, which came from feedback going stale (a dead plant, a cut
-    link): resuming would pull the machine there."""
+    link): resuming would pull the machine there.
+    """
     node = ff_node
     _lockstep(node, model, 1_000_000)
     far = model.home_pose + np.array([0.0, 0.008, 0.0, 0.0, 0.0, 0.0])   # beyond the 5 mm limit

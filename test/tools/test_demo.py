@@ -115,7 +115,8 @@ def test_every_file_written(demo):
 
 def test_mcap_reads_back_with_rosbags(demo):
     """Counts in the file (rosbags) = the recorder's counts; every lockstep
-    cycle is in it: one voltage per plant command, one feedback per step."""
+    cycle is in it: one voltage per plant command, one feedback per step.
+    """
     from rosbags.highlevel import AnyReader
     out, s, _ = demo
     counts = s['mcap']['counts']

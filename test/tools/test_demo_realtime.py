@@ -70,7 +70,8 @@ def _largest_tick_gap_periods(s) -> float:
 def _summary(demo_rt, accuracy=False):
     """The run's summary.json.  A run the controller stopped safely is
     accepted only with a stall in its recording; tests of ``accuracy`` then
-    skip (with the stall's figures) and test_realtime_stop_is_safe checks the stop."""
+    skip (with the stall's figures) and test_realtime_stop_is_safe checks the stop.
+    """
     out, r = demo_rt
     stopped = r.returncode == 1 and any(m in r.stderr for m in SAFE_STOPS)
     if not stopped:
@@ -107,7 +108,8 @@ def test_realtime_demo_runs_through_and_writes_every_file(demo_rt):
 
 def test_realtime_stop_is_safe(demo_rt):
     """When the controller stopped the machine (only after a stall, see
-    _summary), it did so by the documented hold, and nothing crashed."""
+    _summary), it did so by the documented hold, and nothing crashed.
+    """
     out, r = demo_rt
     s = _summary(demo_rt)
     if r.returncode == 0:

@@ -1,6 +1,7 @@
 """The documentation: generated files current, links that resolve, the README
 within its brief, the paper's numbers in docs/equations.md equal to the
-machine file and the code, no measurements in parameter descriptions."""
+machine file and the code, no measurements in parameter descriptions.
+"""
 from pathlib import Path
 import re
 
@@ -24,7 +25,8 @@ def _markdown_files():
 
 def test_generated_docs_are_current():
     """docs/parameters.md, docs/topics.md and the README's tables are what
-    gen_docs makes of the parameter specs, the params files and the contract."""
+    gen_docs makes of the parameter specs, the params files and the contract.
+    """
     stale = [str(p.relative_to(ROOT)) for p, text in gen_docs.generate().items()
              if not p.is_file() or p.read_text() != text]
     assert not stale, f'run `{gen_docs.REGENERATE}` and commit: {stale}'
@@ -48,7 +50,8 @@ def test_check_mode_reports_a_stale_file(tmp_path, monkeypatch, capsys):
 
 def test_parameters_md_lists_every_declared_parameter_once_per_node():
     """Every ParamSpec of every node, and every value a params file sets, is in
-    docs/parameters.md; nothing else is."""
+    docs/parameters.md; nothing else is.
+    """
     text = (DOCS / 'parameters.md').read_text()
     sections = dict(re.findall(r'^## (.+?)\n(.*?)(?=^## |\Z)', text, re.M | re.S))
     specs = gen_docs.node_specs()
@@ -66,7 +69,8 @@ def test_parameters_md_lists_every_declared_parameter_once_per_node():
 
 def test_readme_tables_follow_the_contract():
     """The README's topic table names each topic with the contract's type and
-    QoS profile; its service table each service with its type."""
+    QoS profile; its service table each service with its type.
+    """
     text = README.read_text()
     c = load_contract()
     rows = {cells[1].strip('` '): [x.strip() for x in cells[2:-1]] for cells in
@@ -91,7 +95,8 @@ def _slug(heading: str) -> str:
 @pytest.mark.parametrize('md', _markdown_files(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_links_resolve(md):
     """Every relative link points at a file or folder of the repository (and
-    an anchor at a heading of its file); nothing points outside the repository."""
+    an anchor at a heading of its file); nothing points outside the repository.
+    """
     text = md.read_text()
     bad = []
     for target in re.findall(r'\]\(([^)\s]+)\)', text):
@@ -127,7 +132,8 @@ def test_nothing_cites_files_users_do_not_have():
     """The shipped text cites docs/equations.md, not the model file of the
     development machine, which a user's clone does not have.  Only the
     optional developer tools (``../shared/tools``: the real ros2 CLI, which
-    tests use when present and skip without) may be named."""
+    tests use when present and skip without) may be named.
+    """
     gone = re.compile(r'\.\./' + 'shared(?!/tools)|EQUATIONS' + r'\.md')
     found = []
     for sub in ('hexapod_control', 'config', 'msg_configs', 'docs', 'test', 'bench'):
@@ -167,7 +173,8 @@ def _md_table(text: str, after: str) -> np.ndarray:
 
 def test_equations_md_has_the_machine_files_geometry_and_the_papers_examples(model):
     """Tables I and II of docs/equations.md are config/hexapod.yaml's points, and
-    its example pose, lengths (31) and Table III are what the code computes."""
+    its example pose, lengths (31) and Table III are what the code computes.
+    """
     from hexapod_control import kinematics as kin
     text = (DOCS / 'equations.md').read_text()
     np.testing.assert_array_equal(_md_table(text, 'Platform points').T, model.platform_points)
@@ -186,7 +193,8 @@ def test_equations_md_has_the_machine_files_geometry_and_the_papers_examples(mod
 
 def test_the_frames_drawing_is_drawn_from_the_machine_and_setup_files(tmp_path):
     """docs/frames.png (the README's Conventions) comes from gen_docs --figures:
-    the function draws a PNG from the shipped files."""
+    the function draws a PNG from the shipped files.
+    """
     from hexapod_control.model import load_model
     from hexapod_control.toolpath import load_setup
     from hexapod_control.tools._plots import frames_figure

@@ -1,6 +1,7 @@
 """The graph of sim.launch.py / controller.launch.py / bringup (tools/graph.py),
 without processes: nodes, params files, per-mode parameters, friction on both
-sides or neither, argument checks, and the launch files built from it."""
+sides or neither, argument checks, and the launch files built from it.
+"""
 import importlib.util
 import itertools
 from pathlib import Path
@@ -54,7 +55,8 @@ def test_ik_node_starts_where_the_machine_stands_except_in_the_lockstep_simulati
         mode, plant, start_from):
     """Real time and the controller graph: ik_node waits for the measured pose;
     the lockstep simulation starts at start_pose, where its plant starts
-    (the plant's initial_pose and ik_node's start_pose both default to home)."""
+    (the plant's initial_pose and ik_node's start_pose both default to home).
+    """
     specs = _by_exe(graph.nodes(mode=mode, plant=plant))
     assert specs['ik_node'].parameters['start_from'] == start_from
     assert f'start_from:={start_from}' in specs['ik_node'].ros_args()
@@ -63,7 +65,8 @@ def test_ik_node_starts_where_the_machine_stands_except_in_the_lockstep_simulati
 
 def test_shipped_params_files_and_node_defaults_agree_on_friction():
     """ros2 run of the nodes with or without their params files: the controller
-    compensates exactly the friction the plant simulates."""
+    compensates exactly the friction the plant simulates.
+    """
     from hexapod_control.nodes.feedforward_node import FeedforwardNode
     from hexapod_control.nodes.plant_node import PlantNode
 

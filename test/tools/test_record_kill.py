@@ -33,7 +33,8 @@ TOPIC = '/strut_feedback'
 
 def read_mcap(path):
     """[(seq, stamp_ns)] of the strut_feedback messages in ``path`` by the mcap
-    reader (mcap_ros2's decoder) and by rosbags, each; both must open the file."""
+    reader (mcap_ros2's decoder) and by rosbags, each; both must open the file.
+    """
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
     from rosbags.highlevel import AnyReader
@@ -64,7 +65,8 @@ def test_the_file_is_a_valid_mcap_after_every_write(tmp_path):
     """A copy of the file after every message reads back (both readers) with
     exactly the messages of the chunks finished so far — by size or by
     flush() — in order; after close() the file has its summary and every
-    message."""
+    message.
+    """
     from rclpy.serialization import serialize_message
     from mcap.reader import make_reader
     path = tmp_path / 'w.mcap'
@@ -129,7 +131,8 @@ class _Stream:
 @contextmanager
 def _recording(path):
     """The installed ``record`` writing strut_feedback to ``path`` and a probe
-    streaming to it, matched: yields (record process, stream); stops both."""
+    streaming to it, matched: yields (record process, stream); stops both.
+    """
     require_install('record')
     la = Launcher()
     probe = Probe('record_kill')
@@ -149,7 +152,8 @@ def _recording(path):
 def _snapshot(path):
     """The messages of a copy of the file taken now, while it is being written
     (both readers read the same bytes): [(seq, stamp_ns)].  A copy taken in
-    the middle of a write (one system call, µs) may end inside it: taken again."""
+    the middle of a write (one system call, µs) may end inside it: taken again.
+    """
     copy = path.with_suffix('.snapshot.mcap')
     for attempt in range(3):
         copy.write_bytes(path.read_bytes())
@@ -173,7 +177,8 @@ def test_sigkill_leaves_every_message_up_to_the_last_flushed_chunk(tmp_path):
     """While it runs, the file is readable and fills up a flush period behind
     the stream; killed mid-stream, it keeps a contiguous prefix no shorter
     than what was read from it just before; the loss (published before the
-    kill, not in the file) is reported."""
+    kill, not in the file) is reported.
+    """
     path = tmp_path / 'kill.mcap'
     with _recording(path) as (rec, s):
         # 2 s of stream, then keep streaming until the file holds the first

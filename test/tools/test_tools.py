@@ -75,7 +75,8 @@ def test_build_target_refuses(values, kw):
 
 def test_dry_run_tip_peaks_do_not_differentiate_across_a_tool_change():
     """run_program --dry-run's tip figures: the tip jumps 0.1 m at a tool change
-    (the platform at rest); the finite differences stay within each tool."""
+    (the platform at rest); the finite differences stay within each tool.
+    """
     from hexapod_control.tools.run_program import _tip_peaks
     T = 1e-3
     t = np.arange(0.0, 0.2, T)
@@ -92,7 +93,8 @@ def test_dry_run_tip_peaks_do_not_differentiate_across_a_tool_change():
 
 def test_message_definitions_parse_in_rosbags():
     """Every contract type's ros2msg schema (root + nested, === separated) is
-    accepted by an independent parser (rosbags)."""
+    accepted by an independent parser (rosbags).
+    """
     from rosbags.typesys import Stores, get_typestore
     from rosbags.typesys.msg import get_types_from_msg
     from hexapod_control.contract import load_contract
@@ -114,7 +116,8 @@ def test_message_definitions_parse_in_rosbags():
 @pytest.fixture(scope='module')
 def graph(module_launcher):
     """The four nodes, plant in lockstep, others on sim time; waits until the
-    loop runs (a pose estimate arrives)."""
+    loop runs (a pose estimate arrives).
+    """
     require_install(*NODES, 'target', 'monitor', 'record')
     procs = {'plant_node': module_launcher.start('plant_node', params={'mode': 'lockstep'})}
     for exe in NODES[1:]:
