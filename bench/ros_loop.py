@@ -209,7 +209,7 @@ COUNTERS = {'plant_node': ('steps', 'late_cycles', 'steps_on_previous_command'),
 
 
 def counters(diag: dict) -> dict:
-    """node -> (stamp [ns], cycles, late cycles, stale cycles) from the latest
+    """Map node -> (stamp [ns], cycles, late cycles, stale cycles) from the latest
     /diagnostics of each (0 for a counter the node does not have).
     """
     out = {}

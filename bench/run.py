@@ -197,7 +197,7 @@ def bench_drivecheck(model):
 
 
 def _contour_program(n):
-    """n small G1 segments (≈ 0.05 mm) along a 7-lobed contour of ≈ 30 mm
+    """Program of n small G1 segments (≈ 0.05 mm) along a 7-lobed contour of ≈ 30 mm
     radius, G64 P0.01 mm: a CAM-like part program.
     """
     from hexapod_control.toolpath import Blend, Line, Source

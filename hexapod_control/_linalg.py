@@ -46,7 +46,7 @@ except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
 
 
 def solve_one(A, b):
-    """x = A⁻¹b for one system: A (n, n), b (n,) → (n,); non-finite x when A
+    """Solve one system, x = A⁻¹b: A (n, n), b (n,) → (n,); non-finite x when A
     is singular.
     """
     if _gesv1 is not None:

@@ -91,7 +91,7 @@ class _Layout:
         self.string(frame_id)
 
     def doubles(self, name: str, n: int) -> None:
-        """n float64 in place (a fixed array or the body of a sequence)."""
+        """Reserve n float64 in place (a fixed array or the body of a sequence)."""
         if n:
             self._align(8)
         self.slots[name] = (len(self.buf), n)

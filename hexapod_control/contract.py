@@ -127,7 +127,7 @@ class Contract:
         return _import_type(self.service(key).type)
 
     def qos(self, key: str, reader: bool = False):
-        """rclpy QoSProfile of ``key``: the writer's (``depth``: the history a
+        """The rclpy QoSProfile of ``key``: the writer's (``depth``: the history a
         reliable writer keeps for slow readers) or, with ``reader=True``, a
         node's real-time subscription (``reader_depth`` when the profile has
         one: the backlog a node that fell behind works through;
@@ -155,7 +155,7 @@ class Contract:
         return self.frames[f]
 
     def terms(self) -> tuple:
-        """Names of the feedforward terms (feedforward_terms.terms)."""
+        """Names of the feedforward terms, as the contract's feedforward_terms.terms lists them."""
         return tuple(self.topic('feedforward_terms').extra.get('terms', ()))
 
     @property

@@ -97,7 +97,7 @@ def header_stamp_ns(msg) -> int:
 
 
 def ns_to_stamp(ns: int):
-    """int nanoseconds (>= 0) -> builtin_interfaces/Time."""
+    """Nanoseconds (int >= 0) -> builtin_interfaces/Time."""
     from builtin_interfaces.msg import Time
     sec, nsec = divmod(int(ns), 1_000_000_000)
     return Time(sec=sec, nanosec=nsec)
@@ -278,7 +278,7 @@ def pose_stamped_bytes(writer, q, stamp_ns: int) -> bytes:
 
 def pose_from_msg(msg, frame_id: str | None = None, reference=None,
                   tolerance: float = QUATERNION_TOLERANCE, bounds=None) -> np.ndarray:
-    """q (6,) from a geometry_msgs/PoseStamped (or Pose when frame_id is None).
+    """Pose q (6,) from a geometry_msgs/PoseStamped (or Pose when frame_id is None).
 
     The z-x-z angles are taken on the branch nearest ``reference`` (3,) (or
     a full pose (6,); default θ <= 0, see kinematics.euler_zxz_from_rotation).

@@ -219,14 +219,14 @@ class DriveTerms:
         return x[:, None] if x.ndim == 1 else x
 
     def current(self, k=1.0):
-        """i (N, 6) [A] without friction, the path traversed k times slower
+        """Current i (N, 6) [A] without friction, the path traversed k times slower
         (k scalar or (N,) ≥ 1: locally uniform).
         """
         x = self._x(k)
         return (self.A * x + self.B) * x + self.C
 
     def voltage(self, k=1.0):
-        """v (N, 6) [V] without friction at stretch k (as :meth:`current`)."""
+        """Voltage v (N, 6) [V] without friction at stretch k (as :meth:`current`)."""
         x = self._x(k)
         di = x * ((self.dA * x + self.dB) * x + self.dC)
         return self.resistance * self.current(k) + self.W * x + self.inductance * di
@@ -251,7 +251,7 @@ class DriveTerms:
         return x, lim_i, lim_v
 
     def scaling(self, margin: float = 0.9):
-        """k (N,) ≥ 1: the smallest stretch after which |i| ≤ margin·current_limit
+        """Stretch k (N,) ≥ 1: the smallest stretch after which |i| ≤ margin·current_limit
         and |v| ≤ margin·voltage_limit (each tightened by the friction bound)
         hold at k and at every k' > k; inf where they fail at rest or a
         coefficient is not finite (singular pose).

@@ -70,13 +70,13 @@ def motor_voltage(model, i, di_dt, ld):
 
 
 def clamp_voltage(model, v):
-    """v (..., 6) [V] clipped to ±motor.voltage_limit (the amplifier rail)."""
+    """Voltage v (..., 6) [V] clipped to ±motor.voltage_limit (the amplifier rail)."""
     lim = model.motor.voltage_limit
     return np.clip(np.asarray(v, dtype=float), -lim, lim)
 
 
 def clamp_current(model, i):
-    """i (..., 6) [A] clipped to ±motor.current_limit (the amplifier's current limit)."""
+    """Current i (..., 6) [A] clipped to ±motor.current_limit (the amplifier's current limit)."""
     lim = model.motor.current_limit
     return np.clip(np.asarray(i, dtype=float), -lim, lim)
 

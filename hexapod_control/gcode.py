@@ -225,7 +225,7 @@ def _frozen(a) -> np.ndarray:
 
 
 def _from_frame(R, p, v):
-    """p + R v for 3-tuples (R as row tuples): a point of frame (p, R) in its parent."""
+    """Compute p + R v for 3-tuples (R as row tuples): a point of frame (p, R) in its parent."""
     r0, r1, r2 = R
     return (p[0] + r0[0] * v[0] + r0[1] * v[1] + r0[2] * v[2],
             p[1] + r1[0] * v[0] + r1[1] * v[1] + r1[2] * v[2],

@@ -1027,9 +1027,9 @@ class Plan:
         return self._q(s, st)
 
     def tip(self, t):
-        """(p_tip (T, 3) in M [m], M_R_T (T, 3, 3)) at times t (T,) [s]: the tip of
-        the tool in use at each time (at a tool change, where the platform is at
-        rest, the new tool's).
+        """The tip of the tool in use at each of the times t (T,) [s] (at a tool
+        change, where the platform is at rest, the new tool's), as
+        (p_tip (T, 3) in M [m], M_R_T (T, 3, 3)).
         """
         t = np.atleast_1d(np.asarray(t, float))
         s = _profile_at(self._P, t)[0]
@@ -1037,7 +1037,7 @@ class Plan:
         return ev['p'], ev['R']
 
     def sample_info(self, t):
-        """dict of arrays at t (T,): s [m] along the path, feed [m/s] (tool-tip
+        """Dict of arrays at t (T,): s [m] along the path, feed [m/s] (tool-tip
         speed), line (program line), tool-tip velocity/acceleration/jerk norms
         'accel' [m/s²], 'jerk' [m/s³]: of the tip of the tool in use at each time,
         tool (T, 3) [m] that tool's tip in P, feed_programmed [m/s] (the piece's

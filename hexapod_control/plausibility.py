@@ -134,22 +134,22 @@ class InputBounds:
     # -- message views: field name -> Box
     @property
     def cartesian(self) -> Mapping[str, Box]:
-        """setpoint/cartesian (JointTrajectory point over the pose coordinates)."""
+        """The boxes of setpoint/cartesian, a JointTrajectory point over the pose coordinates."""
         return {'positions': self.pose, 'velocities': self.pose_rate,
                 'accelerations': self.pose_acc}
 
     @property
     def struts(self) -> Mapping[str, Box]:
-        """setpoint/struts (JointTrajectory point over the struts)."""
+        """The boxes of setpoint/struts, a JointTrajectory point over the struts."""
         return {'positions': self.length, 'velocities': self.strut_rate,
                 'accelerations': self.strut_acc}
 
     @property
     def joint_state(self) -> Mapping[str, Box]:
-        """strut_feedback (JointState of the struts)."""
+        """The boxes of strut_feedback, a JointState of the struts."""
         return {'position': self.length, 'velocity': self.strut_rate, 'effort': self.effort}
 
     @property
     def voltages(self) -> Mapping[str, Box]:
-        """motor_voltages (Float64MultiArray data)."""
+        """The boxes of motor_voltages, a Float64MultiArray's data."""
         return {'data': self.voltage}

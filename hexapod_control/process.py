@@ -21,7 +21,7 @@ __all__ = ['StopSignals', 'GcPauses', 'parse_cpu_list', 'check_cpu_list', 'set_c
 
 
 def parse_cpu_list(text: str) -> set[int]:
-    """CPUs of a Linux cpu list ('1', '0-1', '0,2-3'; '' = none) as a set;
+    """The CPUs of a Linux cpu list ('1', '0-1', '0,2-3'; '' = none) as a set;
     ValueError with the reason when malformed.
     """
     cpus: set[int] = set()

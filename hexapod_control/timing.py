@@ -226,7 +226,7 @@ class WindowSamples:
 
     @staticmethod
     def quantile(sorted_samples: Sequence, q: float) -> float:
-        """numpy.quantile(samples, q) (method 'linear') of an ascending sequence."""
+        """The q-quantile of an ascending sequence, as numpy.quantile with method 'linear'."""
         h = (len(sorted_samples) - 1) * q
         i = int(h)
         lo = sorted_samples[i]

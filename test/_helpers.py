@@ -46,7 +46,7 @@ def make_model(layout='US', **overrides):
 
 
 def random_poses(model, n, seed=0, dx=0.25, da=0.25):
-    """n seeded random poses around home that pass ``kinematics.reachable``: (n, 6)."""
+    """Draw n seeded random poses around home that pass ``kinematics.reachable``: (n, 6)."""
     rng = np.random.default_rng(seed)
     out = []
     while sum(len(o) for o in out) < n:

@@ -283,7 +283,7 @@ class Probe:
             self.node.destroy_client(cli)
 
     def set_parameters(self, node_name: str, **values):
-        """SetParameters on ``node_name``; returns the list of SetParametersResult."""
+        """Call SetParameters on ``node_name``; returns the list of SetParametersResult."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
         req = SetParameters.Request()

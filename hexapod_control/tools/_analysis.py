@@ -134,7 +134,7 @@ def rotation_angle(Ra, Rb):
 
 
 def peak_abs(x, axis=0):
-    """max |x| along ``axis`` (list), or None for no samples."""
+    """Largest |x| along ``axis`` (list), or None for no samples."""
     x = np.asarray(x, dtype=float)
     if x.size == 0:
         return None

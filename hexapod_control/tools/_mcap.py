@@ -121,7 +121,7 @@ def message_definition(type_name: str) -> str:
 
 
 def _tail() -> bytes:
-    """DataEnd (crc 0) + Footer (no summary: summary_start = summary_offset_start
+    """The DataEnd (crc 0) + Footer (no summary: summary_start = summary_offset_start
     = 0, crc 0) + the closing magic: what makes the data written so far a
     complete MCAP file.
     """

@@ -303,7 +303,7 @@ class DemoNode:
         self.true_raw = raw
 
     def true_pose(self):
-        """q (6,) of the newest plant/true_pose (None before the first)."""
+        """Pose q (6,) of the newest plant/true_pose message, None before the first."""
         if self.true_raw is None:
             return None
         from rclpy.serialization import deserialize_message

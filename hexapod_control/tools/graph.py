@@ -154,7 +154,7 @@ def _namespace(ns: str) -> str:
 
 
 def _control_period(rate) -> Optional[float]:
-    """rate [Hz] (str or number, '' = the params files) -> control_period [s] or None."""
+    """Rate [Hz] (str or number, '' = the params files) -> control_period [s] or None."""
     if rate is None or str(rate).strip() == '':
         return None
     try:

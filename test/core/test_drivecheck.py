@@ -19,7 +19,7 @@ GOAL = np.array([0.2, 0.1, -0.15, 0.1, 0.1, -0.1])   # a move from home with all
 
 
 def move(model, scale=1.0, v=0.6, a=8.0, w=2.0, al=20.0):
-    """LinearMove from home by GOAL, its timing stretched by ``scale``."""
+    """The LinearMove from home by GOAL, its timing stretched by ``scale``."""
     return tr.LinearMove(model.home_pose, model.home_pose + GOAL, v / scale, a / scale ** 2,
                          w / scale, al / scale ** 2)
 
@@ -101,7 +101,7 @@ def test_report_by_hand_from_the_strut_forces(model):
 
 
 def test_report_with_jerk_is_the_exact_time_derivative(model):
-    """qddd given: v = R i + L di/dt + K_b θ̇_m with di/dt the time derivative of
+    """With qddd given: v = R i + L di/dt + K_b θ̇_m with di/dt the time derivative of
     the current along the trajectory (central difference in time, independent
     of the directional difference); on the circle's cruise q⃛ ≠ 0.
     """

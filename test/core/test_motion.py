@@ -170,7 +170,7 @@ def test_per_block_feed_is_respected(model, setup):
 
 
 def test_derivatives_are_consistent(plans, setup):
-    """q from sample() is Setup.tip_to_platform of tip(); q̇, q̈ agree with the
+    """The q from sample() is Setup.tip_to_platform of tip(); q̇, q̈ agree with the
     finite differences of q (central, O(dt²)).
     """
     for name in ('abc', 'small_arcs'):

@@ -18,7 +18,7 @@ def central(f, t, h=H):
 
 
 def interior_times(traj, n, seed, margin=1e-3):
-    """n seeded random times inside (0, duration), at least ``margin`` s away
+    """Draw n seeded random times inside (0, duration), at least ``margin`` s away
     from every corner of the velocity profile (where q̈ jumps).
     """
     rng = np.random.default_rng(seed)

@@ -96,7 +96,7 @@ class Hostile:
         m.header.frame_id = frame
 
     def vector(self, n, base, scale, fault_kind):
-        """n values near base; fault_kind 'value': one of them bad; 'size': wrong length."""
+        """Draw n values near base; fault_kind 'value': one of them bad; 'size': wrong length."""
         v = (np.asarray(base, float) + self.rng.normal(0, scale, n)).tolist()
         if fault_kind == 'value':
             v[int(self.rng.integers(n))] = self.bad()

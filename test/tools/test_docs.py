@@ -87,7 +87,7 @@ def test_readme_tables_follow_the_contract():
 
 
 def _slug(heading: str) -> str:
-    """GitHub's anchor of a heading."""
+    """The GitHub anchor of a heading."""
     s = re.sub(r'[^\w\- ]', '', heading.strip().lower())
     return s.replace(' ', '-')
 
