@@ -149,7 +149,8 @@ def drive_report(model, q, qd, qdd, qddd=None, friction=False, dt=None) -> Drive
 
     Parameters
     ----------
-    model : HexapodModel (its drive, motor and limits).
+    model : HexapodModel
+        The machine (its drive, motor and limits).
     q, qd, qdd : (N, 6) pose [X, Y, Z, φ, θ, ψ] in W [m, rad] (z-x-z Euler
         angles) and its first two time derivatives [m/s, rad/s; m/s², rad/s²].
     qddd : (N, 6) third derivative [m/s³, rad/s³] or None.  Given: di/dt is the
@@ -165,6 +166,7 @@ def drive_report(model, q, qd, qdd, qddd=None, friction=False, dt=None) -> Drive
     -------
     DriveReport.  Raises ValueError on shapes other than (N, 6), non-finite
     input or dt ≤ 0.
+
     """
     q, qd, qdd, qddd, dt = _inputs(q, qd, qdd, qddd, dt)
     friction = bool(friction)
@@ -427,12 +429,16 @@ def time_scaling(model, q, qd, qdd, friction=False, margin=0.9, qddd=None, dt=No
 
     Parameters
     ----------
-    model : HexapodModel.
+    model : HexapodModel
+        The machine (its drive, motor and limits).
     q, qd, qdd : (N, 6) pose [X, Y, Z, φ, θ, ψ] in W [m, rad] and its time
         derivatives along the planned timing.
-    friction : as :func:`drive_report` (bounded, see the module docstring).
-    margin : in (0, 1]: use at most margin × current_limit and × voltage_limit.
-    qddd, dt : the L di/dt term, as :func:`drive_terms` (neither: left out).
+    friction : bool
+        As :func:`drive_report` (bounded, see the module docstring).
+    margin : float
+        In (0, 1]: use at most margin × current_limit and × voltage_limit.
+    qddd, dt : (N, 6) or None, float or None
+        The L di/dt term, as :func:`drive_terms` (neither: left out).
 
     Returns
     -------
@@ -442,6 +448,7 @@ def time_scaling(model, q, qd, qdd, friction=False, margin=0.9, qddd=None, dt=No
     factor (1 where the given timing already holds).  inf where the limits fail
     at rest (gravity alone, or gravity plus the friction bound), or at a
     singular pose.
+
     """
     margin = _margin(margin)                                 # before the inverse dynamics
     return drive_terms(model, q, qd, qdd, friction=friction, qddd=qddd, dt=dt).scaling(margin)
