@@ -133,8 +133,8 @@ def bench_plant(model):
                  1000.0 / us >= 20))
     n = 20_000
     Q = poses(model, n, seed=3)
-    throughput('forward_dynamics batch', lambda: plant.forward_dynamics(model, Q, np.zeros((n, 6)),
-                                                                       np.zeros((n, 6))), n)
+    throughput('forward_dynamics batch',
+               lambda: plant.forward_dynamics(model, Q, np.zeros((n, 6)), np.zeros((n, 6))), n)
 
 
 def bench_control(model):
@@ -163,7 +163,7 @@ def bench_gcode(model):
     lines = '\n'.join(f'X{i * 0.01:.3f} Y{(i % 7) * 0.1:.3f}' for i in range(1, n + 1))
     lines = f'G21 G90 G64 P0.01 G1 F1200\n{lines}\nM2\n'
     arcs = '\n'.join(f'G3 X{2 * i + 2:d} Y0 I1 J0' if i % 2 == 0 else f'G2 X{2 * i + 2:d} Y0 R1'
-                      for i in range(n))
+                     for i in range(n))
     arcs = f'G21 G90 G1 F1200 X0 Y0 Z0\n{arcs}\nM2\n'
     start = (np.zeros(3), np.eye(3))
     throughput('gcode.parse, 10,000 G1 lines (lines/s)',
@@ -236,8 +236,8 @@ def bench_motion(model):
     per = np.array(per) * 1e6
     ROWS.append(('Execution.step (one 1 ms servo tick), median', f'{np.median(per):10.2f} µs/call', '≤ 50 µs',
                  float(np.median(per)) <= 50))
-    ROWS.append(('Execution.step, 99th percentile / max', f'{np.percentile(per, 99):.1f} / {per.max():.0f} µs',
-                 None, None))
+    ROWS.append(('Execution.step, 99th percentile / max',
+                 f'{np.percentile(per, 99):.1f} / {per.max():.0f} µs', None, None))
 
 
 SECTIONS = {'kinematics': bench_kinematics, 'dynamics': bench_dynamics, 'plant': bench_plant,

@@ -104,7 +104,8 @@ _UNSUPPORTED_LETTERS = {
 }
 
 
-_SIMPLE_LINE = re.compile(r'(?:[ \t]*[GMNFXYZABCIJKRPQLHgmnfxyzabcijkrpqlh][ \t]*[+-]?(?:\d+\.?\d*|\.\d+)(?![\d.]))*'
+_SIMPLE_LINE = re.compile(r'(?:[ \t]*[GMNFXYZABCIJKRPQLHgmnfxyzabcijkrpqlh][ \t]*'
+                          r'[+-]?(?:\d+\.?\d*|\.\d+)(?![\d.]))*'
                           r'[ \t\r]*')
 _SIMPLE_WORD = re.compile(r'([A-Za-z])[ \t]*([+-]?(?:\d+\.?\d*|\.\d+))')
 
@@ -168,7 +169,8 @@ def _lex(line: str, lineno: int):
             continue
         if c in '#[':
             raise GCodeError(lineno, i + 1, 'UNSUPPORTED_WORD',
-                             'parameters and expressions are not supported', _WORD_TEXT.match(line, i).group() or c)
+                             'parameters and expressions are not supported',
+                             _WORD_TEXT.match(line, i).group() or c)
         if c == '/' and not words:
             raise GCodeError(lineno, i + 1, 'UNSUPPORTED_WORD', "block delete '/' is not supported", '/')
         if c == '%':
@@ -381,7 +383,8 @@ class _Interpreter:
         if len(used) <= len(val):
             for letter, w in val.items():
                 if letter not in used:
-                    raise _err(lineno, w, 'UNUSED_WORD', f'word {w[3]!r} is not used by any command on this line')
+                    raise _err(lineno, w, 'UNUSED_WORD',
+                               f'word {w[3]!r} is not used by any command on this line')
         return end
 
     def _feed_mode_and_units(self, gs):
@@ -428,11 +431,13 @@ class _Interpreter:
                 w = val['H']
                 h = w[1]
                 if h != int(h) or h < 1:
-                    raise _err(lineno, w, 'BAD_VALUE', f'{w[3]!r}: H must be a tool number >= 1 (G49: no tool)')
+                    raise _err(lineno, w, 'BAD_VALUE',
+                               f'{w[3]!r}: H must be a tool number >= 1 (G49: no tool)')
                 h = int(h)
                 if h not in self.setup.tools:
                     known = ', '.join(str(k) for k in sorted(self.setup.tools)) or 'none'
-                    raise _err(lineno, w, 'UNKNOWN_TOOL', f'tool {h} is not in the tool table (known: {known})')
+                    raise _err(lineno, w, 'UNKNOWN_TOOL',
+                               f'tool {h} is not in the tool table (known: {known})')
                 used.add('H')
                 self._set_tool(self.setup.tool_tip(h))
         # work offset
@@ -544,7 +549,8 @@ class _Interpreter:
         if motion != 'G0':
             if self.inverse_time:
                 if 'F' not in val:
-                    raise _err(lineno, mw, 'MISSING_FEED', f'{motion} in inverse time (G93) needs F on its line')
+                    raise _err(lineno, mw, 'MISSING_FEED',
+                               f'{motion} in inverse time (G93) needs F on its line')
                 duration = 60.0 / val['F'][1]
             elif self.feed is None:
                 raise _err(lineno, mw, 'MISSING_FEED',
@@ -554,7 +560,8 @@ class _Interpreter:
             else:
                 feed = self.feed
         if motion in ('G2', 'G3'):
-            self.blocks.extend(self._arc(motion, mw, tip_end, work, R_end, feed, duration, val, used, lineno, src))
+            self.blocks.extend(self._arc(motion, mw, tip_end, work, R_end, feed, duration, val, used,
+                                         lineno, src))
         elif tip_end == self.tip and (R_end is self.R or np.array_equal(R_end, self.R)):
             pass                                # no motion at all: nothing to plan
         else:
@@ -579,7 +586,8 @@ class _Interpreter:
         if 'P' in val:
             pw = val['P']
             if pw[1] != int(pw[1]) or pw[1] < 1:
-                raise _err(lineno, pw, 'BAD_VALUE', f'{pw[3]!r}: the number of turns P must be an integer >= 1')
+                raise _err(lineno, pw, 'BAD_VALUE',
+                           f'{pw[3]!r}: the number of turns P must be an integer >= 1')
             turns = int(pw[1])
             used.add('P')
         chord = math.hypot(eu - su, ev - sv)
@@ -616,14 +624,15 @@ class _Interpreter:
             else:
                 for L in (L1, L2):
                     if L not in val:
-                        raise _err(lineno, mw, 'MISSING_WORD', f'{motion} in absolute arc centre mode (G90.1) '
-                                   f'needs both {L1} and {L2}')
+                        raise _err(lineno, mw, 'MISSING_WORD',
+                                   f'{motion} in absolute arc centre mode (G90.1) needs both {L1} and {L2}')
                 cu, cv = val[L1][1] * unit, val[L2][1] * unit
             used.update(L for L in (L1, L2) if L in val)
             r1 = math.hypot(su - cu, sv - cv)
             r2 = math.hypot(eu - cu, ev - cv)
             if r1 < _RADIUS_TOL or r2 < _RADIUS_TOL:
-                raise _err(lineno, mw, 'ARC_INVALID', f'zero-radius arc (r1 = {r1 / unit:.6g}, r2 = {r2 / unit:.6g})')
+                raise _err(lineno, mw, 'ARC_INVALID',
+                           f'zero-radius arc (r1 = {r1 / unit:.6g}, r2 = {r2 / unit:.6g})')
             abs_tol = _ARC_ABS_TOL[unit]
             err = abs(r1 - r2)
             if err > 100.0 * abs_tol or (err / max(r1, r2) > _SPIRAL_REL_TOL and err > abs_tol):
@@ -658,8 +667,8 @@ class _Interpreter:
         c[i1], c[i2] = cu, cv
         center, normal, helix = _from_frame(self.RGr, self.pG, c), self.RG[:, i3], work[i3] - s[i3]
         if arc_end is None:
-            return [Arc(self.tip, tip_end, center, normal, sweep, helix, self.R, R_end, feed, duration=duration,
-                        tool=self.tool, blend=self.blend, source=src)]
+            return [Arc(self.tip, tip_end, center, normal, sweep, helix, self.R, R_end, feed,
+                        duration=duration, tool=self.tool, blend=self.blend, source=src)]
         mid = _from_frame(self.RGr, self.pG, arc_end)
         d_arc = d_line = None
         if duration is not None:                # G93: the time shared in proportion to the lengths

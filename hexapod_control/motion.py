@@ -274,7 +274,8 @@ class _Move:
     def derivs(self, sig):
         """(p, p', p'') (3,) each at sig: arc-length derivatives (zero for pure rotations)."""
         if self.pure_rot:
-            return self.P0 if self.kind == _LINE else np.array(self.blk.start, float), np.zeros(3), np.zeros(3)
+            p = self.P0 if self.kind == _LINE else np.array(self.blk.start, float)
+            return p, np.zeros(3), np.zeros(3)
         if self.kind == _LINE:
             return self.P0 + self.D * sig, self.D.copy(), np.zeros(3)
         L = self.tip_len
@@ -283,7 +284,8 @@ class _Move:
         rad = cph * self.e1 + sph * self.e2
         tan = -sph * self.e1 + cph * self.e2
         p = self.c + self.r * rad + self.h * sig / L * self.n
-        return p, (self.r * self.th / L) * tan + (self.h / L) * self.n, -(self.r * self.th ** 2 / L ** 2) * rad
+        return (p, (self.r * self.th / L) * tan + (self.h / L) * self.n,
+                -(self.r * self.th ** 2 / L ** 2) * rad)
 
     def R(self, sig):
         return so3_exp(self.W * sig) @ self.R0 if self.angle > 0 else self.R0
@@ -777,7 +779,6 @@ def _build(blocks, limits, feed_max, setup):
     return path, [tuple(e) for e in timeline]
 
 
-
 # -------------------------------------------------------- machine motion --
 
 class _Machine:
@@ -1125,7 +1126,8 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
     if not ok.all():
         i = int(np.argmin(ok))
         raise PlanError('unreachable', path.srcs[gpiece[i]],
-                        f'the path leaves the workspace at tool tip {np.round(ev["p"][i] * 1e3, 3).tolist()} mm '
+                        f'the path leaves the workspace at tool tip '
+                        f'{np.round(ev["p"][i] * 1e3, 3).tolist()} mm '
                         f'(platform pose {np.round(qg[i], 4).tolist()})')
     vlim, at, gj = _limit_curve(mach, path, ev, st1)
     stop = np.zeros(len(sg), bool)
@@ -1209,7 +1211,8 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
         vlim = vlim * gv
         at = at * ga
         ld0 = ld0 * gv
-    worst = max(float(rv.max()), float(ra.max()) * (1 - ONLINE_RESERVE), float(rj.max()) * (1 - ONLINE_RESERVE))
+    worst = max(float(rv.max()), float(ra.max()) * (1 - ONLINE_RESERVE),
+                float(rj.max()) * (1 - ONLINE_RESERVE))
     if kmax > 1.0 + 1e-3 or worst > 1.0 + 1e-3:
         i = int(np.argmax(np.maximum(np.maximum(rv, ra * (1 - ONLINE_RESERVE)), rj * (1 - ONLINE_RESERVE))
                           if kmax <= 1.0 + 1e-3 else kk))
@@ -1261,7 +1264,6 @@ def plan_program(model, setup, blocks, limits: MotionLimits | None = None, perio
         _P=P, _path=path, _mach=mach, _sg=sg, _eref=e, _rho1=rho1, _rho2=rho2, _head=head,
         _line=line_k, _feed=_norm(st['v']), _s_total=path.total)
     return plan
-
 
 
 # -------------------------------------------------------------- execution --

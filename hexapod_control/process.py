@@ -174,5 +174,3 @@ class StopSignals:
         for s, h in self._previous.items():
             signal.signal(s, signal.SIG_IGN if self.requested else h)
         self._previous.clear()
-
-

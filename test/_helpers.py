@@ -43,8 +43,6 @@ def make_model(layout='US', **overrides):
     return HexapodModel.from_dict(d)
 
 
-
-
 def random_poses(model, n, seed=0, dx=0.25, da=0.25):
     """Draw n seeded random poses around home that pass ``kinematics.reachable``: (n, 6)."""
     rng = np.random.default_rng(seed)

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['circle_distance', 'segment_distance', 'path_distance', 'skipped_ticks', 'stats', 'unique_last', 'match_stamps',
-           'nearest_index', 'rotation_angle', 'peak_abs', 'TERM_ORDER', 'TERM_LABEL']
+__all__ = ['circle_distance', 'segment_distance', 'path_distance', 'skipped_ticks', 'stats', 'unique_last',
+           'match_stamps', 'nearest_index', 'rotation_angle', 'peak_abs', 'TERM_ORDER', 'TERM_LABEL']
 
 # the feedforward terms in the order the report and the figures show them, with their labels
 TERM_ORDER = ('gravity', 'damping', 'rigid_inertial', 'actuator_inertial', 'coriolis', 'friction')

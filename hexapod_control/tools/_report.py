@@ -178,6 +178,7 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
         order = np.argsort(tv, kind='stable')
         j = np.clip(np.searchsorted(tv[order], grid, side='right') - 1, 0, len(tv) - 1)
         Vg = V[order][j]
+
         # strut rates at both ends of each period; a feedback message the
         # recorder missed is interpolated from its neighbours
         def ld_at(t):

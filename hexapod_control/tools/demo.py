@@ -853,8 +853,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
         # less for the nodes and the recorder on a loaded machine)
         ff_rt = {} if sim else {'terms_decimation': 10}
         procs.start('feedforward_node', _node_args('feedforward_node', sim, {
-            'enable_friction': friction == 'compensated', **servo, **ff_rt, **(node_cfg.get('feedforward_node') or {})},
-            ns))
+            'enable_friction': friction == 'compensated', **servo, **ff_rt,
+            **(node_cfg.get('feedforward_node') or {})}, ns))
         ready_path = out / 'logs' / 'record.ready'
         rec_args = ['-o', str(mcap_path), '--stats', str(stats_path), '--all', '-q',
                     '--ready-file', str(ready_path), '--require',
@@ -980,7 +980,7 @@ def _check_no_other_graph(contract, ns, listen: float = 1.5):
     try:
         node = rclpy.create_node('demo_probe', context=ctx, namespace=ns or '/')
         names = [contract.name(k) for k in ('strut_feedback', 'motor_voltages', 'clock',
-                                             'setpoint_cartesian', 'pose_estimate')]
+                                            'setpoint_cartesian', 'pose_estimate')]
         t_end = time.monotonic() + listen
         found = []
         while time.monotonic() < t_end and not found:

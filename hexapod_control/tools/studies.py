@@ -125,7 +125,8 @@ def summarize(data, K_a):
                          'at_time': data['t'][i].tolist(),
                          'max_abs_delta_all': float(np.max(np.abs(d))),
                          'unconverged_samples': int(np.sum(~data['friction_converged']))}
-    s['term_sum_minus_motor_torque_over_K_a'] = float(np.max(np.abs(data['total'] - data['motor_torque'] / K_a)))
+    residual = data['total'] - data['motor_torque'] / K_a
+    s['term_sum_minus_motor_torque_over_K_a'] = float(np.max(np.abs(residual)))
     return s
 
 

@@ -153,7 +153,8 @@ def test_blend_modes(text, tol, naive):
 def test_default_blend_is_exact_stop_and_blend_mode_persists():
     m = moves('G1 X1 F100\nG64 P0.02\nX2\nY3\nG61\nX0')
     assert m[0].blend.exact
-    assert m[1].blend.tolerance == pytest.approx(0.02 * MM) and m[2].blend.tolerance == pytest.approx(0.02 * MM)
+    assert m[1].blend.tolerance == pytest.approx(0.02 * MM)
+    assert m[2].blend.tolerance == pytest.approx(0.02 * MM)
     assert m[3].blend.exact
 
 
@@ -410,7 +411,8 @@ def test_tool_change_moves_the_tip_not_the_platform():
     np.testing.assert_allclose(m[2].start, (0.02, 0.0, 0.0), atol=1e-15)      # G49: back to no_tool
     for before, after in zip(m, m[1:]):                                       # the platform did not move
         np.testing.assert_allclose(SETUP.tip_to_platform(before.end, before.R_end, before.tool)[0],
-                                   SETUP.tip_to_platform(after.start, after.R_start, after.tool)[0], atol=1e-15)
+                                   SETUP.tip_to_platform(after.start, after.R_start, after.tool)[0],
+                                   atol=1e-15)
 
 
 _C30, _S30 = math.cos(math.radians(30)), math.sin(math.radians(30))
@@ -435,7 +437,8 @@ def test_mid_program_tool_change_starts_the_next_move_at_the_new_tip(text, R, st
     np.testing.assert_array_equal(m[-1].R_start, R)
     for before, after in zip(m, m[1:]):                # the platform stands where it stood
         np.testing.assert_allclose(SETUP.tip_to_platform(before.end, before.R_end, before.tool)[0],
-                                   SETUP.tip_to_platform(after.start, after.R_start, after.tool)[0], atol=1e-15)
+                                   SETUP.tip_to_platform(after.start, after.R_start, after.tool)[0],
+                                   atol=1e-15)
 
 
 def test_start_tool():
@@ -486,7 +489,8 @@ def test_g10_l2_on_the_active_frame_keeps_the_machine_position():
 def test_work_offset_switch_keeps_the_machine_position():
     m = moves('G1 F100 X10\nG55\nY0\nG54 X0')
     np.testing.assert_allclose(m[1].start, (0.01, 0, 0), atol=1e-15)
-    # in G55 the tip (0.01, 0, 0) M is work ((0 - 0), -(0.01 - 0.1), -0.05) = (0, 0.09, -0.05); Y0 -> x_M = 0.1
+    # in G55 the tip (0.01, 0, 0) M is work ((0 - 0), -(0.01 - 0.1), -0.05) = (0, 0.09, -0.05);
+    # Y0 -> x_M = 0.1
     np.testing.assert_allclose(m[1].end, (0.1, 0, 0), atol=1e-15)
     np.testing.assert_allclose(m[2].end, (0.0, 0, 0), atol=1e-15)
 
@@ -628,7 +632,8 @@ def test_bad_start_arguments(kwargs):
 # ---------------------------------------------------------- a long program --
 
 def test_ten_thousand_lines():
-    lines = ['G21 G90 G64 P0.01 G1 F1200'] + [f'X{i * 0.01:.3f} Y{(i % 7) * 0.1:.3f}' for i in range(1, 10001)]
+    lines = ['G21 G90 G64 P0.01 G1 F1200'] + [f'X{i * 0.01:.3f} Y{(i % 7) * 0.1:.3f}'
+                                              for i in range(1, 10001)]
     p = run('\n'.join(lines) + '\nM30\n')
     assert len(p.blocks) == 10001 and isinstance(p.blocks[-1], End)
     assert p.blocks[-2].source.line == 10001
@@ -651,11 +656,11 @@ def test_module_constants():
 
 # ------------------------------------------------------- random programs --
 
-_TOKENS = ['G0', 'G1', 'G2', 'G3', 'G4', 'G10', 'L2', 'P0', 'P1', 'P2', 'P-1', 'G17', 'G18', 'G19', 'G20', 'G21',
-           'G90', 'G91', 'G90.1', 'G91.1', 'G93', 'G94', 'G43', 'H1', 'H2', 'H3', 'G49', 'G54', 'G55', 'G56',
-           'G61', 'G64', 'Q0.1', 'F100', 'F0', 'F1', 'X0', 'X10', 'Y10', 'Z-5', 'A30', 'B-20', 'C90', 'I-10',
-           'J5', 'K3', 'R10', 'R-10', 'M0', 'M1', 'M2', 'N5', '(c)', ';x', '(', '%', '#1', 'X', '1.5', 'S1',
-           'G80', 'G40', 'x.5']
+_TOKENS = ['G0', 'G1', 'G2', 'G3', 'G4', 'G10', 'L2', 'P0', 'P1', 'P2', 'P-1', 'G17', 'G18', 'G19', 'G20',
+           'G21', 'G90', 'G91', 'G90.1', 'G91.1', 'G93', 'G94', 'G43', 'H1', 'H2', 'H3', 'G49', 'G54', 'G55',
+           'G56', 'G61', 'G64', 'Q0.1', 'F100', 'F0', 'F1', 'X0', 'X10', 'Y10', 'Z-5', 'A30', 'B-20', 'C90',
+           'I-10', 'J5', 'K3', 'R10', 'R-10', 'M0', 'M1', 'M2', 'N5', '(c)', ';x', '(', '%', '#1', 'X', '1.5',
+           'S1', 'G80', 'G40', 'x.5']
 
 
 def test_random_programs_give_a_program_or_a_gcode_error():

@@ -254,6 +254,7 @@ def test_every_ros2_command_of_the_readme_apt_section_is_run_here():
         for k in covered:
             assert f'def {APT_COMMANDS[k]}(' in src, APT_COMMANDS[k]
 
+
 @pytest.fixture(scope='class')
 def run_graph():
     """The four nodes by ``ros2 run`` with their params files, lockstep (the

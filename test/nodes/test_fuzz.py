@@ -45,7 +45,8 @@ from ros_helpers import diagnostics_of, Launcher, Probe, require_install, SHARE
 
 NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 SEED = 20261218
-N_HOSTILE = int(os.environ.get('HEXAPOD_FUZZ_N', 10_800))         # messages of the hostile phase (the targets' burst comes on top)
+# messages of the hostile phase (the targets' burst comes on top)
+N_HOSTILE = int(os.environ.get('HEXAPOD_FUZZ_N', 10_800))
 RATE = 250.0
 STILL = 1e-5                # m: lockstep, the platform's motion under hostile input
 LOOP_TRIP_BOUND = 1e-2      # m: real time, a loop the host starved (see the module docstring)

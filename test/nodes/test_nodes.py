@@ -206,10 +206,12 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
 
     def window(key, **f):
         return {cv.header_stamp_ns(m): m for t, m in probe.sub(key, **f) if t >= t0}
+
     def moving_stamps():
         sp, ff, st = window('setpoint_cartesian'), window('joint_forces'), window('setpoint_struts')
         common = sorted(set(sp) & set(ff) & set(st))
         return sp, ff, st, [s for s in common if np.any(np.array(sp[s].points[0].velocities) != 0)]
+
     # the probe takes each topic from its own queue: let every one catch up
     # with the end of the move (the first setpoint at rest after the last
     # moving one) before comparing them stamp by stamp

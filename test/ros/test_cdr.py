@@ -94,7 +94,6 @@ def test_wrong_lengths_are_refused():
         cdr.Float64ArrayWriter(6).encode(np.zeros(7))
 
 
-
 # ------------------------------------------------------------- readers ----
 
 def _raw_inputs():

@@ -5,14 +5,15 @@ feedforward run, as in the full demo: no switch of the feedforward, and the
 transient of the feedback's integrator it brings, just before the part).
 
 Payload.  The plant's platform is 20 % heavier (and its inertia), its centre
-of mass 32 mm away from the controller's.  The lockstep run is deterministic:
-on the quarter circle it gives 0.17 µm RMS contour error with the
-feedforward against 2.11 µm with feedback only, a ratio of 12.3 (44 with the
-exact model; docs/demo.md has the table; run in the order feedforward,
-feedback_only; the other order changes the feedforward's start, not its circle).  The test asks for half of that
-ratio (6): a model 20 % off must still leave the feedforward far ahead, and
-the margin covers another platform's floating point, not the host's speed
-(lockstep does not depend on it).
+of mass 32 mm away from the controller's.  The lockstep run is
+deterministic: on the quarter circle it gives 0.17 µm RMS contour error with
+the feedforward against 2.11 µm with feedback only, a ratio of 12.3 (44 with
+the exact model; docs/demo.md has the table; run in the order feedforward,
+feedback_only; the other order changes the feedforward's start, not its
+circle).  The test asks for half of that ratio (6): a model 20 % off must
+still leave the feedforward far ahead, and the margin covers another
+platform's floating point, not the host's speed (lockstep does not depend on
+it).
 
 The part.  config/programs/part_pocket.ngc after the circle's runs, with the
 feedforward, from where the circle program left the machine: every line of
@@ -57,7 +58,7 @@ def test_payload_feedforward_still_beats_feedback_only(demo):
     assert 'plant ' in stdout.split('Summary:', 1)[1].splitlines()[0]
     ff, fb = s['runs']['feedforward'], s['runs']['feedback_only']
     assert s['contour_rms_ratio_feedback_over_feedforward'] >= 6, (ff['contour_error_um'],
-                                                                 fb['contour_error_um'])
+                                                                   fb['contour_error_um'])
     assert ff['contour_error_um']['rms'] < 0.1 * _scale_um(s)
     # feedback alone errs on the scale of its bandwidth, model or no model
     assert 0.1 * _scale_um(s) < fb['contour_error_um']['max'] < 10 * _scale_um(s)

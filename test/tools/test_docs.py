@@ -123,7 +123,7 @@ def test_readme_is_short_and_keeps_the_two_commands():
     assert len(text.splitlines()) <= 250
     first_block = text.split('```bash\n', 1)[1].split('```', 1)[0]
     assert [line.split()[:2] for line in first_block.splitlines()] == [['make', 'demo'],
-                                                                        ['make', 'test']]
+                                                                       ['make', 'test']]
     assert 'make test' in (ROOT / '.ci' / 'run').read_text()
     assert (DOCS / 'img' / 'demo_path.png').is_file() and 'docs/img/demo_path.png' in text
 

@@ -32,10 +32,9 @@ def test_files_and_columns(study, model):
     for name in ('circle_terms.csv', 'summary.json', 'fig8_terms.png', 'fig10_friction.png'):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     header, data = read_csv(out / 'circle_terms.csv')
-    expected = ['t', 'X', 'Y', 'Z', 's'] + [f'{k}_{i}' for k in ('l', 'ld', *TERMS, 'total', 'motor_torque',
-                                                                   'force', 'force_friction', 'friction_delta',
-                                                                   'motor_torque_friction')
-                                           for i in range(1, 7)]
+    columns = ('l', 'ld', *TERMS, 'total', 'motor_torque', 'force', 'force_friction', 'friction_delta',
+               'motor_torque_friction')
+    expected = ['t', 'X', 'Y', 'Z', 's'] + [f'{k}_{i}' for k in columns for i in range(1, 7)]
     assert header == expected
     assert data.shape == (41, len(expected))
     assert_allclose(data[:, 0], np.linspace(0, 1.0, 41), atol=1e-15)

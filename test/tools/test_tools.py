@@ -202,6 +202,7 @@ def test_record_then_read_back(graph, tmp_path):
         assert topic in counts
     for topic, (msgtype, msgs) in data.items():
         assert len(msgs) == counts[topic], topic
+
     # the lockstep loop publishes feedback, true pose and clock of every step
     # together.  The recorder's subscriptions match at slightly different
     # times, so compare the stamps where all three were being recorded: the
