@@ -19,10 +19,8 @@ feedback-only run.
 import json
 import math
 import os
-from pathlib import Path
 import subprocess
 
-import numpy as np
 import pytest
 
 from hexapod_control.control import DESIGN_BANDWIDTH_HZ

@@ -8,9 +8,7 @@ nodes, the plant in lockstep (scripts/test.sh isolates the ROS domain).
 import json
 import math
 import os
-from pathlib import Path
 import subprocess
-import sys
 
 import numpy as np
 import pytest
