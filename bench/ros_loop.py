@@ -339,7 +339,7 @@ def main(argv=None) -> int:
               f'{t["setpoint_age_mean_ms"]:.3f} ms mean / {t["setpoint_age_max_ms"]:.3f} max; '
               f'callback (parse, cycle, publish) {t["setpoint_callback_mean_ms"]:.3f} / '
               f'{t["setpoint_callback_max_ms"]:.3f} ms')
-        print(' ' * 8 + f'plant steps on the previous step\'s command (no new voltages in the '
+        print(' ' * 8 + f"plant steps on the previous step's command (no new voltages in the "
               f'period: one period more of delay in the loop): {r["repeated"]:.2f} %')
         print(' ' * 8 + 'garbage collections since start-up (longest pause): '
               + ', '.join(f'{n.split("_")[0]} {k} ({ms:.2f} ms)' for n, (k, ms) in r['gc'].items()))

@@ -130,11 +130,11 @@ class StampGuard:
             return
         if ns > now_ns + self.lead_ns:
             raise InputError(STAMP_AHEAD, f'stamp {ns * 1e-9:.9f} s is {(ns - now_ns) * 1e-9:.6g} s '
-                                          f'ahead of this node\'s clock ({now_ns * 1e-9:.9f} s; '
+                                          f"ahead of this node's clock ({now_ns * 1e-9:.9f} s; "
                                           f'at most {self.lead_ns * 1e-9:g} s)')
         if ns < now_ns - self.age_ns:
             raise InputError(STAMP_STALE, f'stamp {ns * 1e-9:.9f} s is {(now_ns - ns) * 1e-9:.6g} s '
-                                          f'behind this node\'s clock ({now_ns * 1e-9:.9f} s; '
+                                          f"behind this node's clock ({now_ns * 1e-9:.9f} s; "
                                           f'at most {self.age_ns * 1e-9:g} s)')
 
     def check(self, ns: int, now_ns: int | None = None) -> None:

@@ -130,7 +130,7 @@ def program_figure(path, samples, model, text: str, title: str, override: float 
     a.plot(s, np.where(np.isfinite(F), F, np.nan), 'k--', lw=0.8,
            label=f'programmed F × override ({override:g}); G0: feed_max')
     a.plot(s, np.asarray(info['feed'], float) * 60e3, 'tab:blue', lw=1.2,
-           label='commanded feed (ik_node\'s plan)')
+           label="commanded feed (ik_node's plan)")
     if reported is not None and len(reported[0]):
         a.plot(np.asarray(reported[0]) * 1e3, np.asarray(reported[1]) * 60e3, '.', color='tab:orange',
                ms=3, label='feed on motion_status (the run)')
@@ -220,7 +220,7 @@ def fig8(summary, out: Path) -> str:
             ax.plot(t0[:len(total)], total, 'k--', lw=0.8, label='sum (motor torque / K_a)')
     return _strut_panels(out, 'fig8_feedforward_terms.png',
                          f'Feedforward terms per strut along the circle, as published by '
-                         f'feedforward_node ({_LABEL[run]} run; cf. the paper\'s Fig. 8)',
+                         f"feedforward_node ({_LABEL[run]} run; cf. the paper's Fig. 8)",
                          'motor-side force [N]', draw)
 
 
@@ -237,7 +237,7 @@ def fig10(summary, out: Path) -> str:
                     label='feedforward_node joint_forces')
     return _strut_panels(out, 'fig10_friction.png',
                          'Actuator forces along the commanded circle with and without joint '
-                         'friction (inverse dynamics; cf. the paper\'s Fig. 10)',
+                         "friction (inverse dynamics; cf. the paper's Fig. 10)",
                          'actuator force f [N]', draw)
 
 

@@ -216,7 +216,7 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
             current_check = None
 
     summary = {
-        'description': 'hexapod_control demo: the paper\'s tilted circle (Harib & Srinivasan 2003, '
+        'description': "hexapod_control demo: the paper's tilted circle (Harib & Srinivasan 2003, "
                        '§9.1) through the ROS graph, with computed-torque feedforward and with '
                        'feedback only',
         'mode': 'lockstep' if sim else 'realtime', 'control_period_s': period,
@@ -422,7 +422,7 @@ def analyse(mcap_path, stats_path, contract, model, circle, phases, runs, sim, p
             'voltage_margin': np.asarray(rep_.voltage_margin).tolist(),
             'note': 'contour error: distance of the true tool tip from the planned tool-tip '
                     'path (the G64 blends included); tracking error: from the setpoint of the '
-                    'same tick; limits\' usage from the plan (run_program --dry-run)'}
+                    "same tick; limits' usage from the plan (run_program --dry-run)"}
         summary['_part'] = {**part, 'samples': sp}
     summary['_series'] = series
     summary['_model'] = model

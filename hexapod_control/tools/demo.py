@@ -183,7 +183,7 @@ def circle_program(settings: dict, fraction: float = 1.0, setup=None) -> str:
         '(tool tip is the platform point p_o; written by hexapod_control.tools.demo.circle_program)',
         'G21 G90 G94 G17 G91.1 G49 G61',
         f'G10 L2 P1 X{_num(c_M[0] * 1e3)} Y{_num(c_M[1] * 1e3)} Z{_num(c_M[2] * 1e3)} '
-        f'A{_num(tilt)} B0 C0   (G54: the circle\'s plane)',
+        f"A{_num(tilt)} B0 C0   (G54: the circle's plane)",
         'G54',
         f'N10 G1 X{_num(x0)} Y{_num(y0)} Z0 {abc_s} F{_num(fmm)}   (approach)',
         'N20 G4 P0.1',
@@ -608,7 +608,7 @@ def _node_args(exe, sim, extra: dict, ns=None, remaps=None):
 
 def make_parser():
     p = argparse.ArgumentParser(
-        prog='demo', description='The paper\'s hexapod machines its tilted circle under '
+        prog='demo', description="The paper's hexapod machines its tilted circle under "
         'computed-torque control, through the ROS graph (see the module docstring).')
     p.add_argument('--out', default=None, help='results folder (default: results/demo)')
     p.add_argument('--config', default=None, help='demo settings YAML (default config/demo.yaml)')
@@ -622,7 +622,7 @@ def make_parser():
                         'that cannot keep 1 kHz in real time: --realtime --rate 500)')
     p.add_argument('--priority', type=int, default=0,
                    help='real time: SCHED_FIFO priority of the loop (plant, ik, feedforward and '
-                        'the demo\'s interpolator; fk_node one less; default 0: normal '
+                        "the demo's interpolator; fk_node one less; default 0: normal "
                         'scheduling).  The recorder stays at normal priority: on a machine the '
                         'loop nearly fills, it starves (here the FIFO writers then spun in the '
                         'kernel: use it only with cores to spare)')
@@ -631,18 +631,18 @@ def make_parser():
                    help='simulate the joint friction in the plant (a much slower step) and '
                         'compensate it in the feedforward; "--friction uncompensated": simulate '
                         'it only (a machine with friction the controller does not know); '
-                        'default: config/demo.yaml\'s friction')
+                        "default: config/demo.yaml's friction")
     p.add_argument('--runs', default=None,
                    help='comma-separated subset of feedforward,feedback_only,trapezoidal '
-                        '(default: config/demo.yaml\'s runs)')
+                        "(default: config/demo.yaml's runs)")
     p.add_argument('--part', action=argparse.BooleanOptionalAction, default=None,
-                   help='after the circle\'s runs, run the part program (config/demo.yaml '
+                   help="after the circle's runs, run the part program (config/demo.yaml "
                         'part_program) once with the feedforward (default: with the full '
                         'circle only, not with --quick / --circle-fraction)')
     p.add_argument('--program', default=None, metavar='FILE',
                    help='run this part program (once, with the feedforward) instead of the circle')
     p.add_argument('--true-machine', default=None, metavar='FILE',
-                   help='machine file of the simulated plant (default: the controller\'s): '
+                   help="machine file of the simulated plant (default: the controller's): "
                         'the model is never exact')
     p.add_argument('--namespace', default=None, help='ROS namespace of the demo graph')
     p.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
@@ -881,7 +881,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
             _wait_graph(seq, dn, contract, timeouts['startup'])
             # real time: ik_node waits for the machine's pose before its first setpoint
             seq.wait(lambda: dn.statuses and dn.statuses[-1].state != 'waiting',
-                     'ik_node to start at the machine\'s pose', timeouts['startup'])
+                     "ik_node to start at the machine's pose", timeouts['startup'])
             seq.wait(ready_path.exists, 'the recorder to match every publisher', timeouts['startup'])
             # the recorder sees its readers matched; each writer in the other
             # processes matches them in its own discovery time: give that a

@@ -202,9 +202,9 @@ def topics_md(contract=None) -> str:
     for s in c.services.values():
         out.append(f'| `{s.name}` | {s.type} | {_cell(_endpoints(s))} | {_cell(s.units)} |')
     out += ['', '## QoS profiles', '',
-            '`depth` is the writer\'s history; the nodes\' own real-time subscriptions use '
+            "`depth` is the writer's history; the nodes' own real-time subscriptions use "
             '`reader_depth` and `reader_reliability` where a profile has them (on sim time they '
-            'use the writer\'s values).  Why each profile is what it is: the comments of '
+            "use the writer's values).  Why each profile is what it is: the comments of "
             '`msg_configs/topics.yaml`.', '',
             '| profile | reliability | durability | history | depth | reader_depth | '
             'reader_reliability |',
@@ -245,7 +245,7 @@ def main(argv=None) -> int:
     ap.add_argument('--check', action='store_true',
                     help='write nothing; exit 1 if a generated file is not current')
     ap.add_argument('--figures', action='store_true',
-                    help='also draw docs/frames.png (the README\'s frames) from the machine and '
+                    help="also draw docs/frames.png (the README's frames) from the machine and "
                     'setup files')
     args = ap.parse_args(argv)
     if args.figures and not args.check:

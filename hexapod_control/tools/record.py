@@ -183,7 +183,7 @@ class Recorder:
 def make_parser():
     p = argparse.ArgumentParser(prog='record', description='Record hexapod_control topics to MCAP.')
     p.add_argument('topics', nargs='*', help='contract keys or topic names (default: all of the '
-                   'package\'s topics)')
+                   "package's topics)")
     p.add_argument('-o', '--output', default=None,
                    help='MCAP file (default hexapod_<YYYYmmdd-HHMMSS>.mcap)')
     p.add_argument('--all', action='store_true', help='also record every other topic on the graph')

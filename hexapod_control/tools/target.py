@@ -161,7 +161,7 @@ def make_parser():
                    help='orientation as a unit quaternion (x, y, z, w) of W_R_P')
     p.add_argument('--pose', metavar='NAME', help='a named pose of the machine file (home, '
                    'paper_example, ...) instead of values')
-    p.add_argument('--frame', default=None, help='frame_id (default: the contract\'s world frame)')
+    p.add_argument('--frame', default=None, help="frame_id (default: the contract's world frame)")
     p.add_argument('--wait', action='store_true', help='block until the motion is done or rejected')
     p.add_argument('--timeout', type=float, default=None,
                    help='seconds to wait for ik_node and (with --wait) for the motion '

@@ -354,7 +354,7 @@ def _run_case(case, exe, m):
     m.start(exe, extra)
     if exe == 'ik_node':
         first = m.wait(lambda: next((x for t, x in m.sp if t > t_restart), None),
-                       'the restarted ik_node\'s first setpoint')
+                       "the restarted ik_node's first setpoint")
         t_ready = time.monotonic()
         q_first = np.array(first.points[0].positions)
         probe_pose = cv.pose_from_msg(m.true[-1][1], 'world', reference=home)
@@ -371,13 +371,13 @@ def _run_case(case, exe, m):
             # counted on the next /diagnostics after the jump, however late that is
             m.diag('feedforward_node',
                    lambda d, v: int(v.get('rejected.setpoint_cartesian.SETPOINT_JUMP', 0)) > 0,
-                   'feedforward_node counting the restarted ik_node\'s jump')
+                   "feedforward_node counting the restarted ik_node's jump")
         # still on the brakes: they wait for the operator's re-enable
         d, v = _values(m.probe, 'plant_node')
         assert v.get('stop') == 'COMMAND_TIMEOUT', d.message
     elif exe == 'feedforward_node':
         m.wait(lambda: next((1 for t, _ in m.volts if t > t_restart), None),
-               'the restarted feedforward_node\'s voltages')
+               "the restarted feedforward_node's voltages")
         t_ready = time.monotonic()
         d = m.diag('feedforward_node', lambda d, v: v.get('fault') == 'FOLLOWING_ERROR_HOLD',
                    'the restarted feedforward_node holding (its setpoint is far from the machine)')
