@@ -321,12 +321,13 @@ class _Path:
         """The part [sig0, sig1] of a move as a piece."""
         if sig1 - sig0 <= 0:
             return
-        self.rows.append(dict(kind=mv.kind, L=sig1 - sig0, src=mv.src, feed=mv.feed, tool=mv.tool,
-                              mv=mv, sig0=sig0))
+        self.rows.append({'kind': mv.kind, 'L': sig1 - sig0, 'src': mv.src, 'feed': mv.feed,
+                          'tool': mv.tool, 'mv': mv, 'sig0': sig0})
 
     def add_blend(self, C, Rb0, w1, w2, d1, d2, feed, tool, src):
         """A blend piece (its length is computed in :meth:`finish`)."""
-        self.rows.append(dict(kind=_BLEND, L=0.0, src=src, feed=feed, tool=tool, b=len(self.blends)))
+        self.rows.append({'kind': _BLEND, 'L': 0.0, 'src': src, 'feed': feed, 'tool': tool,
+                          'b': len(self.blends)})
         self.blends.append((C, Rb0, w1, w2, d1, d2))
 
     def finish(self):
@@ -462,8 +463,8 @@ class _Path:
                        + Bs[1] * u3[:, None])
             Ro, wo, dwo, ddwo = self._blend_orientation(b, sg, self.L[idx[m]])
             R[m], w[m], dw[m], ddw[m] = Ro, wo, dwo, ddwo
-        return dict(p=p, dp=dp, ddp=ddp, dddp=dddp, R=R, w=w, dw=dw, ddw=ddw,
-                    tool=self.tool[idx], idx=idx)
+        return {'p': p, 'dp': dp, 'ddp': ddp, 'dddp': dddp, 'R': R, 'w': w, 'dw': dw, 'ddw': ddw,
+                'tool': self.tool[idx], 'idx': idx}
 
     def _u_of_s(self, b, sg):
         """Bézier parameter u at arc length sg along blends b: cubic Hermite
@@ -824,8 +825,8 @@ class _Machine:
         po = self.origin + p @ W_R_M.T - rt
         pod = v @ W_R_M.T - wr
         podd = a @ W_R_M.T - _cross(alW, rt) - _cross(omW, wr)
-        out = dict(v=v, a=a, j=j, om=om, al=al, ze=ze, po=po, pod=pod, podd=podd, RW=RW,
-                   omW=omW, alW=alW)
+        out = {'v': v, 'a': a, 'j': j, 'om': om, 'al': al, 'ze': ze, 'po': po, 'pod': pod, 'podd': podd,
+               'RW': RW, 'omW': omW, 'alW': alW}
         if want_struts:
             Ra = np.matmul(self.aP[None], np.swapaxes(RW, 1, 2))   # (T, 6, 3)
             L = po[:, None, :] + Ra - self.b[None]
@@ -1051,8 +1052,8 @@ class Plan:
         k = np.clip(np.floor(t / self.period).astype(int), 0, self._P.K)
         for k0, k1, ln in self._P.waits:
             line[(k >= k0) & (k < k1)] = ln
-        return dict(s=s, feed=_norm(st['v']), line=line, accel=_norm(st['a']), jerk=_norm(st['j']),
-                    tool=ev['tool'], feed_programmed=self._path.feed[ev['idx']].copy())
+        return {'s': s, 'feed': _norm(st['v']), 'line': line, 'accel': _norm(st['a']), 'jerk': _norm(st['j']),
+                'tool': ev['tool'], 'feed_programmed': self._path.feed[ev['idx']].copy()}
 
     # knot tables for Execution
     def _knot_tables(self, k0, k1):

@@ -247,8 +247,8 @@ def voltages_currents(summary, out: Path) -> str:
     fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
     for run, v in s.items():
         for i in range(6):
-            kw = dict(color=_COLOR[run], lw=0.7, alpha=0.4 + 0.1 * i,
-                      label=_LABEL[run] if i == 0 else None)
+            kw = {'color': _COLOR[run], 'lw': 0.7, 'alpha': 0.4 + 0.1 * i,
+                  'label': _LABEL[run] if i == 0 else None}
             if len(v['V']):
                 axes[0].plot(v['tv'], v['V'][:, i], **kw)
             if len(v['I']):
@@ -340,7 +340,7 @@ def frames_figure(path, model, setup) -> str:
                 if abs(d[i]) + abs(d[j]) < 1e-9:
                     continue
                 ax.annotate('', xy=(o[i] + d[i], o[j] + d[j]), xytext=(o[i], o[j]),
-                            arrowprops=dict(arrowstyle='->', color=c, lw=1.6))
+                            arrowprops={'arrowstyle': '->', 'color': c, 'lw': 1.6})
                 ax.text(o[i] + 1.1 * d[i], o[j] + 1.1 * d[j], f'{lab}$_{{{name}}}$', color=c,
                         fontsize=9, ha='center', va='center')
         ax.plot([q[i], tip[i]], [q[j], tip[j]], color='tab:purple', lw=2)

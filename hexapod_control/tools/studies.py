@@ -84,9 +84,9 @@ def run_study(model, circle, t, mu=0.1, friction=True):
 
     q, qd, qdd = circle.sample(t)
     r = dyn.inverse_dynamics(model, q, qd, qdd, friction=False, terms=True)
-    out = dict(t=t, q=q, s=circle.profile.sample(t)[0], l=_lengths(model, q), ld=r.ld,
-               terms={k: r.terms[k] for k in TERMS}, motor_torque=r.motor_torques,
-               force=r.strut_forces, friction_note=None)
+    out = {'t': t, 'q': q, 's': circle.profile.sample(t)[0], 'l': _lengths(model, q), 'ld': r.ld,
+           'terms': {k: r.terms[k] for k in TERMS}, 'motor_torque': r.motor_torques,
+           'force': r.strut_forces, 'friction_note': None}
     out['total'] = sum(out['terms'].values())
     if not friction:
         out['friction_note'] = 'friction study not requested'

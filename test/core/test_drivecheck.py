@@ -204,7 +204,7 @@ def test_stretch_by_k_holds_and_is_tight(case, didt):
     traj = make_traj(model, which)
     t = times(traj)
     q, qd, qdd, qddd = samples(traj, t)
-    kw = dict(dt=DT) if didt == 'dt' else dict(qddd=qddd)
+    kw = {'dt': DT} if didt == 'dt' else {'qddd': qddd}
     rep = dc.drive_report(model, q, qd, qdd, **kw)
     assert rep.worst[2] == binds and not rep.within(margin)
     k = dc.time_scaling(model, q, qd, qdd, margin=margin, **kw)
@@ -216,7 +216,7 @@ def test_stretch_by_k_holds_and_is_tight(case, didt):
         tr_s = make_traj(model, which, scale)
         qs, qds, qdds, qddds = samples(tr_s, times(traj, scale))
         assert_allclose(qs, q, rtol=0, atol=1e-12)                 # the same path points
-        kws = dict(dt=DT * scale) if didt == 'dt' else dict(qddd=qddds)
+        kws = {'dt': DT * scale} if didt == 'dt' else {'qddd': qddds}
         return dc.drive_report(model, qs, qds, qdds, **kws)
 
     rep_k = stretched(K)

@@ -622,7 +622,7 @@ def test_rejection_reason_says_what_is_wrong():
 
 
 @pytest.mark.parametrize('kwargs', [
-    dict(tip=(0, 0)), dict(tip=(0, 0, math.nan)), dict(R=np.ones((3, 3))), dict(R=-np.eye(3)), dict(tool=7),
+    {'tip': (0, 0)}, {'tip': (0, 0, math.nan)}, {'R': np.ones((3, 3))}, {'R': -np.eye(3)}, {'tool': 7},
 ])
 def test_bad_start_arguments(kwargs):
     with pytest.raises(ValueError):

@@ -130,7 +130,7 @@ def test_euler_rate_helpers_against_finite_differences():
 # linear move
 # ---------------------------------------------------------------------------
 
-LIMITS = dict(v_lin=0.2, a_lin=1.0, v_ang=0.3, a_ang=1.5)
+LIMITS = {'v_lin': 0.2, 'a_lin': 1.0, 'v_ang': 0.3, 'a_ang': 1.5}
 
 
 def random_moves(model, n, seed):

@@ -201,7 +201,8 @@ def test_every_node_stops_cleanly_at_1khz(kind):
                     p.wait(10)
                 f.close()
         signame = 'SIGTERM' if kind == 'SIGTERM' else 'SIGINT'
-        print(f'round {r} {kind}: exit {dict((k, v[0]) for k, v in result.items())}'
+        codes = {k: v[0] for k, v in result.items()}
+        print(f'round {r} {kind}: exit {codes}'
               + (f'; quiet before the stop: {quiet}' if quiet else ''))
         for n, p in graph.items():
             rc, t = result[n]
@@ -273,7 +274,8 @@ def test_ros2_run_nodes_stop_cleanly_on_ctrl_c():
         finally:
             for g in graph.values():
                 g.stop()
-        print(f'round {r} ros2 run Ctrl-C: exit {dict((k, v[0]) for k, v in result.items())}'
+        codes = {k: v[0] for k, v in result.items()}
+        print(f'round {r} ros2 run Ctrl-C: exit {codes}'
               + (f'; quiet before the stop: {quiet}' if quiet else ''))
         for n, g in graph.items():
             rc, t = result[n]

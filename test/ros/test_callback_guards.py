@@ -256,7 +256,7 @@ def test_a_negative_clock_is_refused_and_the_nodes_keep_ticking(launcher):
                 print(n, st and [(kv.key, kv.value) for kv in st.values if 'reject' in kv.key])
                 print(procs[n].output()[-1500:])
             raise
-        assert counts == {n: '1' for n in SIM_NODES}, counts   # counted once per node
+        assert counts == dict.fromkeys(SIM_NODES, '1'), counts   # counted once per node
         # the node clocks did not go back: reports stamped on them come after the good clock
         for n in SIM_NODES:
             st_time = probe.wait_for(lambda n=n: tick() or _diag_stamp_after(probe, n, since), 30,

@@ -122,7 +122,7 @@ def test_mcap_reads_back_with_rosbags(demo):
         in_file = {}
         for c in reader.connections:
             in_file[c.topic] = in_file.get(c.topic, 0) + c.msgcount
-        assert in_file == {k: v for k, v in counts.items()}
+        assert in_file == dict(counts)
         # a few messages of every package topic deserialise
         seen = set()
         for conn, _t, raw in reader.messages():
