@@ -52,7 +52,7 @@ class TopicSpec:
 
     key: str
     name: str
-    type: str
+    type: str  # noqa: A003 (the contract file's field name, read by the nodes and tools)
     qos: str
     frame: str | None = None
     joints: str | None = None
@@ -73,7 +73,7 @@ class ServiceSpec:
 
     key: str
     name: str
-    type: str
+    type: str  # noqa: A003 (the contract file's field name, read by the nodes and tools)
     units: str = ''
     description: str = ''
     extra: Mapping = field(default_factory=dict)

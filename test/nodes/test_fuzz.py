@@ -210,7 +210,7 @@ class Hostile:
         return key, data[:4] + bytes(self.rng.integers(0, 256, int(self.rng.integers(1, 64)),
                                                        dtype=np.uint8))
 
-    def next(self, lockstep):
+    def next_message(self, lockstep):
         only = os.environ.get('HEXAPOD_FUZZ_ONLY')
         if only:
             while True:
@@ -345,7 +345,7 @@ def test_hostile_input_at_the_servo_rate(graph):
     sent = 0
     # ~1 ms between messages: the servo rate of the shipped graph
     while sent < N_HOSTILE:
-        key, data = gen.next(lockstep)
+        key, data = gen.next_message(lockstep)
         if key == 'motor_voltages':
             tap.injected.add(bytes(data))
         try:
