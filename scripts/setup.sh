@@ -53,7 +53,7 @@ fi
 # Hash of every input of the colcon build (paths + contents); any change,
 # addition or removal triggers a clean rebuild of the package.
 build_inputs=()
-for p in package.xml setup.py setup.cfg hexapod_control config msg_configs launch resource; do
+for p in package.xml setup.py setup.cfg LICENSE hexapod_control config msg_configs launch resource; do
     if [ -e "$p" ]; then build_inputs+=("$p"); fi
 done
 src_hash="$( { printf '%s\n' "$req_hash" "${build_inputs[@]}"; \
