@@ -22,8 +22,8 @@ def tree_data_files(src_dir):
         if not os.path.isfile(path):
             continue
         rel = os.path.relpath(path, HERE)
-        if any(part.startswith('.') for part in rel.split(os.sep)):
-            continue  # .gitkeep and friends
+        if any(part.startswith('.') or part == '__pycache__' for part in rel.split(os.sep)):
+            continue  # .gitkeep and friends; the bytecode of a launch file python has loaded
         dest = os.path.join('share', package_name, os.path.dirname(rel))
         entries.setdefault(dest, []).append(rel)
     return sorted(entries.items())
