@@ -4,8 +4,8 @@ Data files under config/, msg_configs/ and launch/ are globbed when setup.py run
 new file there is installed by the next ``colcon build`` without editing this
 file (scripts/setup.sh rebuilds whenever one of them changes).
 """
-import os
 from glob import glob
+import os
 
 from setuptools import find_packages, setup
 
@@ -22,8 +22,8 @@ def tree_data_files(src_dir):
         if not os.path.isfile(path):
             continue
         rel = os.path.relpath(path, HERE)
-        if any(part.startswith('.') for part in rel.split(os.sep)):
-            continue  # .gitkeep and friends
+        if any(part.startswith('.') or part == '__pycache__' for part in rel.split(os.sep)):
+            continue  # .gitkeep and friends; the bytecode of a launch file python has loaded
         dest = os.path.join('share', package_name, os.path.dirname(rel))
         entries.setdefault(dest, []).append(rel)
     return sorted(entries.items())
@@ -36,7 +36,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages',
          ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name, ['package.xml', 'LICENSE']),
         *tree_data_files('config'),
         *tree_data_files('msg_configs'),
         *tree_data_files('launch'),

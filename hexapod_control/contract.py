@@ -21,10 +21,10 @@ contract needs only PyYAML.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import functools
 import importlib
 import re
-from dataclasses import dataclass, field
 from typing import Mapping
 
 __all__ = ['ContractError', 'TopicSpec', 'ServiceSpec', 'Contract', 'default_contract_file', 'load_contract']
@@ -49,9 +49,10 @@ class TopicSpec:
     key of ``frames`` (or None); joints: key of ``joint_names`` (or None);
     units, description: documentation; extra: any other fields (e.g. terms).
     """
+
     key: str
     name: str
-    type: str
+    type: str  # noqa: A003 (the contract file's field name, read by the nodes and tools)
     qos: str
     frame: str | None = None
     joints: str | None = None
@@ -69,9 +70,10 @@ class ServiceSpec:
     type: ``pkg/srv/Type``; description, units: documentation; extra: any
     other fields (servers, clients).
     """
+
     key: str
     name: str
-    type: str
+    type: str  # noqa: A003 (the contract file's field name, read by the nodes and tools)
     units: str = ''
     description: str = ''
     extra: Mapping = field(default_factory=dict)
@@ -80,7 +82,9 @@ class ServiceSpec:
 @dataclass(frozen=True)
 class Contract:
     """The parsed contract: topics and services by key, QoS profiles, frames
-    and joint names."""
+    and joint names.
+    """
+
     topics: Mapping[str, TopicSpec]
     qos_profiles: Mapping[str, Mapping]
     frames: Mapping[str, str]
@@ -123,12 +127,13 @@ class Contract:
         return _import_type(self.service(key).type)
 
     def qos(self, key: str, reader: bool = False):
-        """rclpy QoSProfile of ``key``: the writer's (``depth``: the history a
+        """The rclpy QoSProfile of ``key``: the writer's (``depth``: the history a
         reliable writer keeps for slow readers) or, with ``reader=True``, a
         node's real-time subscription (``reader_depth`` when the profile has
         one: the backlog a node that fell behind works through;
         ``reader_reliability``: best_effort spares the writer the
-        acknowledgements of a reader that only wants the newest sample)."""
+        acknowledgements of a reader that only wants the newest sample).
+        """
         p = dict(self.qos_profiles[self.topic(key).qos])
         if reader:
             p['depth'] = p.get('reader_depth', p.get('depth', 10))
@@ -150,7 +155,7 @@ class Contract:
         return self.frames[f]
 
     def terms(self) -> tuple:
-        """Names of the feedforward terms (feedforward_terms.terms)."""
+        """Names of the feedforward terms, as the contract's feedforward_terms.terms lists them."""
         return tuple(self.topic('feedforward_terms').extra.get('terms', ()))
 
     @property
@@ -215,7 +220,8 @@ def _entry(where: str, key: str, t, required, seen: dict, name_ok, name_rule: st
     """The checks every topic and service entry shares: a mapping with the
     ``required`` keys, a name that passes ``name_ok`` (else ``name_rule`` says
     why) and is not taken by another entry (``seen``: name -> key, updated).
-    Returns the name."""
+    Returns the name.
+    """
     if not isinstance(t, Mapping):
         raise ContractError(f'{where}: must be a mapping')
     for req in required:

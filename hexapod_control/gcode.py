@@ -20,14 +20,14 @@ frame's orientation in Gk, so in M::
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import re
-from dataclasses import dataclass
 
 import numpy as np
 
-from .toolpath import (Arc, Blend, Dwell, End, EXACT_STOP, Line, Pause, Setup, Source,
-                       abc_from_rotation, rotation_abc)
+from .toolpath import (abc_from_rotation, Arc, Blend, Dwell, End, EXACT_STOP, Line,
+                       Pause, rotation_abc, Setup, Source)
 
 __all__ = ['GCodeError', 'Program', 'parse', 'MM', 'INCH']
 
@@ -80,6 +80,7 @@ class Program:
     after the program's G10 L2 changes; lines: number of lines of ``text``;
     text: the program as given.
     """
+
     blocks: tuple
     setup: Setup
     lines: int
@@ -103,14 +104,16 @@ _UNSUPPORTED_LETTERS = {
 }
 
 
-_SIMPLE_LINE = re.compile(r'(?:[ \t]*[GMNFXYZABCIJKRPQLHgmnfxyzabcijkrpqlh][ \t]*[+-]?(?:\d+\.?\d*|\.\d+)(?![\d.]))*'
+_SIMPLE_LINE = re.compile(r'(?:[ \t]*[GMNFXYZABCIJKRPQLHgmnfxyzabcijkrpqlh][ \t]*'
+                          r'[+-]?(?:\d+\.?\d*|\.\d+)(?![\d.]))*'
                           r'[ \t\r]*')
 _SIMPLE_WORD = re.compile(r'([A-Za-z])[ \t]*([+-]?(?:\d+\.?\d*|\.\d+))')
 
 
 def _lex(line: str, lineno: int):
     """Words of one line: [(letter, value, col, text)], value None for an unsupported
-    letter; ``None`` for a '%' line.  Raises GCodeError (MALFORMED) for bad syntax."""
+    letter; ``None`` for a '%' line.  Raises GCodeError (MALFORMED) for bad syntax.
+    """
     if _SIMPLE_LINE.fullmatch(line):       # only supported words, no comment: the fast path
         out = []
         for m in _SIMPLE_WORD.finditer(line):
@@ -166,7 +169,8 @@ def _lex(line: str, lineno: int):
             continue
         if c in '#[':
             raise GCodeError(lineno, i + 1, 'UNSUPPORTED_WORD',
-                             'parameters and expressions are not supported', _WORD_TEXT.match(line, i).group() or c)
+                             'parameters and expressions are not supported',
+                             _WORD_TEXT.match(line, i).group() or c)
         if c == '/' and not words:
             raise GCodeError(lineno, i + 1, 'UNSUPPORTED_WORD', "block delete '/' is not supported", '/')
         if c == '%':
@@ -223,7 +227,7 @@ def _frozen(a) -> np.ndarray:
 
 
 def _from_frame(R, p, v):
-    """p + R v for 3-tuples (R as row tuples): a point of frame (p, R) in its parent."""
+    """Compute p + R v for 3-tuples (R as row tuples): a point of frame (p, R) in its parent."""
     r0, r1, r2 = R
     return (p[0] + r0[0] * v[0] + r0[1] * v[1] + r0[2] * v[2],
             p[1] + r1[0] * v[0] + r1[1] * v[1] + r1[2] * v[2],
@@ -379,7 +383,8 @@ class _Interpreter:
         if len(used) <= len(val):
             for letter, w in val.items():
                 if letter not in used:
-                    raise _err(lineno, w, 'UNUSED_WORD', f'word {w[3]!r} is not used by any command on this line')
+                    raise _err(lineno, w, 'UNUSED_WORD',
+                               f'word {w[3]!r} is not used by any command on this line')
         return end
 
     def _feed_mode_and_units(self, gs):
@@ -399,7 +404,8 @@ class _Interpreter:
 
     def _modes(self, gs, nonmodal, val, used, lineno, src):
         """The G words after F and before the motion: G4, plane, G43/G49, G54-G59,
-        G61/G64, G90/G91, G90.1/G91.1, G10 L2."""
+        G61/G64, G90/G91, G90.1/G91.1, G10 L2.
+        """
         unit = self.unit
         # dwell
         if nonmodal == 'G4':
@@ -425,11 +431,13 @@ class _Interpreter:
                 w = val['H']
                 h = w[1]
                 if h != int(h) or h < 1:
-                    raise _err(lineno, w, 'BAD_VALUE', f'{w[3]!r}: H must be a tool number >= 1 (G49: no tool)')
+                    raise _err(lineno, w, 'BAD_VALUE',
+                               f'{w[3]!r}: H must be a tool number >= 1 (G49: no tool)')
                 h = int(h)
                 if h not in self.setup.tools:
                     known = ', '.join(str(k) for k in sorted(self.setup.tools)) or 'none'
-                    raise _err(lineno, w, 'UNKNOWN_TOOL', f'tool {h} is not in the tool table (known: {known})')
+                    raise _err(lineno, w, 'UNKNOWN_TOOL',
+                               f'tool {h} is not in the tool table (known: {known})')
                 used.add('H')
                 self._set_tool(self.setup.tool_tip(h))
         # work offset
@@ -541,7 +549,8 @@ class _Interpreter:
         if motion != 'G0':
             if self.inverse_time:
                 if 'F' not in val:
-                    raise _err(lineno, mw, 'MISSING_FEED', f'{motion} in inverse time (G93) needs F on its line')
+                    raise _err(lineno, mw, 'MISSING_FEED',
+                               f'{motion} in inverse time (G93) needs F on its line')
                 duration = 60.0 / val['F'][1]
             elif self.feed is None:
                 raise _err(lineno, mw, 'MISSING_FEED',
@@ -551,7 +560,8 @@ class _Interpreter:
             else:
                 feed = self.feed
         if motion in ('G2', 'G3'):
-            self.blocks.extend(self._arc(motion, mw, tip_end, work, R_end, feed, duration, val, used, lineno, src))
+            self.blocks.extend(self._arc(motion, mw, tip_end, work, R_end, feed, duration, val, used,
+                                         lineno, src))
         elif tip_end == self.tip and (R_end is self.R or np.array_equal(R_end, self.R)):
             pass                                # no motion at all: nothing to plan
         else:
@@ -576,7 +586,8 @@ class _Interpreter:
         if 'P' in val:
             pw = val['P']
             if pw[1] != int(pw[1]) or pw[1] < 1:
-                raise _err(lineno, pw, 'BAD_VALUE', f'{pw[3]!r}: the number of turns P must be an integer >= 1')
+                raise _err(lineno, pw, 'BAD_VALUE',
+                           f'{pw[3]!r}: the number of turns P must be an integer >= 1')
             turns = int(pw[1])
             used.add('P')
         chord = math.hypot(eu - su, ev - sv)
@@ -613,14 +624,15 @@ class _Interpreter:
             else:
                 for L in (L1, L2):
                     if L not in val:
-                        raise _err(lineno, mw, 'MISSING_WORD', f'{motion} in absolute arc centre mode (G90.1) '
-                                   f'needs both {L1} and {L2}')
+                        raise _err(lineno, mw, 'MISSING_WORD',
+                                   f'{motion} in absolute arc centre mode (G90.1) needs both {L1} and {L2}')
                 cu, cv = val[L1][1] * unit, val[L2][1] * unit
             used.update(L for L in (L1, L2) if L in val)
             r1 = math.hypot(su - cu, sv - cv)
             r2 = math.hypot(eu - cu, ev - cv)
             if r1 < _RADIUS_TOL or r2 < _RADIUS_TOL:
-                raise _err(lineno, mw, 'ARC_INVALID', f'zero-radius arc (r1 = {r1 / unit:.6g}, r2 = {r2 / unit:.6g})')
+                raise _err(lineno, mw, 'ARC_INVALID',
+                           f'zero-radius arc (r1 = {r1 / unit:.6g}, r2 = {r2 / unit:.6g})')
             abs_tol = _ARC_ABS_TOL[unit]
             err = abs(r1 - r2)
             if err > 100.0 * abs_tol or (err / max(r1, r2) > _SPIRAL_REL_TOL and err > abs_tol):
@@ -655,8 +667,8 @@ class _Interpreter:
         c[i1], c[i2] = cu, cv
         center, normal, helix = _from_frame(self.RGr, self.pG, c), self.RG[:, i3], work[i3] - s[i3]
         if arc_end is None:
-            return [Arc(self.tip, tip_end, center, normal, sweep, helix, self.R, R_end, feed, duration=duration,
-                        tool=self.tool, blend=self.blend, source=src)]
+            return [Arc(self.tip, tip_end, center, normal, sweep, helix, self.R, R_end, feed,
+                        duration=duration, tool=self.tool, blend=self.blend, source=src)]
         mid = _from_frame(self.RGr, self.pG, arc_end)
         d_arc = d_line = None
         if duration is not None:                # G93: the time shared in proportion to the lengths

@@ -46,8 +46,8 @@ numpy only; the check itself (raising the refusal) is
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Mapping
 
 import numpy as np
@@ -61,6 +61,7 @@ ANGLE_BOUND = 2 * math.pi     # rad, |φ|, |θ|, |ψ|
 @dataclass(frozen=True)
 class Box:
     """Per-element inclusive bounds ``lo`` (n,) ≤ a ≤ ``hi`` (n,) of one field."""
+
     lo: tuple
     hi: tuple
 
@@ -77,7 +78,8 @@ class Box:
     def violation(self, a) -> int | None:
         """Index of the first element of ``a`` (m,), m ≤ n, outside the box's
         first m elements (NaN is outside), or None.  On Python floats: about
-        1 µs for six values."""
+        1 µs for six values.
+        """
         vals = a.tolist() if isinstance(a, np.ndarray) else list(a)
         for k, (x, lo, hi) in enumerate(zip(vals, self.lo, self.hi)):
             if not lo <= x <= hi:
@@ -95,6 +97,7 @@ class InputBounds:
     voltage [V].  The message views (``cartesian``, ``struts``,
     ``joint_state``, ``voltages``) map message field names to boxes.
     """
+
     pose: Box
     pose_rate: Box
     pose_acc: Box
@@ -131,22 +134,22 @@ class InputBounds:
     # -- message views: field name -> Box
     @property
     def cartesian(self) -> Mapping[str, Box]:
-        """setpoint/cartesian (JointTrajectory point over the pose coordinates)."""
+        """The boxes of setpoint/cartesian, a JointTrajectory point over the pose coordinates."""
         return {'positions': self.pose, 'velocities': self.pose_rate,
                 'accelerations': self.pose_acc}
 
     @property
     def struts(self) -> Mapping[str, Box]:
-        """setpoint/struts (JointTrajectory point over the struts)."""
+        """The boxes of setpoint/struts, a JointTrajectory point over the struts."""
         return {'positions': self.length, 'velocities': self.strut_rate,
                 'accelerations': self.strut_acc}
 
     @property
     def joint_state(self) -> Mapping[str, Box]:
-        """strut_feedback (JointState of the struts)."""
+        """The boxes of strut_feedback, a JointState of the struts."""
         return {'position': self.length, 'velocity': self.strut_rate, 'effort': self.effort}
 
     @property
     def voltages(self) -> Mapping[str, Box]:
-        """motor_voltages (Float64MultiArray data)."""
+        """The boxes of motor_voltages, a Float64MultiArray's data."""
         return {'data': self.voltage}

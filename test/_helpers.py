@@ -1,5 +1,6 @@
 """Plain helpers of the tests (no fixtures): the shipped machine file, the
-machine with another joint layout, seeded random poses and states."""
+machine with another joint layout, seeded random poses and states.
+"""
 import copy
 import os
 
@@ -42,10 +43,8 @@ def make_model(layout='US', **overrides):
     return HexapodModel.from_dict(d)
 
 
-
-
 def random_poses(model, n, seed=0, dx=0.25, da=0.25):
-    """n seeded random poses around home that pass ``kinematics.reachable``: (n, 6)."""
+    """Draw n seeded random poses around home that pass ``kinematics.reachable``: (n, 6)."""
     rng = np.random.default_rng(seed)
     out = []
     while sum(len(o) for o in out) < n:

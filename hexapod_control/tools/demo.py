@@ -64,11 +64,11 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -152,7 +152,8 @@ def circle_program(settings: dict, fraction: float = 1.0, setup=None) -> str:
     the arc is a G2 in its XY plane; the tool is none (G49: the tool tip is
     pₒ), and A B C hold the platform at the circle's orientation.  Blocks:
     approach from where the machine is (home) to the start, dwell, the arc
-    (block N30, see :func:`circle_line`), dwell, back to the work origin's home point, dwell, M2."""
+    (block N30, see :func:`circle_line`), dwell, back to the work origin's home point, dwell, M2.
+    """
     from .. import kinematics as kin
     from ..toolpath import W_R_M, abc_from_rotation, load_setup, rotation_abc
     circle = _circle_from(settings, fraction)
@@ -182,7 +183,7 @@ def circle_program(settings: dict, fraction: float = 1.0, setup=None) -> str:
         '(tool tip is the platform point p_o; written by hexapod_control.tools.demo.circle_program)',
         'G21 G90 G94 G17 G91.1 G49 G61',
         f'G10 L2 P1 X{_num(c_M[0] * 1e3)} Y{_num(c_M[1] * 1e3)} Z{_num(c_M[2] * 1e3)} '
-        f'A{_num(tilt)} B0 C0   (G54: the circle\'s plane)',
+        f"A{_num(tilt)} B0 C0   (G54: the circle's plane)",
         'G54',
         f'N10 G1 X{_num(x0)} Y{_num(y0)} Z0 {abc_s} F{_num(fmm)}   (approach)',
         'N20 G4 P0.1',
@@ -198,7 +199,8 @@ class ProgramCircle:
     """The circle as the program commands it: the geometry of a CirclePath
     (centre, normal, radius, e1, e2, start angle, tilt, feed, orientation,
     turns, length) and the profile of the planned program over the circle's
-    window: ``sample(t)`` (t [s] from the circle's start) and ``duration``."""
+    window: ``sample(t)`` (t [s] from the circle's start) and ``duration``.
+    """
 
     def __init__(self, circle, plan, t0: float, t1: float, accel: float):
         self._c = circle
@@ -216,7 +218,8 @@ class ProgramCircle:
 
 def line_windows(plan, period: float) -> dict:
     """{program line: (first, last) program time [s] at which it is the current
-    line}, on the servo grid (plan.sample_info)."""
+    line}, on the servo grid (plan.sample_info).
+    """
     t = np.arange(0.0, plan.duration + period / 2, period)
     lines = np.asarray(plan.sample_info(t)['line'], dtype=int)
     out = {}
@@ -230,7 +233,8 @@ def line_windows(plan, period: float) -> dict:
 
 class DemoNode:
     """The demo's rclpy node: the clock gate (lockstep), program and target
-    requests, statuses, diagnostics and the true pose for the progress line."""
+    requests, statuses, diagnostics and the true pose for the progress line.
+    """
 
     def __init__(self, contract, model, sim: bool, period: float):
         from rclpy.node import Node
@@ -299,7 +303,7 @@ class DemoNode:
         self.true_raw = raw
 
     def true_pose(self):
-        """q (6,) of the newest plant/true_pose (None before the first)."""
+        """Pose q (6,) of the newest plant/true_pose message, None before the first."""
         if self.true_raw is None:
             return None
         from rclpy.serialization import deserialize_message
@@ -442,7 +446,8 @@ class Sequencer:
     def run_program(self, text: str, plan, period: float, circle_line: int | None = None):
         """One program through ik_node, from a held loop; returns the program's
         start time t0 [ns] (program time 0) and records its lines' windows
-        (the window of line ``circle_line`` is the phase 'circle')."""
+        (the window of line ``circle_line`` is the phase 'circle').
+        """
         dn = self.dn
         self.phase = 'program'
         self.circle_line = circle_line
@@ -509,7 +514,8 @@ class Sequencer:
         its first cycle and holds the machine where it is.  Then the operator's procedure
         (docs/safety.md): the setpoint to the machine (a target at its pose —
         the true pose here, the estimate on a machine), then reset_fault.
-        Returns the number of trips recovered (0 or 1)."""
+        Returns the number of trips recovered (0 or 1).
+        """
         dn = self.dn
         t0 = time.monotonic()
         self.wait(lambda: dn.diag.get('feedforward_node', (0, '', {}, 0))[3] > t0 + 0.2,
@@ -562,7 +568,8 @@ class Sequencer:
 
     def set_run(self, feedforward: bool, jerk_limited: bool):
         """All enable_<term> of feedforward_node (enable_friction on only when
-        the demo compensates the plant's friction) and ik_node's jerk_limited."""
+        the demo compensates the plant's friction) and ik_node's jerk_limited.
+        """
         from ..dynamics import TERM_KEYS
         self.set_parameters('feedforward_node', {
             f'enable_{t}': feedforward and (t != 'friction' or self.friction) for t in TERM_KEYS})
@@ -601,7 +608,7 @@ def _node_args(exe, sim, extra: dict, ns=None, remaps=None):
 
 def make_parser():
     p = argparse.ArgumentParser(
-        prog='demo', description='The paper\'s hexapod machines its tilted circle under '
+        prog='demo', description="The paper's hexapod machines its tilted circle under "
         'computed-torque control, through the ROS graph (see the module docstring).')
     p.add_argument('--out', default=None, help='results folder (default: results/demo)')
     p.add_argument('--config', default=None, help='demo settings YAML (default config/demo.yaml)')
@@ -615,7 +622,7 @@ def make_parser():
                         'that cannot keep 1 kHz in real time: --realtime --rate 500)')
     p.add_argument('--priority', type=int, default=0,
                    help='real time: SCHED_FIFO priority of the loop (plant, ik, feedforward and '
-                        'the demo\'s interpolator; fk_node one less; default 0: normal '
+                        "the demo's interpolator; fk_node one less; default 0: normal "
                         'scheduling).  The recorder stays at normal priority: on a machine the '
                         'loop nearly fills, it starves (here the FIFO writers then spun in the '
                         'kernel: use it only with cores to spare)')
@@ -624,18 +631,18 @@ def make_parser():
                    help='simulate the joint friction in the plant (a much slower step) and '
                         'compensate it in the feedforward; "--friction uncompensated": simulate '
                         'it only (a machine with friction the controller does not know); '
-                        'default: config/demo.yaml\'s friction')
+                        "default: config/demo.yaml's friction")
     p.add_argument('--runs', default=None,
                    help='comma-separated subset of feedforward,feedback_only,trapezoidal '
-                        '(default: config/demo.yaml\'s runs)')
+                        "(default: config/demo.yaml's runs)")
     p.add_argument('--part', action=argparse.BooleanOptionalAction, default=None,
-                   help='after the circle\'s runs, run the part program (config/demo.yaml '
+                   help="after the circle's runs, run the part program (config/demo.yaml "
                         'part_program) once with the feedforward (default: with the full '
                         'circle only, not with --quick / --circle-fraction)')
     p.add_argument('--program', default=None, metavar='FILE',
                    help='run this part program (once, with the feedforward) instead of the circle')
     p.add_argument('--true-machine', default=None, metavar='FILE',
-                   help='machine file of the simulated plant (default: the controller\'s): '
+                   help="machine file of the simulated plant (default: the controller's): "
                         'the model is never exact')
     p.add_argument('--namespace', default=None, help='ROS namespace of the demo graph')
     p.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
@@ -702,7 +709,8 @@ def friction_mode(setting, option=None) -> str:
     'uncompensated' (the plant simulates it, the controller does not know it).
     ``option``: the --friction value (None: not given) over ``setting``,
     config/demo.yaml's friction (false, true = compensated, or a mode);
-    ValueError for anything else."""
+    ValueError for anything else.
+    """
     v = setting if option is None else option
     if v is None or v is False:
         return 'off'
@@ -723,7 +731,8 @@ def _float(text) -> float:
 
 def part_file(value) -> Path:
     """The part program's file: ``value`` where it names a file, else the
-    package's config/<value> (demo.yaml's ``part_program: programs/...``)."""
+    package's config/<value> (demo.yaml's ``part_program: programs/...``).
+    """
     p = Path(value).expanduser()
     return p if p.is_file() else Path(share_file('config', str(value)))
 
@@ -731,7 +740,8 @@ def part_file(value) -> Path:
 def _plan_offline(text, model, period, ik_overrides: dict, jerk_limited: bool, start=None):
     """The plan ik_node makes of ``text`` from ``start`` (default home; its
     parameters: the params file, the demo's overrides): the phases' windows
-    come from it.  Returns (motion.Plan, toolpath.Setup, ik_node's parameters)."""
+    come from it.  Returns (motion.Plan, toolpath.Setup, ik_node's parameters).
+    """
     from ..executive import REJECTED, Executive, TargetLimits, program_config
     from .run_program import ik_parameters
     p = ik_parameters(None, model)
@@ -843,8 +853,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
         # less for the nodes and the recorder on a loaded machine)
         ff_rt = {} if sim else {'terms_decimation': 10}
         procs.start('feedforward_node', _node_args('feedforward_node', sim, {
-            'enable_friction': friction == 'compensated', **servo, **ff_rt, **(node_cfg.get('feedforward_node') or {})},
-            ns))
+            'enable_friction': friction == 'compensated', **servo, **ff_rt,
+            **(node_cfg.get('feedforward_node') or {})}, ns))
         ready_path = out / 'logs' / 'record.ready'
         rec_args = ['-o', str(mcap_path), '--stats', str(stats_path), '--all', '-q',
                     '--ready-file', str(ready_path), '--require',
@@ -871,7 +881,7 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
             _wait_graph(seq, dn, contract, timeouts['startup'])
             # real time: ik_node waits for the machine's pose before its first setpoint
             seq.wait(lambda: dn.statuses and dn.statuses[-1].state != 'waiting',
-                     'ik_node to start at the machine\'s pose', timeouts['startup'])
+                     "ik_node to start at the machine's pose", timeouts['startup'])
             seq.wait(ready_path.exists, 'the recorder to match every publisher', timeouts['startup'])
             # the recorder sees its readers matched; each writer in the other
             # processes matches them in its own discovery time: give that a
@@ -961,7 +971,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
 
 def _check_no_other_graph(contract, ns, listen: float = 1.5):
     """Refuse to start beside another graph publishing this package's topics in
-    the same ROS domain and namespace (their messages would mix with ours)."""
+    the same ROS domain and namespace (their messages would mix with ours).
+    """
     import rclpy
     from rclpy.context import Context
     ctx = Context()
@@ -969,7 +980,7 @@ def _check_no_other_graph(contract, ns, listen: float = 1.5):
     try:
         node = rclpy.create_node('demo_probe', context=ctx, namespace=ns or '/')
         names = [contract.name(k) for k in ('strut_feedback', 'motor_voltages', 'clock',
-                                             'setpoint_cartesian', 'pose_estimate')]
+                                            'setpoint_cartesian', 'pose_estimate')]
         t_end = time.monotonic() + listen
         found = []
         while time.monotonic() < t_end and not found:

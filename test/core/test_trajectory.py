@@ -2,13 +2,12 @@
 import math
 
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
-
-from hexapod_control import kinematics as kin
-from hexapod_control import trajectory as tr
+import pytest
 
 from _helpers import random_poses
+from hexapod_control import kinematics as kin
+from hexapod_control import trajectory as tr
 
 H = 1e-5            # central-difference step [s]; error O(H²·q⁽⁴⁾) + O(eps/H) ≈ 1e-10
 
@@ -19,8 +18,9 @@ def central(f, t, h=H):
 
 
 def interior_times(traj, n, seed, margin=1e-3):
-    """n seeded random times inside (0, duration), at least ``margin`` s away
-    from every corner of the velocity profile (where q̈ jumps)."""
+    """Draw n seeded random times inside (0, duration), at least ``margin`` s away
+    from every corner of the velocity profile (where q̈ jumps).
+    """
     rng = np.random.default_rng(seed)
     t = rng.uniform(0, traj.duration, 20 * n)
     bp = traj.profile.breakpoints
@@ -130,7 +130,7 @@ def test_euler_rate_helpers_against_finite_differences():
 # linear move
 # ---------------------------------------------------------------------------
 
-LIMITS = dict(v_lin=0.2, a_lin=1.0, v_ang=0.3, a_ang=1.5)
+LIMITS = {'v_lin': 0.2, 'a_lin': 1.0, 'v_ang': 0.3, 'a_ang': 1.5}
 
 
 def random_moves(model, n, seed):
@@ -191,7 +191,8 @@ def test_linear_move_ends_exactly_at_goal(model):
 
 def test_linear_move_angles_stay_continuous_across_pi():
     """φ from 3.0 to −3.0 rad is a 0.28 rad turn through π: the angles must
-    not jump by 2π, and the end is the goal's rotation on the start's branch."""
+    not jump by 2π, and the end is the goal's rotation on the start's branch.
+    """
     q0 = np.array([0.0, 0.3, 0.0, 3.0, -1.5, 0.0])
     q1 = np.array([0.0, 0.3, 0.0, -3.0, -1.5, 0.0])
     mv = tr.LinearMove(q0, q1, **LIMITS)

@@ -15,8 +15,7 @@ from hexapod_control import conversions as cv
 from hexapod_control import dynamics as dyn
 from hexapod_control import kinematics as kin
 from hexapod_control.model import load_model
-
-from ros_helpers import Launcher, Probe, SHARE, diagnostics_of, require_install
+from ros_helpers import diagnostics_of, Launcher, Probe, require_install, SHARE
 
 NODES = ('ik_node', 'fk_node', 'feedforward_node', 'plant_node')
 POS_TOL = 10e-6          # m, closed loop at the target
@@ -49,7 +48,8 @@ class Loop:
 
     def next_stamp(self) -> int:
         """A target stamp on the nodes' (sim) clock, after the previous one: ik_node
-        refuses a stamp more than max_stamp_lead ahead of its clock."""
+        refuses a stamp more than max_stamp_lead ahead of its clock.
+        """
         self._stamp = max(self._stamp + 1, self.sim_ns())
         return self._stamp
 
@@ -206,10 +206,12 @@ def test_feedforward_equals_inverse_dynamics_and_fk_tracks_the_plant(loop):
 
     def window(key, **f):
         return {cv.header_stamp_ns(m): m for t, m in probe.sub(key, **f) if t >= t0}
+
     def moving_stamps():
         sp, ff, st = window('setpoint_cartesian'), window('joint_forces'), window('setpoint_struts')
         common = sorted(set(sp) & set(ff) & set(st))
         return sp, ff, st, [s for s in common if np.any(np.array(sp[s].points[0].velocities) != 0)]
+
     # the probe takes each topic from its own queue: let every one catch up
     # with the end of the move (the first setpoint at rest after the last
     # moving one) before comparing them stamp by stamp
@@ -543,7 +545,8 @@ def test_services_answer_while_the_lockstep_loop_runs_flat_out(loop):
     """An operator's parameter get and Trigger call are answered by every
     node while the lockstep loop runs as fast as the host lets it (a move in
     progress).  The deadline is the operator's (1 s, issue 15 §6) times a
-    margin for a shared host; the figures are printed (-s)."""
+    margin for a shared host; the figures are printed (-s).
+    """
     from std_srvs.srv import Trigger
     goal = loop.hold + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
     t_sent = time.monotonic()

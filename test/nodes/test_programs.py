@@ -17,9 +17,9 @@ import pytest
 from hexapod_control import conversions as cv
 from hexapod_control.executive import program_id
 from hexapod_control.model import load_model
-from hexapod_control.toolpath import W_R_M, load_setup
+from hexapod_control.toolpath import load_setup, W_R_M
 from hexapod_control.tools._analysis import segment_distance
-from ros_helpers import LIB, SHARE, Launcher, Probe, require_install
+from ros_helpers import Launcher, LIB, Probe, require_install, SHARE
 
 NODES = ('ik_node', 'fk_node', 'feedforward_node', 'plant_node')
 CONTOUR_TOL = 10e-6      # m: the closed loop stays this close to the programmed path
@@ -32,7 +32,8 @@ LONG = PREAMBLE + 'G1 X{x} Y0 Z0 F6000\nG1 X0\nM2\n'
 
 def long_program(x_mm=150.0, tag=''):
     """A there-and-back line along X of M (0.1 m/s); ``tag`` (a comment) makes
-    the text, and so the program id, unique."""
+    the text, and so the program id, unique.
+    """
     return LONG.format(x=x_mm) + (f'({tag})\n' if tag else '')
 
 

@@ -42,8 +42,8 @@ every wait is on a condition with a generous deadline.  Per case the
 largest motion after the kill and the times to recover are printed (``-s``;
 docs/safety.md has the table).
 """
-import time
 from collections import deque
+import time
 
 import numpy as np
 import pytest
@@ -51,8 +51,7 @@ import pytest
 from hexapod_control import conversions as cv
 from hexapod_control.model import load_model
 from hexapod_control.tools import graph
-
-from ros_helpers import Launcher, Probe, diagnostics_of, require_install
+from ros_helpers import diagnostics_of, Launcher, Probe, require_install
 
 RATE = 250.0
 PERIOD = 1.0 / RATE
@@ -137,7 +136,8 @@ class Machine:
 
     def record_all(self):
         """From now on also the estimates, setpoints and voltages: best effort,
-        a short queue (the probe must not fall behind, its replies neither)."""
+        a short queue (the probe must not fall behind, its replies neither).
+        """
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         c = self.probe.contract
@@ -169,7 +169,8 @@ class Machine:
         """Publish a pose_target at q; wait until it is done; returns its stamp.
         Sent again (the same message) until ik_node reports on it: a killed
         node's reader stays matched until its lease expires, so a publisher
-        that sees a subscriber may not yet see the restarted one."""
+        that sees a subscriber may not yet see the restarted one.
+        """
         pub = self.probe.wait_matched('pose_target', timeout=LONG)
         stamp = time.time_ns()
         msg = cv.pose_stamped_to_msg(q, stamp, 'world')
@@ -252,7 +253,8 @@ def test_a_killed_node_restarted_leaves_a_safe_machine_and_the_operator_brings_i
     for a machine, and the controller stops it (a following-error trip, the
     drive watchdog) — as test_demo_realtime.py accepts, such a stop before
     the kill is not this test's subject: the case starts again on a fresh
-    graph, at most ATTEMPTS times.  After the kill nothing is excused."""
+    graph, at most ATTEMPTS times.  After the kill nothing is excused.
+    """
     require_install(*graph.SIM_NODES)
     exe = case.split('-')[0]
     why = []
@@ -352,7 +354,7 @@ def _run_case(case, exe, m):
     m.start(exe, extra)
     if exe == 'ik_node':
         first = m.wait(lambda: next((x for t, x in m.sp if t > t_restart), None),
-                       'the restarted ik_node\'s first setpoint')
+                       "the restarted ik_node's first setpoint")
         t_ready = time.monotonic()
         q_first = np.array(first.points[0].positions)
         probe_pose = cv.pose_from_msg(m.true[-1][1], 'world', reference=home)
@@ -369,13 +371,13 @@ def _run_case(case, exe, m):
             # counted on the next /diagnostics after the jump, however late that is
             m.diag('feedforward_node',
                    lambda d, v: int(v.get('rejected.setpoint_cartesian.SETPOINT_JUMP', 0)) > 0,
-                   'feedforward_node counting the restarted ik_node\'s jump')
+                   "feedforward_node counting the restarted ik_node's jump")
         # still on the brakes: they wait for the operator's re-enable
         d, v = _values(m.probe, 'plant_node')
         assert v.get('stop') == 'COMMAND_TIMEOUT', d.message
     elif exe == 'feedforward_node':
         m.wait(lambda: next((1 for t, _ in m.volts if t > t_restart), None),
-               'the restarted feedforward_node\'s voltages')
+               "the restarted feedforward_node's voltages")
         t_ready = time.monotonic()
         d = m.diag('feedforward_node', lambda d, v: v.get('fault') == 'FOLLOWING_ERROR_HOLD',
                    'the restarted feedforward_node holding (its setpoint is far from the machine)')

@@ -42,7 +42,7 @@ import time
 
 import pytest
 
-from ros_helpers import LIB, ROOT, SHARE, NodeProcess, Probe, log_dir, require_install
+from ros_helpers import LIB, log_dir, NodeProcess, Probe, require_install, ROOT, SHARE
 
 NODES = ('plant_node', 'fk_node', 'feedforward_node', 'ik_node')    # signalling order
 ROUNDS = int(os.environ.get('HEXAPOD_SHUTDOWN_ROUNDS', '1'))
@@ -62,7 +62,8 @@ LINE = re.compile(r'^\[(DEBUG|INFO|WARN|ERROR|FATAL)\] \[(\d+\.\d+)\]')
 def stop_problems(text: str, t_signal: float, signame: str | None) -> list:
     """What is wrong with a process's output around a stop: a Traceback or
     FATAL anywhere, anything but INFO lines from the first line stamped at or
-    after ``t_signal`` (time.time()), no ``stopping (<signame>)`` line."""
+    after ``t_signal`` (time.time()), no ``stopping (<signame>)`` line.
+    """
     problems = [f'{bad!r} in the output' for bad in ('Traceback', 'FATAL', 'context is invalid')
                 if bad in text]
     after = False
@@ -95,7 +96,8 @@ def _wait_active(graph: dict, timeout: float = 90.0) -> list:
     feedforward's voltages are waited for too, but a node that latched a stop
     at the real-time start-up on a loaded host (a following-error trip: no
     voltages; a lost pose: no estimate) only has to report on /diagnostics.
-    Returns the quiet topics."""
+    Returns the quiet topics.
+    """
     from ros_helpers import diagnostics_of
     probe = Probe('shutdown')
     quiet = []
@@ -124,7 +126,8 @@ def _start_graph(start):
 
 def _stop_and_check(procs: dict, kind: str, second: bool, wait=lambda p, t: p.wait(t)) -> dict:
     """Signal every process (``procs``: name -> Popen-like with .pid), a second
-    signal 20 ms later if ``second``; returns name -> (rc, t_signal)."""
+    signal 20 ms later if ``second``; returns name -> (rc, t_signal).
+    """
     t_sig = {}
     for name, p in procs.items():
         t_sig[name] = time.time()
@@ -145,7 +148,8 @@ def _stop_and_check(procs: dict, kind: str, second: bool, wait=lambda p, t: p.wa
 
 def _tools():
     """monitor, record and target as a user starts them; target waits for an
-    ik_node in a namespace that has none (so it is still waiting when stopped)."""
+    ik_node in a namespace that has none (so it is still waiting when stopped).
+    """
     mcap = log_dir() / f'shutdown-{os.getpid()}-{time.monotonic_ns()}.mcap'
     specs = {
         'monitor': (['--plain', '--rate', '5'], [], '--- frame 1'),
@@ -197,7 +201,8 @@ def test_every_node_stops_cleanly_at_1khz(kind):
                     p.wait(10)
                 f.close()
         signame = 'SIGTERM' if kind == 'SIGTERM' else 'SIGINT'
-        print(f'round {r} {kind}: exit {dict((k, v[0]) for k, v in result.items())}'
+        codes = {k: v[0] for k, v in result.items()}
+        print(f'round {r} {kind}: exit {codes}'
               + (f'; quiet before the stop: {quiet}' if quiet else ''))
         for n, p in graph.items():
             rc, t = result[n]
@@ -269,7 +274,8 @@ def test_ros2_run_nodes_stop_cleanly_on_ctrl_c():
         finally:
             for g in graph.values():
                 g.stop()
-        print(f'round {r} ros2 run Ctrl-C: exit {dict((k, v[0]) for k, v in result.items())}'
+        codes = {k: v[0] for k, v in result.items()}
+        print(f'round {r} ros2 run Ctrl-C: exit {codes}'
               + (f'; quiet before the stop: {quiet}' if quiet else ''))
         for n, g in graph.items():
             rc, t = result[n]

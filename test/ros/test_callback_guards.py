@@ -16,7 +16,7 @@ import time
 
 import pytest
 
-from ros_helpers import SHARE, Probe, diagnostics_of, require_install
+from ros_helpers import diagnostics_of, Probe, require_install, SHARE
 
 
 class _Recorder:
@@ -99,7 +99,8 @@ def test_stop_signals_record_the_first_signal_and_count_the_rest():
 @contextlib.contextmanager
 def _private_node(prefix: str):
     """A HexapodNode on its own rclpy context (no process, no other node on it):
-    yields (node, context); the node is destroyed and the context shut down after."""
+    yields (node, context); the node is destroyed and the context shut down after.
+    """
     import rclpy
     from rclpy.context import Context
 
@@ -158,7 +159,8 @@ def test_a_stopping_node_acts_on_no_more_input():
     """After the stop signal (run() sets ``stopping``) a message that arrives
     before the executor returns is not acted on: a drive_enable false that
     reaches the plant between its signal and its stop must not change its
-    state (and log a WARN after the signal)."""
+    state (and log a WARN after the signal).
+    """
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Bool
 
@@ -254,7 +256,7 @@ def test_a_negative_clock_is_refused_and_the_nodes_keep_ticking(launcher):
                 print(n, st and [(kv.key, kv.value) for kv in st.values if 'reject' in kv.key])
                 print(procs[n].output()[-1500:])
             raise
-        assert counts == {n: '1' for n in SIM_NODES}, counts   # counted once per node
+        assert counts == dict.fromkeys(SIM_NODES, '1'), counts   # counted once per node
         # the node clocks did not go back: reports stamped on them come after the good clock
         for n in SIM_NODES:
             st_time = probe.wait_for(lambda n=n: tick() or _diag_stamp_after(probe, n, since), 30,

@@ -20,14 +20,11 @@ import json
 import math
 import os
 import subprocess
-from pathlib import Path
 
-import numpy as np
 import pytest
 
-from ros_helpers import LIB, fail_unless_demo_ok, require_install
-
 from hexapod_control.control import DESIGN_BANDWIDTH_HZ
+from ros_helpers import fail_unless_demo_ok, LIB, require_install
 
 
 @pytest.fixture(scope='module')
@@ -116,7 +113,8 @@ def test_every_file_written(demo):
 
 def test_mcap_reads_back_with_rosbags(demo):
     """Counts in the file (rosbags) = the recorder's counts; every lockstep
-    cycle is in it: one voltage per plant command, one feedback per step."""
+    cycle is in it: one voltage per plant command, one feedback per step.
+    """
     from rosbags.highlevel import AnyReader
     out, s, _ = demo
     counts = s['mcap']['counts']
@@ -124,7 +122,7 @@ def test_mcap_reads_back_with_rosbags(demo):
         in_file = {}
         for c in reader.connections:
             in_file[c.topic] = in_file.get(c.topic, 0) + c.msgcount
-        assert in_file == {k: v for k, v in counts.items()}
+        assert in_file == dict(counts)
         # a few messages of every package topic deserialise
         seen = set()
         for conn, _t, raw in reader.messages():

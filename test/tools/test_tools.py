@@ -9,16 +9,13 @@ import json
 import math
 import os
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ros_helpers import LIB, Probe, require_install
-
 from hexapod_control.tools import target as target_tool
-from hexapod_control.tools._mcap import SEPARATOR, message_definition
+from hexapod_control.tools._mcap import message_definition, SEPARATOR
+from ros_helpers import LIB, Probe, require_install
 
 NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 
@@ -76,7 +73,8 @@ def test_build_target_refuses(values, kw):
 
 def test_dry_run_tip_peaks_do_not_differentiate_across_a_tool_change():
     """run_program --dry-run's tip figures: the tip jumps 0.1 m at a tool change
-    (the platform at rest); the finite differences stay within each tool."""
+    (the platform at rest); the finite differences stay within each tool.
+    """
     from hexapod_control.tools.run_program import _tip_peaks
     T = 1e-3
     t = np.arange(0.0, 0.2, T)
@@ -93,7 +91,8 @@ def test_dry_run_tip_peaks_do_not_differentiate_across_a_tool_change():
 
 def test_message_definitions_parse_in_rosbags():
     """Every contract type's ros2msg schema (root + nested, === separated) is
-    accepted by an independent parser (rosbags)."""
+    accepted by an independent parser (rosbags).
+    """
     from rosbags.typesys import Stores, get_typestore
     from rosbags.typesys.msg import get_types_from_msg
     from hexapod_control.contract import load_contract
@@ -115,7 +114,8 @@ def test_message_definitions_parse_in_rosbags():
 @pytest.fixture(scope='module')
 def graph(module_launcher):
     """The four nodes, plant in lockstep, others on sim time; waits until the
-    loop runs (a pose estimate arrives)."""
+    loop runs (a pose estimate arrives).
+    """
     require_install(*NODES, 'target', 'monitor', 'record')
     procs = {'plant_node': module_launcher.start('plant_node', params={'mode': 'lockstep'})}
     for exe in NODES[1:]:
@@ -200,6 +200,7 @@ def test_record_then_read_back(graph, tmp_path):
         assert topic in counts
     for topic, (msgtype, msgs) in data.items():
         assert len(msgs) == counts[topic], topic
+
     # the lockstep loop publishes feedback, true pose and clock of every step
     # together.  The recorder's subscriptions match at slightly different
     # times, so compare the stamps where all three were being recorded: the
