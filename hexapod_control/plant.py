@@ -59,8 +59,8 @@ from . import dynamics as dyn
 from . import kinematics as kin
 from ._linalg import expm as _expm, solve_batch as _gusolve
 
-__all__ = ['forward_dynamics', 'forward_dynamics_cartesian', 'PlantState', 'initial_state', 'step',
-           'simulate', 'SimulationResult', 'Energy', 'plant_energy', 'potential_energy',
+__all__ = ['forward_dynamics', 'forward_dynamics_cartesian', 'actuator_forces', 'PlantState',
+           'initial_state', 'step', 'simulate', 'SimulationResult', 'Energy', 'plant_energy', 'potential_energy',
            'plant_power', 'state_derivative', 'STEP_MODES', 'SIMULATE_MODES', 'FRICTION_TOL',
            'FRICTION_MAX_ITER', 'FrozenPlant', 'FROZEN_WINDOW']
 
@@ -127,6 +127,24 @@ def _accel_corrected(model, q, qd, tau_m, guess, A, JiT, friction=False):
     the product of two small differences."""
     r = dyn.inverse_dynamics(model, q, qd, guess, friction=bool(friction), terms=False)
     return guess + _solve(A, _mv(JiT, tau_m - r.motor_torques)), r.ld
+
+
+def actuator_forces(model, q, qd, i, friction=False):
+    """Force of the screw on the nut F (..., 6) [N] at a plant state: (82)
+    solved for F, K_a F = τ_m − M_a l̈ − V_a l̇, with τ_m = K_t i (94) and l̈
+    from the plant's own forward dynamics (90) (what a load cell on the nut
+    would read).
+
+    q, qd : (..., 6) pose [m, rad] and Euler-angle rates [m/s, rad/s] in W;
+    i : (..., 6) motor currents [A]; friction as for :func:`forward_dynamics`.
+    :meth:`FrozenPlant.actuator_forces` is the cheap window-model version.
+    """
+    d = model.drive
+    tau_m = model.motor.torque_constant * np.asarray(i, dtype=float)                  # (94)
+    qdd = forward_dynamics(model, q, qd, tau_m, friction=friction)                    # (90)
+    ld = kin.strut_rates(model, q, qd)                                                # (15)
+    ldd = kin.strut_accelerations(model, q, qd, qdd)                                  # (23)
+    return (tau_m - d.M_a * ldd - d.V_a * ld) / d.K_a                                 # (82)
 
 
 def forward_dynamics_cartesian(model, q, qd, motor_torques):
