@@ -45,6 +45,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import kinematics as kin
+from .timing import ClockGuard
 from .trajectory import LinearMove
 
 __all__ = [
@@ -53,7 +54,8 @@ __all__ = [
     'WAITING', 'TARGET_STEP_TOO_LARGE', 'PLAN_FAILED', 'PATH_PREFIX', 'BUSY', 'PROGRAM_ACTIVE',
     'NO_PROGRAM', 'BAD_OVERRIDE', 'NOT_STARTED', 'ESTIMATE_NON_FINITE', 'ESTIMATE_STALE',
     'ESTIMATE_AHEAD', 'ESTIMATE_PREFIX', 'START_TIMEOUT', 'BackgroundPlanner',
-    'INTERNAL_PLANNING_ERROR', 'PLANNING_SWITCH_INTERVAL',
+    'INTERNAL_PLANNING_ERROR', 'PLANNING_SWITCH_INTERVAL', 'START_FROM', 'waits_for_estimate',
+    'ServoTicks', 'ADVANCE', 'REPEAT', 'REFUSED',
 ]
 
 IDLE, MOVING, QUEUED, DONE, REJECTED = 'idle', 'moving', 'queued', 'done', 'rejected'
@@ -124,6 +126,13 @@ class TargetLimits:
     max_target_distance: float = 0.5
     max_target_rotation: float = 1.0
     path_samples: int = 200
+
+    @classmethod
+    def from_params(cls, p) -> TargetLimits:
+        """From ik_node's parameters: p, any object with these attributes."""
+        return cls(p.linear_speed, p.linear_acceleration, p.angular_speed,
+                   p.angular_acceleration, p.max_target_distance, p.max_target_rotation,
+                   p.path_samples)
 
 
 @dataclass(frozen=True)
@@ -277,6 +286,20 @@ class BackgroundPlanner:
         self.program = self.target = None
         sys.setswitchinterval(self._restore)
 
+START_FROM = ('auto', 'estimate', 'start_pose')
+
+
+def waits_for_estimate(start_from: str, sim_time: bool) -> bool:
+    """Whether the executive waits for the machine's pose (a :class:`StartGate`)
+    before its first setpoint: ``start_from`` 'estimate', or 'auto' in real
+    time; 'start_pose', or 'auto' on sim time (the lockstep simulation,
+    whose plant starts at the same pose: deterministic), starts at the given
+    pose."""
+    if start_from not in START_FROM:
+        raise ValueError(f'start_from must be one of {START_FROM} (got {start_from!r})')
+    return start_from == 'estimate' or (start_from == 'auto' and not sim_time)
+
+
 class StartGate:
     """Which pose estimate an executive may start from, and how long the wait
     may take: the rule by which ik_node initialises its commanded position
@@ -310,6 +333,7 @@ class StartGate:
         self.offered = 0
         self.refused = 0
         self.last_refusal: tuple[str, str] = ('', '')      # (code, reason)
+        self._reported = ''                 # the waiting state last reported as timed out
 
     @property
     def open(self) -> bool:
@@ -351,6 +375,19 @@ class StartGate:
         """Still waiting at time t [s] (the clock of t0) after the timeout."""
         return self.pose is None and t - self.t0 > self.timeout
 
+    def timeout_report(self, t: float) -> str | None:
+        """The fault to report (log) at time t [s]: :meth:`message` when the wait
+        has timed out and this is its first report, or the last refusal's code
+        changed since the last one (nothing received counts as one reason);
+        else None — one report per reason, not one per call."""
+        if not self.timed_out(t):
+            return None
+        key = self.last_refusal[0] or 'none'
+        if key == self._reported:
+            return None
+        self._reported = key
+        return self.message(t)
+
     def message(self, t: float) -> str:
         """Why nothing moves yet at time t [s]: what was received, what refused."""
         if self.pose is not None:
@@ -365,6 +402,55 @@ class StartGate:
                    else '')
         return (f'{timeout}waiting for the machine\'s pose: {why}; no setpoint is published until '
                 'an estimate is accepted, targets and programs are refused (NOT_STARTED)')
+
+
+ADVANCE, REPEAT, REFUSED = 'advance', 'repeat', 'refused'
+
+
+class ServoTicks:
+    """The servo ticks of an executive's clock: how far each moves the motion.
+
+    period [s]: the control period; sim_time: the ticks are ``/clock``
+    messages (the lockstep loop) rather than a timer's.  A tick moves the
+    motion on by at most 10 periods on sim time (each /clock is one period;
+    anyone on the domain can publish /clock), by at most a second in real
+    time (a stalled timer's catch-up): ``timing.ClockGuard``, :attr:`guard`.
+
+    :meth:`step` of a tick at t_ns [ns] says ``ADVANCE`` (the motion moves on
+    by :attr:`dt_ns`; :attr:`count` counts these ticks, :attr:`last_ns` is
+    this one), ``REPEAT`` (the time of the last advancing tick again: a
+    re-published clock; its setpoint goes out again so late joiners catch up,
+    nothing moves) or ``REFUSED`` (a stray or bogus tick: nothing moves,
+    nothing is sent; ``guard.reason`` says why, ``backwards`` whether it was
+    before the last accepted tick).
+    """
+
+    def __init__(self, period: float, sim_time: bool):
+        self.guard = ClockGuard(int(round((10 * float(period) if sim_time else 1.0) * 1e9)))
+        self.dt_ns = 0
+        self.count = 0
+        self.last_ns: int | None = None
+        self.backwards = False
+
+    def step(self, t_ns: int, repeatable: bool = True) -> str:
+        """The tick at t_ns [ns]; ``repeatable``: the last advancing tick's
+        setpoint is at hand to send again (otherwise a repeated time advances
+        by 0 as a new tick)."""
+        dt = self.guard.step(t_ns)
+        if dt is None:
+            self.backwards = t_ns < self.guard.last_ns
+            return REFUSED
+        if dt == 0 and repeatable and t_ns == self.last_ns:
+            return REPEAT
+        self.dt_ns = dt
+        self.last_ns = t_ns
+        self.count += 1
+        return ADVANCE
+
+    def pose_due(self, decimation: int) -> bool:
+        """Whether the last advancing tick publishes the decimated pose: the
+        first, then every ``decimation``-th."""
+        return (self.count - 1) % decimation == 0
 
 
 class Executive:

@@ -362,6 +362,92 @@ def test_the_start_gate_times_out_says_why_and_still_accepts_afterwards(model):
     assert g.open and not g.timed_out(200.0) and 'started at the measured pose' in g.message(200.0)
 
 
+def test_the_start_timeout_is_reported_once_per_reason(model):
+    """timeout_report: nothing before the timeout; then the message once, and
+    again only when the reason (the last refusal's code) changes."""
+    g = _gate(model, t0=100.0)
+    assert g.timeout_report(101.0) is None                       # waiting, not a fault yet
+    first = g.timeout_report(102.5)
+    assert first is not None and exe.START_TIMEOUT in first and 'no pose_estimate' in first
+    assert g.timeout_report(103.0) is None and g.timeout_report(150.0) is None
+    now = 50 * S
+    g.offer(model.home_pose, now - 3 * S, now)                    # stale: a new reason
+    m = g.timeout_report(151.0)
+    assert m is not None and exe.ESTIMATE_STALE in m
+    g.offer(model.home_pose, now - 4 * S, now)                    # the same reason again
+    assert g.timeout_report(152.0) is None
+    g.offer(model.home_pose, now + 3 * S, now)                    # another one
+    assert exe.ESTIMATE_AHEAD in g.timeout_report(153.0)
+    assert g.offer(model.home_pose, now, now) is None             # started: no fault
+    assert g.timeout_report(200.0) is None
+
+
+@pytest.mark.parametrize('start_from, sim_time, wait', [
+    ('estimate', False, True), ('estimate', True, True),
+    ('start_pose', False, False), ('start_pose', True, False),
+    ('auto', False, True), ('auto', True, False),
+])
+def test_where_the_executive_starts(start_from, sim_time, wait):
+    assert exe.waits_for_estimate(start_from, sim_time) is wait
+    assert start_from in exe.START_FROM
+
+
+def test_where_the_executive_starts_refuses_an_unknown_choice():
+    with pytest.raises(ValueError, match='start_from'):
+        exe.waits_for_estimate('home', False)
+
+
+def test_target_limits_from_parameters():
+    from types import SimpleNamespace
+    p = SimpleNamespace(linear_speed=0.1, linear_acceleration=0.5, angular_speed=0.3,
+                        angular_acceleration=1.5, max_target_distance=0.4,
+                        max_target_rotation=0.9, path_samples=50, feed_max=1.0)
+    assert exe.TargetLimits.from_params(p) == exe.TargetLimits(0.1, 0.5, 0.3, 1.5, 0.4, 0.9, 50)
+
+
+@pytest.mark.parametrize('sim_time, max_step_ns', [(True, 10 * NS), (False, S)])
+def test_servo_ticks_advance_repeat_and_refuse(sim_time, max_step_ns):
+    """The first tick advances by 0; later ones by the clock's increment; the
+    time of the last advancing tick again is a repeat (nothing moves); a tick
+    back or too far ahead is refused and moves nothing."""
+    st = exe.ServoTicks(T, sim_time)
+    assert st.guard.max_step_ns == max_step_ns
+    assert st.last_ns is None and st.count == 0
+    t = 5 * S
+    assert st.step(t) == exe.ADVANCE and st.dt_ns == 0 and st.count == 1 and st.last_ns == t
+    assert st.step(t + NS) == exe.ADVANCE and st.dt_ns == NS and st.count == 2
+    assert st.step(t + NS) == exe.REPEAT and st.count == 2 and st.last_ns == t + NS
+    # nothing to repeat (the last tick's setpoint is not at hand): a new tick by 0
+    assert st.step(t + NS, repeatable=False) == exe.ADVANCE and st.dt_ns == 0 and st.count == 3
+    assert st.step(t) == exe.REFUSED and st.backwards and 'went back' in st.guard.reason
+    assert st.step(t + 2 * NS + max_step_ns) == exe.REFUSED and not st.backwards
+    assert 'jumped' in st.guard.reason
+    assert st.count == 3 and st.last_ns == t + NS
+    assert st.step(t + 3 * NS) == exe.ADVANCE and st.dt_ns == 2 * NS
+
+
+def test_servo_ticks_adopt_a_restarted_clock():
+    """A new timeline (a restarted simulation) is adopted after the guard's
+    run of agreeing ticks: that tick advances by 0, then the motion goes on."""
+    st = exe.ServoTicks(T, True)
+    st.step(100 * S)
+    kinds = [st.step(k * NS) for k in range(1, st.guard.adopt_after + 1)]
+    assert kinds[:-1] == [exe.REFUSED] * (st.guard.adopt_after - 1)
+    assert kinds[-1] == exe.ADVANCE and st.dt_ns == 0
+    assert st.step((st.guard.adopt_after + 1) * NS) == exe.ADVANCE and st.dt_ns == NS
+
+
+def test_servo_ticks_decimate_the_pose():
+    st = exe.ServoTicks(T, True)
+    due = []
+    for k in range(12):
+        st.step(k * NS)
+        due.append(st.pose_due(5))
+    assert [k for k, d in enumerate(due) if d] == [0, 5, 10]          # the first, then every 5th
+    st.step(11 * NS)                                                   # a repeat: still tick 12
+    assert not st.pose_due(5) and st.pose_due(11)
+
+
 def _poll_until(planner, want, timeout=120.0):
     """planner.poll() until it returned ``want`` results; all of them."""
     import time
