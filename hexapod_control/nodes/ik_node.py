@@ -14,7 +14,8 @@ clock time re-publishes the same setpoint so late joiners catch up);
 otherwise a timer at ``control_period``.  The motion time advances by the
 clock's increments (real time: the wall clock's, so after a late tick the
 setpoint is where the motion is *now*; feedforward_node's step bound scales
-with the stamp gap).
+with the stamp gap); the core's :class:`hexapod_control.executive.ServoTicks`
+decides what a tick does (advance, repeat, or refuse a stray clock).
 
 Publishes per tick ``setpoint/cartesian`` (q, q̇, q̈), ``setpoint/struts``
 (l, l̇, l̈ from (8), (15), (23)) and, decimated, ``setpoint/pose``.
@@ -42,9 +43,9 @@ import numpy as np
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
-from ..executive import (MOVING, QUEUED, REJECTED, RUNNING, BackgroundPlanner, Executive,
-                         StartGate, TargetLimits, program_config, program_id)
-from ..timing import ClockGuard
+from ..executive import (ADVANCE, MOVING, QUEUED, REFUSED, REJECTED, RUNNING, START_FROM,
+                         BackgroundPlanner, Executive, ServoTicks, StartGate, TargetLimits,
+                         program_config, program_id, waits_for_estimate)
 from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, LateTicks, ParameterError,
                      ParamSpec, run)
 
@@ -116,7 +117,7 @@ class IkNode(HexapodNode):
                   'measured pose: no setpoint until a pose_estimate is accepted, then the motion '
                   'begins there at rest; the real-time graph), start_pose (the start_pose '
                   'parameter; a simulation whose plant starts there), auto (estimate in real '
-                  'time, start_pose with use_sim_time)', choices=('auto', 'estimate', 'start_pose'),
+                  'time, start_pose with use_sim_time)', choices=START_FROM,
                   read_only=True),
         ParamSpec('start_timeout', 10.0, 'start_from estimate: waiting longer than this for an '
                   'acceptable pose_estimate is reported as an ERROR (START_TIMEOUT, log and '
@@ -144,21 +145,14 @@ class IkNode(HexapodNode):
             raise ParameterError('start_pose', f'{start.tolist()} is not reachable: '
                                  f'{violations[0].message}')
         self.sim_time = self.get_parameter('use_sim_time').value
-        wait = p.start_from == 'estimate' or (p.start_from == 'auto' and not self.sim_time)
-        self.exec = Executive(self.model, start, p.control_period, self.target_limits(p),
+        wait = waits_for_estimate(p.start_from, self.sim_time)
+        self.exec = Executive(self.model, start, p.control_period, TargetLimits.from_params(p),
                               p.sample_block, *self.program_config(p), wait_for_start=wait)
         # start_from estimate: the gate that accepts the machine's pose (core rule)
         self.start_gate = (StartGate(self.model, p.start_timeout, p.start_max_age,
                                      p.max_stamp_lead, time.monotonic()) if wait else None)
-        self.start_logged = ''                # the last waiting state logged as an error
-        self.last_tick_ns = None
-        self.last_msgs = None
-        # a tick moves the motion on by at most this: lockstep, a few periods
-        # (each /clock is one period; anyone on the domain can publish /clock);
-        # real time, a stalled timer's catch-up up to a second
-        self.clock_guard = ClockGuard(int(round(
-            (10 * p.control_period if self.sim_time else 1.0) * 1e9)))
-        self.ticks = 0
+        self.servo = ServoTicks(p.control_period, self.sim_time)
+        self.last_msgs = None                 # the setpoint messages of the last advancing tick
         self.late = LateTicks(p.control_period)      # real-time timer ticks
         self.target_guard = self.stamp_guard(allow_zero=True)
         self.planner = None if self.sim_time else BackgroundPlanner(self.exec)
@@ -193,12 +187,6 @@ class IkNode(HexapodNode):
             f'ready: {where}, ticks from '
             f'{"/clock (sim time)" if self.sim_time else f"a {p.control_period * 1e3:g} ms timer"}')
 
-    @staticmethod
-    def target_limits(p) -> TargetLimits:
-        return TargetLimits(p.linear_speed, p.linear_acceleration, p.angular_speed,
-                            p.angular_acceleration, p.max_target_distance, p.max_target_rotation,
-                            p.path_samples)
-
     def program_config(self, p):
         """(setup, motion limits, drive check) of the executive from the parameters."""
         from ..toolpath import SetupError
@@ -208,7 +196,7 @@ class IkNode(HexapodNode):
             raise ParameterError('setup_file', str(e)) from None
 
     def params_changed(self, params, names):
-        self.exec.limits = self.target_limits(params)
+        self.exec.limits = TargetLimits.from_params(params)
         _setup, self.exec.motion_limits, self.exec.drive_check = self.program_config(params)
 
     # ------------------------------------------------------------- start --
@@ -242,13 +230,10 @@ class IkNode(HexapodNode):
                 self.destroy_subscription(self.sub_estimate)
                 self.sub_estimate = None
             return
-        t = time.monotonic()
-        if self.start_gate.timed_out(t):
-            key = self.start_gate.last_refusal[0] or 'none'
-            if key != self.start_logged:
-                self.start_logged = key
-                self.get_logger().error(self.start_gate.message(t))
-                self.diag.soon()
+        fault = self.start_gate.timeout_report(time.monotonic())
+        if fault is not None:
+            self.get_logger().error(fault)
+            self.diag.soon()
 
     # ------------------------------------------------------------ requests --
     def on_target(self, msg):
@@ -337,21 +322,20 @@ class IkNode(HexapodNode):
         (nothing before the executive started: no setpoint yet)."""
         if not self.exec.started:
             return
-        dt = self.clock_guard.step(t_ns)
-        if dt is None:                      # a stray or bogus tick: nothing moves, nothing sent
-            self.reject('clock', cv.STAMP_BACKWARDS if t_ns < self.clock_guard.last_ns
-                        else cv.STAMP_AHEAD, f'{self.clock_guard.reason}; motion time held')
+        servo = self.servo
+        kind = servo.step(t_ns, repeatable=self.last_msgs is not None)
+        if kind == REFUSED:                 # a stray or bogus tick: nothing moves, nothing sent
+            self.reject('clock', cv.STAMP_BACKWARDS if servo.backwards else cv.STAMP_AHEAD,
+                        f'{servo.guard.reason}; motion time held')
             return
-        if dt == 0 and self.last_msgs is not None and t_ns == self.last_tick_ns:
+        if kind != ADVANCE:
             self.publish(self.last_msgs)          # same tick again: same setpoint
             return
-        self.last_tick_ns = t_ns
-        self.ticks += 1
-        q, qd, qdd, l, ld, ldd = self.exec.advance(dt)
+        q, qd, qdd, l, ld, ldd = self.exec.advance(servo.dt_ns)
         cart = self.w_cart.encode(t_ns, q, qd, qdd)
         self.pub_cart.publish(cart)             # the loop's input first, the rest after it
         pose = None
-        if (self.ticks - 1) % self.p.pose_decimation == 0:                  # the first, then every N-th
+        if servo.pose_due(self.p.pose_decimation):
             pose = cv.pose_stamped_bytes(self.w_pose, q, t_ns)
         self.last_msgs = (cart, self.w_struts.encode(t_ns, l, ld, ldd), pose)
         self.publish(self.last_msgs, cart=False)
@@ -393,19 +377,19 @@ class IkNode(HexapodNode):
             t = time.monotonic()
             level = ERROR if gate.timed_out(t) else WARN
             msg = gate.message(t)
-        elif self.last_tick_ns is None:
+        elif self.servo.last_ns is None:
             level, msg = WARN, 'no servo tick yet' + (' (waiting for /clock)' if self.sim_time else '')
         start = {'start_from': 'start_pose'} if gate is None else {
             'start_from': 'estimate', 'started': ex.started,
             'start_estimates_refused': gate.refused}
-        vals = {'state': state, 'ticks': self.ticks, 'targets': ex.seq, **start,
+        vals = {'state': state, 'ticks': self.servo.count, 'targets': ex.seq, **start,
                 **({} if self.sim_time else {'late_ticks': self.late.count}),
                 'targets_rejected': ex.rejected,
                 'remaining_s': ex.remaining(),
                 'feed_override': ex.override,
                 'program': ex.program.pid if ex.program is not None else '',
                 'setpoint': np.round(ex.goal(), 9).tolist() if ex.started else [],
-                'last_tick_s': (self.last_tick_ns or 0) * 1e-9}
+                'last_tick_s': (self.servo.last_ns or 0) * 1e-9}
         return level, msg, vals
 
 

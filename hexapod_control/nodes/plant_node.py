@@ -1,22 +1,18 @@
 """plant_node: the simulated machine (voltage in, strut feedback out).
 
-Integrates the voltage-driven third-order model of ``hexapod_control.plant``
-with a fixed internal step ``integration_step`` and publishes
-``strut_feedback`` (JointState: encoder position [m], velocity [m/s],
-effort = actuator force on the nut (82) [N]), ``plant/true_pose``
-(PoseStamped, for evaluation) and,
-every ``marker_period`` s of wall time, ``visualization`` (MarkerArray of
-struts, platform and base).
-
-Integrator (``integrator``): ``frozen`` (default) — ``plant.FrozenPlant``,
-the coefficients frozen per 4 ms window and each step solved exactly: far
-cheaper than RK4, q within 2e-8 m of RK4 at dt/4 through the circle's start
-(test_drives_plant.py), so the loop fits 1 kHz on a shared core; ``rk4`` —
-``plant.step``, the reference (docs/benchmarks.md has the costs).  Joint friction has only
-the RK4 path: with ``friction`` on the node uses rk4 and says so.
-
-Encoder model: position rounded to ``encoder_resolution`` plus Gaussian
-noise ``encoder_noise``; velocity plus ``velocity_noise`` (seeded).
+An adapter over :class:`hexapod_control.simulated.SimulatedMachine`, which
+holds the machine: the voltage-driven plant of ``hexapod_control.plant``
+integrated in steps of ``integration_step`` (``integrator``: ``frozen``,
+``plant.FrozenPlant``, the real-time one; ``rk4``, ``plant.step``, the
+reference, always used with ``friction``: the node says so), the drives
+(voltages beyond the rail are clamped and counted), their holding brakes
+(``hexapod_control.brakes``) and the strut encoders (``encoder_resolution``,
+Gaussian ``encoder_noise`` and ``velocity_noise``, seeded by
+``noise_seed``).  Publishes ``strut_feedback`` (JointState: encoder position
+[m], velocity [m/s], effort [N]: the force of the screw on the nut (82),
+``effort: motor`` K_t i / K_a), ``plant/true_pose`` (PoseStamped, for
+evaluation) and, every ``marker_period`` s of wall time, ``visualization``
+(MarkerArray of struts, platform and base).
 
 Modes (``mode``):
 
@@ -25,16 +21,13 @@ Modes (``mode``):
   on time; a late tick steps the ones it missed on the held voltage, as a
   drive holds its last command, up to ``command_timeout``:
   ``hexapod_control.timing.PeriodClock``); feedback is stamped with that
-  simulated time, which keeps the node clock's pace.  Until the first valid command that takes
-  the platform's weight the machine stands still, as a real one does on its
-  brakes at power-up (``hold_until_commanded``; otherwise it would sag under
-  gravity while the graph comes up; the zero voltage of a controller that
-  has the drives stopped releases nothing).  Watchdog: no valid
+  simulated time, which keeps the node clock's pace.  Until the first valid
+  command that takes the platform's weight the machine stands on its brakes,
+  as a real one does at power-up (``hold_until_commanded``; otherwise it
+  would sag under gravity while the graph comes up).  Watchdog: no valid
   command for ``command_timeout`` s → the drive's watchdog stop
   (``on_command_timeout: brake``, the default): the holding brakes engage
-  where the struts are, latched until the controller re-enables
-  (``drive_enable`` true after the stop) and a fresh command takes the
-  platform's weight (``hexapod_control.brakes``), ERROR ``COMMAND_TIMEOUT_STOP`` on
+  where the struts are, latched, ERROR ``COMMAND_TIMEOUT_STOP`` on
   /diagnostics (IEC 60204-1 stop category 1); ``coast``: zero voltage (the
   platform sinks under gravity, for studies) and a WARN.
 * ``lockstep`` — every valid ``motor_voltages`` message advances the plant by
@@ -48,20 +41,19 @@ Modes (``mode``):
 Holding brakes: ``drive_enable`` false (feedforward_node stopped the drives:
 a following-error stop, or no feedback) engages them — the struts stop where
 they are, at rest, and stay (in lockstep, time still advances per command).
-They release only after a ``drive_enable`` true that came after the stop,
-at the first fresh command that takes the platform's weight (a stray true,
-or the zero voltage of a stopped controller, releases nothing), starting
-from the currents that hold it where it stands.  The rule and its stop
-categories: ``hexapod_control.brakes``.
+A latched stop releases only after a ``drive_enable`` true that came after
+it, at the first fresh command that takes the platform's weight (a stray
+true, or the zero voltage of a stopped controller, releases nothing),
+starting from the currents that hold it where it stands.  The rule and its
+stop categories: ``hexapod_control.brakes``.
 
 Refused commands (non-finite, wrong length or layout, beyond the plausible
 range of ``hexapod_control.plausibility``) are counted, reported and
 ignored (realtime: the previous command stays until the watchdog
-expires); voltages beyond the rail are clamped by the plant (counted).
+expires).
 """
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -70,25 +62,13 @@ from .. import brakes as br
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
-from .. import plant
+from .. import simulated as sim
 from ..timing import PeriodClock
 from .common import (ERROR, OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog,
                      friction_report, run)
 
 NODE_NAME = 'plant_node'
 COMMAND_TIMEOUT_STOP = 'COMMAND_TIMEOUT_STOP'     # the diagnostics' code of the watchdog stop
-
-
-def _actuator_force(model, state, friction):
-    """Force of the screw on the nut fᵢ [N] at a plant state, (82) solved for F:
-    K_a F = τ_m − M_a l̈ − V_a l̇ with τ_m = K_t i and l̈ from the plant's own
-    forward dynamics (plant.py exposes no such output)."""
-    d = model.drive
-    tau_m = model.motor.torque_constant * state.i                                     # (94)
-    qdd = plant.forward_dynamics(model, state.q, state.qd, tau_m, friction=friction)  # (90)
-    ld = kin.strut_rates(model, state.q, state.qd)                                    # (15)
-    ldd = kin.strut_accelerations(model, state.q, state.qd, qdd)                      # (23)
-    return (tau_m - d.M_a * ldd - d.V_a * ld) / d.K_a                                 # (82)
 
 
 class PlantNode(HexapodNode):
@@ -148,36 +128,28 @@ class PlantNode(HexapodNode):
     )
 
     def check_params(self, values):
-        n = values['control_period'] / values['integration_step']
-        if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
-            return (f'control_period ({values["control_period"]} s) must be a whole multiple of '
-                    f'integration_step ({values["integration_step"]} s)')
+        try:
+            sim.substeps(values['control_period'], values['integration_step'])
+        except ValueError as e:
+            return str(e)
         return None
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         p = self.p
         c = self.contract
-        self.strut_names = c.joints('strut_feedback')
         self.lockstep = p.mode == 'lockstep'
-        self.substeps = int(round(p.control_period / p.integration_step))
         self.period_ns = int(round(p.control_period * 1e9))
-        self.friction = bool(p.friction and self.model.friction.enabled)
         q0 = np.array(p.initial_pose, dtype=float)
-        self.friction_text = friction_report(self.model, self.friction, 'friction', 'simulated')
-        self.integrator = 'rk4' if self.friction else p.integrator
-        self.set_rest(q0)                       # self.state, and self.fast (frozen) or None
-        self.Ka_inv = 1.0 / self.model.drive.K_a
-        self.rng = np.random.default_rng(p.noise_seed)
+        self.machine = m = sim.SimulatedMachine(
+            self.model, q0, p.integration_step, sim.substeps(p.control_period, p.integration_step),
+            p.integrator, p.friction, sim.Encoder(p.encoder_resolution, p.encoder_noise,
+                                                  p.velocity_noise, p.noise_seed),
+            p.effort, hold_at_start=p.hold_until_commanded and not self.lockstep,
+            brake_on_timeout=p.on_command_timeout == 'brake', coasting=not self.lockstep)
+        self.friction_text = friction_report(self.model, m.friction, 'friction', 'simulated')
         self.t_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
-        self.v = np.zeros(6)
         self.watchdog = Watchdog(p.command_timeout, armed=True)
-        self.steps = 0
-        self.commands = 0
-        self.fresh_command = False              # a command arrived since the last realtime step
-        self.repeated = 0                       # realtime steps on the previous step's command
-        self.clamped = 0
-        self.coasting = not self.lockstep
         self.step_time_max = 0.0
         self.step_time_sum = 0.0
         self.late = LateTicks(p.control_period)     # realtime timer ticks
@@ -188,7 +160,7 @@ class PlantNode(HexapodNode):
         self.last_pub = -np.inf
         self.matched = (0, 0)
         self.last_fb_msg = None                 # serialized JointState of the current state
-        self.w_fb = cdr.JointStateWriter(self.strut_names)
+        self.w_fb = cdr.JointStateWriter(c.joints('strut_feedback'))
         self.w_pose = cdr.PoseStampedWriter(self.p.world_frame)
 
         self.pub_fb = self.publisher('strut_feedback')
@@ -197,8 +169,6 @@ class PlantNode(HexapodNode):
         self.pub_markers = self.publisher('markers')
         self.in_v = RawInput.float_array(6, c.msg_type('motor_voltages'), self.bounds.voltages)
         self.subscription('motor_voltages', self.on_voltages, raw=True)
-        self.brakes = br.DriveBrakes(hold_at_start=p.hold_until_commanded and not self.lockstep,
-                                     brake_on_timeout=p.on_command_timeout == 'brake')
         self.stop_message = ''                  # why the brakes are on (a latched stop)
         self.subscription('drive_enable', self.on_drive_enable)
         if self.lockstep:
@@ -209,41 +179,35 @@ class PlantNode(HexapodNode):
             self.steady_timer(p.marker_period, self.publish_markers)
         self.publish_state()
         self.get_logger().info(
-            f'ready: {p.mode}, {p.control_period * 1e3:g} ms per cycle in {self.substeps} '
-            f'{self.integrator} step(s)'
-            + (' (rk4: friction on)' if self.integrator != p.integrator else '')
+            f'ready: {p.mode}, {p.control_period * 1e3:g} ms per cycle in {m.n_substeps} '
+            f'{m.integrator} step(s)'
+            + (' (rk4: friction on)' if m.integrator != p.integrator else '')
             + f', {self.friction_text}, start {np.round(q0, 6).tolist()}')
+
+    def params_changed(self, params, names):
+        enc = self.machine.encoder
+        enc.resolution, enc.noise = params.encoder_resolution, params.encoder_noise
+        enc.velocity_noise = params.velocity_noise
 
     # ------------------------------------------------------------ commands --
     def on_voltages(self, raw):
         _, (v,) = self.in_v(raw)
-        lim = self.model.motor.voltage_limit
-        if np.any(np.abs(v) > lim):
-            self.clamped += 1
-            self.log.warn('clamp', f'motor_voltages beyond the ±{lim} V rail: clamped '
-                                   f'({np.round(v, 3).tolist()})')
-            v = np.clip(v, -lim, lim)
-        self.v = v
-        self.commands += 1
-        self.fresh_command = True
+        m = self.machine
+        cmd = m.command(v)
+        if cmd.clamped:
+            self.log.warn('clamp', f'motor_voltages beyond the ±{self.model.motor.voltage_limit} V '
+                                   f'rail: clamped ({np.round(v, 3).tolist()})')
         self.watchdog.feed()
-        self.coasting = False
-        if self.brakes.engaged:
-            takes = (br.takes_weight(self.model, self.state.i, v)[0]
-                     if self.brakes.wants_weight_check() else False)
-            reason = self.brakes.reason
-            if self.brakes.command(takes) == 'released':
-                self.set_rest(self.state.q)
-                if reason == br.STARTUP:
-                    self.get_logger().info('start-up brakes released: the first command that '
-                                           'takes the platform\'s weight')
-                else:
-                    self.log.warn('brakes', f'{reason} cleared: drive_enable true and a command '
-                                            'that takes the weight; brakes released')
-                    self.diag.soon()
+        if cmd.released == br.STARTUP:
+            self.get_logger().info('start-up brakes released: the first command that '
+                                   'takes the platform\'s weight')
+        elif cmd.released:
+            self.log.warn('brakes', f'{cmd.released} cleared: drive_enable true and a command '
+                                    'that takes the weight; brakes released')
+            self.diag.soon()
         if self.lockstep:
-            if not self.brakes.engaged:
-                self.advance(v)
+            if not m.braked:
+                self.advance(cmd.v)
             self.t_ns += self.period_ns
             self.publish_state()
             self.diag.after_cycle()
@@ -254,33 +218,22 @@ class PlantNode(HexapodNode):
         release at the next command that takes the platform's weight (the
         drives take over from the holding currents; see hexapod_control.brakes)."""
         on = bool(msg.data)
-        if self.brakes.drive_enable(on) == 'engaged':
-            self.set_rest(self.state.q)
+        brakes = self.machine.brakes
+        if self.machine.drive_enable(on) == 'engaged':
             self.stop_message = 'drive_enable false: standing on the holding brakes'
             self.log.warn('brakes', 'drive_enable false: holding brakes engaged')
             self.diag.soon()
-        elif on and self.brakes.latched:
-            self.log.warn('brakes.enable', f'drive_enable true during {self.brakes.reason}: '
+        elif on and brakes.latched:
+            self.log.warn('brakes.enable', f'drive_enable true during {brakes.reason}: '
                                            'the brakes release at the next command that takes '
                                            'the platform\'s weight')
             self.diag.soon()
 
-    def set_rest(self, q):
-        """The machine at rest at q, with the currents that hold it (and the
-        FrozenPlant integrator started there)."""
-        self.state = plant.initial_state(self.model, np.asarray(q, dtype=float))
-        self.fast = (plant.FrozenPlant(self.model, self.state, self.p.integration_step)
-                     if self.integrator == 'frozen' else None)
-
-    @property
-    def braked(self) -> bool:
-        """Standing on the brakes (a stop, or in real time no command yet)."""
-        return self.brakes.engaged
-
     def on_timer(self):
         self.late.tick()
-        if self.watchdog.expired and self.brakes.command_timeout() == 'engaged':
-            self.set_rest(self.state.q)
+        m = self.machine
+        event = m.tick(self.watchdog.expired)
+        if event == 'engaged':
             self.stop_message = (
                 f'{COMMAND_TIMEOUT_STOP}: no motor_voltages for {self.watchdog.age():.3f} s '
                 f'(command_timeout {self.p.command_timeout} s): the drive watchdog stopped the '
@@ -289,66 +242,32 @@ class PlantNode(HexapodNode):
                 f'a command that takes the platform\'s weight')
             self.log.warn('command_timeout', self.stop_message)      # (ERROR on /diagnostics)
             self.diag.soon()
+        elif event == 'coasting':
+            self.log.warn('coast', f'no motor_voltages for {self.watchdog.age():.3f} s: '
+                                   'coasting at zero voltage')
+            self.diag.soon()
         now = self.get_clock().now().nanoseconds
-        if self.braked:
+        if m.braked:
             self.sim_clock.resync(now)                            # braked: time only
             self.t_ns = now
             self.publish_state()
             return
-        if self.watchdog.expired:
-            if not self.coasting:
-                self.coasting = True
-                self.log.warn('coast', f'no motor_voltages for {self.watchdog.age():.3f} s: '
-                                       'coasting at zero voltage')
-                self.diag.soon()
-            self.v = np.zeros(6)
-        elif not self.fresh_command:
-            self.repeated += 1                  # the new voltages missed this step
-        self.fresh_command = False
         for _ in range(self.sim_clock.advance(now)):
-            self.advance(self.v)
+            self.advance(m.v)
         self.t_ns = self.sim_clock.t_ns
         self.publish_state()
         self.diag.after_cycle()
 
     def advance(self, v):
         t0 = time.perf_counter()
-        if self.fast is not None:
-            for _ in range(self.substeps):
-                s = self.fast.step(v)
-        else:
-            s = self.state
-            for _ in range(self.substeps):
-                s = plant.step(self.model, s, v, self.p.integration_step, friction=self.friction)
-        self.state = s
-        self.steps += 1
+        self.machine.step(v)
         dt = time.perf_counter() - t0
         self.step_time_sum += dt
         self.step_time_max = max(self.step_time_max, dt)
 
     # ------------------------------------------------------------- outputs --
-    def feedback_msg(self):
-        p, s, model = self.p, self.state, self.model
-        l = kin.strut_lengths(model, s.q)
-        ld = kin.inverse_jacobian(model, s.q) @ s.qd                                      # (15)
-        if p.encoder_noise > 0:
-            l = l + self.rng.normal(0.0, p.encoder_noise, 6)
-        if p.encoder_resolution > 0:
-            l = np.round(l / p.encoder_resolution) * p.encoder_resolution
-        if p.velocity_noise > 0:
-            ld = ld + self.rng.normal(0.0, p.velocity_noise, 6)
-        if p.effort == 'motor':
-            f = (model.motor.torque_constant * self.Ka_inv) * s.i
-        elif self.fast is not None:
-            f = self.fast.actuator_forces()                      # window model, no dynamics call
-        else:
-            f = _actuator_force(model, s, self.friction)
-        return self.w_fb.encode(self.t_ns, l, ld, f)
-
     def publish_state(self):
-        if not math.isfinite(self.state.q.sum() + self.state.qd.sum()):
-            raise FloatingPointError('plant state is not finite')
-        self.last_fb_msg = self.feedback_msg()
+        self.last_fb_msg = self.w_fb.encode(self.t_ns, *self.machine.feedback())
         self.send_state()
 
     def send_state(self):
@@ -356,7 +275,7 @@ class PlantNode(HexapodNode):
         self.pub_fb.publish(self.last_fb_msg)
         # every cycle, matched or not (serialized it costs a few µs; gated on the
         # matched count, recordings missed blocks of true poses the feedback had)
-        self.pub_pose.publish(cv.pose_stamped_bytes(self.w_pose, self.state.q, self.t_ns))
+        self.pub_pose.publish(cv.pose_stamped_bytes(self.w_pose, self.machine.state.q, self.t_ns))
         if self.pub_clock is not None:
             self.pub_clock.publish(cv.clock_to_msg(self.t_ns))
         self.last_pub = time.monotonic()
@@ -370,30 +289,31 @@ class PlantNode(HexapodNode):
             self.send_state()
 
     def publish_markers(self):
-        ip = kin.inverse_position(self.model, self.state.q)
+        ip = kin.inverse_position(self.model, self.machine.state.q)
         self.pub_markers.publish(cv.strut_markers(self.model.base_points, ip.a, self.t_ns,
                                                   self.p.world_frame))
 
     def diagnostic_status(self):
-        s = self.state
-        vals = {'mode': self.p.mode, 'time_s': self.t_ns * 1e-9, 'steps': self.steps,
-                'commands': self.commands, 'clamped_commands': self.clamped,
-                'command_age_s': self.watchdog.age(), 'coasting': self.coasting,
-                'step_time_mean_ms': 1e3 * self.step_time_sum / max(1, self.steps),
+        m = self.machine
+        s, brakes, age = m.state, m.brakes, self.watchdog.age()
+        vals = {'mode': self.p.mode, 'time_s': self.t_ns * 1e-9, 'steps': m.steps,
+                'commands': m.commands, 'clamped_commands': m.clamped,
+                'command_age_s': age, 'coasting': m.coasting,
+                'step_time_mean_ms': 1e3 * self.step_time_sum / max(1, m.steps),
                 'step_time_max_ms': 1e3 * self.step_time_max,
                 'pose': np.round(s.q, 9).tolist(), 'currents_A': np.round(s.i, 6).tolist(),
-                'friction': self.friction, 'integrator': self.integrator,
-                'brakes': self.braked, 'stop': self.brakes.reason,
+                'friction': m.friction, 'integrator': m.integrator,
+                'brakes': m.braked, 'stop': brakes.reason,
                 'on_command_timeout': self.p.on_command_timeout}
-        if self.brakes.reason in br.STOP_CATEGORY:
-            vals['stop_category'] = br.STOP_CATEGORY[self.brakes.reason]
-            vals['enabled_since_stop'] = self.brakes.enabled_since_stop
+        if brakes.reason in br.STOP_CATEGORY:
+            vals['stop_category'] = br.STOP_CATEGORY[brakes.reason]
+            vals['enabled_since_stop'] = brakes.enabled_since_stop
         level, msg = OK, 'running'
         if self.lockstep:
-            if self.commands == 0:
+            if m.commands == 0:
                 level, msg = OK, 'waiting for the first motor_voltages'
             elif self.watchdog.expired:
-                level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: time stopped'
+                level, msg = WARN, f'no motor_voltages for {age:.3f} s: time stopped'
         else:
             vals['late_cycles'] = self.late.count
             vals['caught_up_periods'] = self.sim_clock.caught_up
@@ -401,21 +321,18 @@ class PlantNode(HexapodNode):
             # steps taken on the command of the step before (none arrived in the
             # period): the setpoint -> voltage chain missed the step, one period
             # more of delay in the loop
-            vals['steps_on_previous_command'] = self.repeated
-            if self.brakes.reason == br.STARTUP:
+            vals['steps_on_previous_command'] = m.repeated
+            if brakes.reason == br.STARTUP:
                 level, msg = OK, 'holding (brakes) until the first motor_voltages that take the weight'
-            elif self.coasting:
-                level, msg = WARN, f'no motor_voltages for {self.watchdog.age():.3f} s: coasting ' \
-                                   'at zero voltage'
-        if self.brakes.reason == br.DRIVE_DISABLED:          # the controller's stop, either mode
+            elif m.coasting:
+                level, msg = WARN, f'no motor_voltages for {age:.3f} s: coasting at zero voltage'
+        releasing = ('; re-enabled: releasing at the first command that takes the weight'
+                     if brakes.enabled_since_stop else '')
+        if brakes.reason == br.DRIVE_DISABLED:               # the controller's stop, either mode
             level, msg = WARN, ('drive_enable false: standing on the holding brakes (the '
-                                'controller\'s stop, IEC 60204-1 category 0)'
-                                + ('; re-enabled: releasing at the first command that takes the weight'
-                                   if self.brakes.enabled_since_stop else ''))
-        elif self.brakes.reason == br.COMMAND_TIMEOUT:       # the drive's own watchdog stop
-            level, msg = ERROR, self.stop_message + (
-                '; re-enabled: releasing at the first command that takes the weight'
-                if self.brakes.enabled_since_stop else '')
+                                'controller\'s stop, IEC 60204-1 category 0)' + releasing)
+        elif brakes.reason == br.COMMAND_TIMEOUT:            # the drive's own watchdog stop
+            level, msg = ERROR, self.stop_message + releasing
         return level, msg, vals
 
 
