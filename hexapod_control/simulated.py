@@ -207,7 +207,8 @@ class SimulatedMachine:
     # ------------------------------------------------------------- the plant --
     def step(self, v):
         """One control period (n_substeps integration steps) under the voltages
-        v (6,) [V] held over it; nothing moves while braked.  Returns the state."""
+        v (6,) [V] held over it (counted in ``steps``); while braked nothing
+        moves and nothing is counted.  Returns the state."""
         if self.braked:
             return self.state
         if self.fast is not None:
