@@ -10,7 +10,7 @@ from hexapod_control import kinematics as kin
 from hexapod_control import plant
 from hexapod_control import simulated as sim
 
-from conftest import random_states
+from _helpers import random_states
 
 
 def _hold_voltage(model, m):
