@@ -8,6 +8,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from hexapod_control import dynamics as dyn
+from hexapod_control._linalg import solve_one_list
+from hexapod_control.dynamics._fast import CHUNK
 from hexapod_control import kinematics as kin
 from hexapod_control.model import HexapodModel
 from conftest import machine_dict, make_model, random_states
@@ -470,10 +472,10 @@ def test_batch_equals_one_by_one(fmodel):
     """(N, 6) and (2, 3, 6) batches equal single-pose calls (every field, every term);
     the batch is split into chunks internally, so use more states than one chunk."""
     m = fmodel
-    n = dyn._CHUNK + 7
+    n = CHUNK + 7
     q, qd, qdd = random_states(m, n, seed=101)
     r = dyn.inverse_dynamics(m, q, qd, qdd)
-    for k in (0, 1, dyn._CHUNK - 1, dyn._CHUNK, n - 1):
+    for k in (0, 1, CHUNK - 1, CHUNK, n - 1):
         one = dyn.inverse_dynamics(m, q[k], qd[k], qdd[k])
         for f in REACTION_FIELDS + ('ld', 'ldd', 'motor_torques'):
             a = getattr(one, f)
@@ -644,17 +646,17 @@ def test_single_pose_internals(monkeypatch):
     rng = np.random.default_rng(162)
     A = rng.normal(size=(6, 6)) + 4 * np.eye(6)
     b, B = rng.normal(size=6), rng.normal(size=(6, 3))
-    assert np.array_equal(dyn._solve_small(A, b.tolist()), np.linalg.solve(A, b))
-    assert np.array_equal(dyn._solve_small(A.T, B.tolist()), np.linalg.solve(A.T, B))
+    assert np.array_equal(solve_one_list(A, b.tolist()), np.linalg.solve(A, b))
+    assert np.array_equal(solve_one_list(A.T, B.tolist()), np.linalg.solve(A.T, B))
     with warnings.catch_warnings():
         warnings.simplefilter('error')
-        assert np.all(np.isnan(dyn._solve_small(np.zeros((6, 6)), b.tolist())))
-        assert np.array(dyn._solve_small(np.zeros((6, 6)), B.tolist())).shape == (6, 3)
+        assert np.all(np.isnan(solve_one_list(np.zeros((6, 6)), b.tolist())))
+        assert np.array(solve_one_list(np.zeros((6, 6)), B.tolist())).shape == (6, 3)
     # without numpy's LAPACK gufuncs (another numpy layout): np.linalg.solve, same answers
     from hexapod_control import _linalg
     monkeypatch.setattr(_linalg, '_gesv', None)
     monkeypatch.setattr(_linalg, '_gesv1', None)
-    assert np.array_equal(dyn._solve_small(A, b.tolist()), np.linalg.solve(A, b))
-    assert np.all(np.isnan(dyn._solve_small(np.zeros((6, 6)), B.tolist())))
+    assert np.array_equal(solve_one_list(A, b.tolist()), np.linalg.solve(A, b))
+    assert np.all(np.isnan(solve_one_list(np.zeros((6, 6)), B.tolist())))
     one = dyn.inverse_dynamics(m, q[0], qd[0], qdd[0])
     assert_allclose(one.strut_forces, r.strut_forces, rtol=1e-13)

@@ -124,10 +124,14 @@ def test_ament_index_resolves_package_and_venv_messages():
 
 # ---------------------------------------------------------------- (c) ----
 def _core_modules():
+    """The package, its top-level modules and its core subpackages (not nodes/, tools/)."""
     mods = [PKG]
     for path in sorted((ROOT / PKG).glob('*.py')):
         if path.stem != '__init__' and path.stem not in ROS_ALLOWED_MODULES:
             mods.append(f'{PKG}.{path.stem}')
+    for init in sorted((ROOT / PKG).glob('*/__init__.py')):
+        if init.parent.name not in ('nodes', 'tools'):
+            mods.append(f'{PKG}.{init.parent.name}')
     return mods
 
 
