@@ -301,7 +301,7 @@ def main(argv=None) -> int:
     os.environ['ROS_DOMAIN_ID'] = os.environ.get('HEXAPOD_BENCH_DOMAIN_ID', str(random.randint(1, 101)))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_LOG_DIR'] = str(tmp / 'ros_log')
-    from hexapod_control.model import load_model
+    from hexapod_control.loader import load_model
     from hexapod_control.nodes.common import set_realtime_priority
     model = load_model()
     if args.priority > 0:

@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from hexapod_control import kinematics as kin  # noqa: E402
-from hexapod_control.model import load_model  # noqa: E402
+from hexapod_control.loader import load_model  # noqa: E402
 
 ROWS = []
 

@@ -1,6 +1,7 @@
 """Machine description: one immutable :class:`HexapodModel` built from YAML.
 
-The model is loaded and validated once (``HexapodModel.from_yaml``) and never
+The model is loaded and validated once (``hexapod_control.loader.load_model``:
+:func:`parse_model` checks each entry, the loader adds the home pose) and never
 mutated: every algorithm of the core takes it as its first argument
 (``strut_lengths(model, q)``).  Arrays held by the model are read-only.
 
@@ -21,7 +22,7 @@ import numpy as np
 __all__ = [
     'ModelError', 'RigidPart', 'Platform', 'Strut', 'Joints', 'Drive',
     'Motor', 'Friction', 'Limits', 'HexapodModel', 'default_machine_file', 'share_file',
-    'load_model',
+    'read_machine_file', 'parse_model',
 ]
 
 JOINT_TYPES = ('universal', 'spherical')
@@ -253,130 +254,6 @@ class HexapodModel:
     name: str = 'hexapod'
     source: str = '<dict>'
 
-    # ---- construction ---------------------------------------------------------
-    @classmethod
-    def from_yaml(cls, path: str | os.PathLike) -> 'HexapodModel':
-        """Load and validate a machine file; raises ModelError (key + reason)."""
-        import yaml  # local: the core stays importable with numpy alone
-        try:
-            with open(path, encoding='utf-8') as f:
-                d = yaml.safe_load(f)
-        except OSError as e:
-            raise ModelError('<file>', f'cannot read {path}: {e.strerror}') from None
-        except yaml.YAMLError as e:
-            raise ModelError('<file>', f'not valid YAML: {e}') from None
-        return cls.from_dict(d, source=os.fspath(path))
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any], source: str = '<dict>') -> 'HexapodModel':
-        """Build and validate from a mapping with the keys of config/hexapod.yaml."""
-        if not isinstance(d, Mapping):
-            raise ModelError('<root>', f'must be a mapping (got {type(d).__name__})')
-        gravity = _array(_get(d, 'gravity', ''), 'gravity', (3,))
-        home = _array(_get(d, 'home_pose', ''), 'home_pose', (6,))
-        pa = _array(_get(d, 'platform_points', ''), 'platform_points', (6, 3))
-        b = _array(_get(d, 'base_points', ''), 'base_points', (6, 3))
-        for key, pts in (('platform_points', pa), ('base_points', b)):
-            dist = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(6)
-            i, j = np.unravel_index(np.argmin(dist), dist.shape)
-            if dist[i, j] < 1e-6:
-                raise ModelError(key, f'coincident attachment points {i + 1} and {j + 1}')
-
-        jd = _get(d, 'joints', '')
-        base_j, plat_j = _get(jd, 'base', 'joints'), _get(jd, 'platform', 'joints')
-        for k, v in (('base', base_j), ('platform', plat_j)):
-            if v not in JOINT_TYPES:
-                raise ModelError(f'joints.{k}', f'must be one of {JOINT_TYPES} (got {v!r})')
-        if base_j == 'universal' and plat_j == 'universal':
-            raise ModelError('joints', 'universal joints at both ends leave the platform '
-                             'over-constrained; one end must be spherical')
-        axes = None
-        if 'universal' in (base_j, plat_j):
-            axes = _array(_get(jd, 'universal_axes', 'joints'), 'joints.universal_axes', (6, 3))
-            norms = np.linalg.norm(axes, axis=1)
-            if np.any(norms < 1e-9):
-                raise ModelError('joints.universal_axes', f'zero axis for strut {int(np.argmin(norms)) + 1}')
-            axes = axes / norms[:, None]
-
-        pd = _get(d, 'platform', '')
-        platform = Platform(
-            mass=_scalar(pd, 'mass', 'platform'),
-            center_of_mass=_frozen(_array(_get(pd, 'center_of_mass', 'platform'),
-                                          'platform.center_of_mass', (3,))),
-            inertia=_frozen(_spd(_array(_get(pd, 'inertia', 'platform'), 'platform.inertia', (3, 3)),
-                                 'platform.inertia')))
-
-        sd = _get(d, 'strut', '')
-        parts = {}
-        for k in ('moving_part', 'fixed_part'):
-            p = _get(sd, k, 'strut')
-            path = f'strut.{k}'
-            parts[k] = RigidPart(mass=_scalar(p, 'mass', path),
-                                 com_distance=_scalar(p, 'com_distance', path),
-                                 inertia_axial=_scalar(p, 'inertia_axial', path, positive=False, nonneg=True),
-                                 inertia_normal=_scalar(p, 'inertia_normal', path))
-        lr = _array(_get(sd, 'length_range', 'strut'), 'strut.length_range', (2,))
-        if not 0 < lr[0] < lr[1]:
-            raise ModelError('strut.length_range', f'must be 0 < min < max (got {lr.tolist()})')
-        strut = Strut(parts['moving_part'], parts['fixed_part'], _frozen(lr))
-
-        dd = _get(d, 'drive', '')
-        drive = Drive(*(_scalar(dd, k, 'drive', positive=k in ('screw_pitch', 'gear_ratio'),
-                                nonneg=True)
-                        for k in ('screw_pitch', 'gear_ratio', 'screw_inertia', 'motor_inertia',
-                                  'screw_damping', 'motor_damping')))
-        md = _get(d, 'motor', '')
-        motor = Motor(*(_scalar(md, k, 'motor')
-                        for k in ('torque_constant', 'back_emf_constant', 'resistance',
-                                  'inductance', 'voltage_limit', 'current_limit')))
-        fd = _get(d, 'friction', '')
-        friction = Friction(coefficient=_scalar(fd, 'coefficient', 'friction', positive=False, nonneg=True),
-                            ball_radius=_scalar(fd, 'ball_radius', 'friction'))
-
-        ld = d.get('limits', {}) or {}
-        lim_kw = {}
-        for k in ('min_sin_theta', 'max_condition', 'min_universal_margin',
-                  'base_joint_angle_max', 'platform_joint_angle_max', 'strut_speed',
-                  'strut_acceleration'):
-            if k in ld and ld[k] is not None:
-                lim_kw[k] = _scalar(ld, k, 'limits')
-        limits = Limits(**lim_kw)
-
-        poses = {'home': home}
-        for k, v in (d.get('poses', {}) or {}).items():
-            poses[str(k)] = _array(v, f'poses.{k}', (6,))
-        poses = {k: _frozen(v) for k, v in poses.items()}
-
-        model = cls(gravity=_frozen(gravity), home_pose=_frozen(home),
-                    platform_points=_frozen(pa), base_points=_frozen(b),
-                    joints=Joints(base_j, plat_j, None if axes is None else _frozen(axes)),
-                    platform=platform, strut=strut, drive=drive, motor=motor,
-                    friction=friction, limits=limits, poses=poses,
-                    name=str(d.get('name', 'hexapod')), source=source)
-        model._check_home()
-        return model
-
-    def _check_home(self) -> None:
-        """Home must be a sound pose: strut lengths inside the range and every
-        universal axis well away from its strut (|cᵢ·nᵢ| margin)."""
-        from . import kinematics as kin  # late: kinematics imports this module
-        ik = kin.inverse_position(self, self.home_pose)
-        lo, hi = self.strut.length_range
-        bad = np.flatnonzero((ik.l < lo) | (ik.l > hi))
-        if bad.size:
-            i = int(bad[0])
-            raise ModelError('strut.length_range',
-                             f'excludes the home pose: strut {i + 1} is {ik.l[i]:.4f} m at home, '
-                             f'range is [{lo}, {hi}]')
-        if self.joints.universal_axes is not None:
-            u = kin.universal_axes_world(self, ik.R)
-            cos_un = np.abs(np.einsum('ij,ij->i', u, ik.n))
-            i = int(np.argmax(cos_un))
-            if cos_un[i] > np.cos(np.radians(10.0)):
-                raise ModelError('joints.universal_axes',
-                                 f'axis of strut {i + 1} is nearly parallel to the strut at home '
-                                 f'({np.degrees(np.arccos(min(cos_un[i], 1.0))):.2f} deg apart)')
-
     # ---- derived --------------------------------------------------------------
     @property
     def layout(self) -> str:
@@ -384,9 +261,112 @@ class HexapodModel:
         return self.joints.layout
 
 
-def load_model(path: str | os.PathLike | None = None) -> HexapodModel:
-    """``HexapodModel.from_yaml(path or default_machine_file())``."""
-    return HexapodModel.from_yaml(path or default_machine_file())
+def read_machine_file(path: str | os.PathLike) -> Any:
+    """The YAML document of a machine file; raises ModelError('<file>', reason)
+    when it cannot be read or is not YAML."""
+    import yaml  # local: the core stays importable with numpy alone
+    try:
+        with open(path, encoding='utf-8') as f:
+            return yaml.safe_load(f)
+    except OSError as e:
+        raise ModelError('<file>', f'cannot read {path}: {e.strerror}') from None
+    except yaml.YAMLError as e:
+        raise ModelError('<file>', f'not valid YAML: {e}') from None
+
+
+def parse_model(d: Mapping[str, Any], source: str = '<dict>') -> HexapodModel:
+    """Build a :class:`HexapodModel` from a mapping with the keys of
+    config/hexapod.yaml, checking each entry by itself (presence, shape, sign,
+    range, symmetry); raises ModelError (key + reason).
+
+    Whether the home pose is sound (strut lengths, universal joint margins)
+    needs kinematics: ``hexapod_control.loader``, which every machine file goes
+    through, adds that check.
+    """
+    if not isinstance(d, Mapping):
+        raise ModelError('<root>', f'must be a mapping (got {type(d).__name__})')
+    gravity = _array(_get(d, 'gravity', ''), 'gravity', (3,))
+    home = _array(_get(d, 'home_pose', ''), 'home_pose', (6,))
+    pa = _array(_get(d, 'platform_points', ''), 'platform_points', (6, 3))
+    b = _array(_get(d, 'base_points', ''), 'base_points', (6, 3))
+    for key, pts in (('platform_points', pa), ('base_points', b)):
+        dist = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(6)
+        i, j = np.unravel_index(np.argmin(dist), dist.shape)
+        if dist[i, j] < 1e-6:
+            raise ModelError(key, f'coincident attachment points {i + 1} and {j + 1}')
+
+    jd = _get(d, 'joints', '')
+    base_j, plat_j = _get(jd, 'base', 'joints'), _get(jd, 'platform', 'joints')
+    for k, v in (('base', base_j), ('platform', plat_j)):
+        if v not in JOINT_TYPES:
+            raise ModelError(f'joints.{k}', f'must be one of {JOINT_TYPES} (got {v!r})')
+    if base_j == 'universal' and plat_j == 'universal':
+        raise ModelError('joints', 'universal joints at both ends leave the platform '
+                         'over-constrained; one end must be spherical')
+    axes = None
+    if 'universal' in (base_j, plat_j):
+        axes = _array(_get(jd, 'universal_axes', 'joints'), 'joints.universal_axes', (6, 3))
+        norms = np.linalg.norm(axes, axis=1)
+        if np.any(norms < 1e-9):
+            raise ModelError('joints.universal_axes', f'zero axis for strut {int(np.argmin(norms)) + 1}')
+        axes = axes / norms[:, None]
+
+    pd = _get(d, 'platform', '')
+    platform = Platform(
+        mass=_scalar(pd, 'mass', 'platform'),
+        center_of_mass=_frozen(_array(_get(pd, 'center_of_mass', 'platform'),
+                                      'platform.center_of_mass', (3,))),
+        inertia=_frozen(_spd(_array(_get(pd, 'inertia', 'platform'), 'platform.inertia', (3, 3)),
+                             'platform.inertia')))
+
+    sd = _get(d, 'strut', '')
+    parts = {}
+    for k in ('moving_part', 'fixed_part'):
+        p = _get(sd, k, 'strut')
+        path = f'strut.{k}'
+        parts[k] = RigidPart(mass=_scalar(p, 'mass', path),
+                             com_distance=_scalar(p, 'com_distance', path),
+                             inertia_axial=_scalar(p, 'inertia_axial', path, positive=False, nonneg=True),
+                             inertia_normal=_scalar(p, 'inertia_normal', path))
+    lr = _array(_get(sd, 'length_range', 'strut'), 'strut.length_range', (2,))
+    if not 0 < lr[0] < lr[1]:
+        raise ModelError('strut.length_range', f'must be 0 < min < max (got {lr.tolist()})')
+    strut = Strut(parts['moving_part'], parts['fixed_part'], _frozen(lr))
+
+    dd = _get(d, 'drive', '')
+    drive = Drive(*(_scalar(dd, k, 'drive', positive=k in ('screw_pitch', 'gear_ratio'),
+                            nonneg=True)
+                    for k in ('screw_pitch', 'gear_ratio', 'screw_inertia', 'motor_inertia',
+                              'screw_damping', 'motor_damping')))
+    md = _get(d, 'motor', '')
+    motor = Motor(*(_scalar(md, k, 'motor')
+                    for k in ('torque_constant', 'back_emf_constant', 'resistance',
+                              'inductance', 'voltage_limit', 'current_limit')))
+    fd = _get(d, 'friction', '')
+    friction = Friction(coefficient=_scalar(fd, 'coefficient', 'friction', positive=False, nonneg=True),
+                        ball_radius=_scalar(fd, 'ball_radius', 'friction'))
+
+    ld = d.get('limits', {}) or {}
+    lim_kw = {}
+    for k in ('min_sin_theta', 'max_condition', 'min_universal_margin',
+              'base_joint_angle_max', 'platform_joint_angle_max', 'strut_speed',
+              'strut_acceleration'):
+        if k in ld and ld[k] is not None:
+            lim_kw[k] = _scalar(ld, k, 'limits')
+    limits = Limits(**lim_kw)
+
+    poses = {'home': home}
+    for k, v in (d.get('poses', {}) or {}).items():
+        poses[str(k)] = _array(v, f'poses.{k}', (6,))
+    poses = {k: _frozen(v) for k, v in poses.items()}
+
+    return HexapodModel(gravity=_frozen(gravity), home_pose=_frozen(home),
+                        platform_points=_frozen(pa), base_points=_frozen(b),
+                        joints=Joints(base_j, plat_j, None if axes is None else _frozen(axes)),
+                        platform=platform, strut=strut, drive=drive, motor=motor,
+                        friction=friction, limits=limits, poses=poses,
+                        name=str(d.get('name', 'hexapod')), source=source)
+
 
 
 def _spd(a: np.ndarray, path: str) -> np.ndarray:

@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from hexapod_control import kinematics as kin
-from hexapod_control.model import HexapodModel
+from hexapod_control.loader import model_from_dict, model_from_yaml
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MACHINE_FILE = os.path.join(REPO, 'config', 'hexapod.yaml')
@@ -28,7 +28,7 @@ def make_model(layout='US', **overrides):
     """
     d = machine_dict()
     if layout == 'SU':
-        base = HexapodModel.from_dict(machine_dict())
+        base = model_from_dict(machine_dict())
         R_home = kin.rotation_zxz(base.home_pose[3:])
         d['joints'] = {'base': 'spherical', 'platform': 'universal',
                        'universal_axes': (base.joints.universal_axes @ R_home).tolist()}
@@ -39,12 +39,12 @@ def make_model(layout='US', **overrides):
             d[k] = {**copy.deepcopy(d[k]), **v}
         else:
             d[k] = v
-    return HexapodModel.from_dict(d)
+    return model_from_dict(d)
 
 
 @pytest.fixture(scope='session')
 def model():
-    return HexapodModel.from_yaml(MACHINE_FILE)
+    return model_from_yaml(MACHINE_FILE)
 
 
 @pytest.fixture(scope='session', params=['US', 'SU', 'SS'])

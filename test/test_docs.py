@@ -187,7 +187,7 @@ def test_equations_md_has_the_machine_files_geometry_and_the_papers_examples(mod
 def test_the_frames_drawing_is_drawn_from_the_machine_and_setup_files(tmp_path):
     """docs/frames.png (the README's Conventions) comes from gen_docs --figures:
     the function draws a PNG from the shipped files."""
-    from hexapod_control.model import load_model
+    from hexapod_control.loader import load_model
     from hexapod_control.toolpath import load_setup
     from hexapod_control.tools._plots import frames_figure
     out = frames_figure(tmp_path / 'frames.png', load_model(), load_setup(ROOT / 'config' / 'setup.yaml'))

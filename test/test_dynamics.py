@@ -11,7 +11,7 @@ from hexapod_control import dynamics as dyn
 from hexapod_control._linalg import solve_one_list
 from hexapod_control.dynamics._fast import CHUNK
 from hexapod_control import kinematics as kin
-from hexapod_control.model import HexapodModel
+from hexapod_control.loader import model_from_dict
 from conftest import machine_dict, make_model, random_states
 
 LAYOUTS = ['US', 'SU', 'SS']
@@ -417,14 +417,14 @@ def _singular_case():
     accepts it), and a pose where strut 1 lies exactly along u₁: c₁·n₁ = 0."""
     d = machine_dict()
     d['friction']['coefficient'] = 0.0
-    base = HexapodModel.from_dict(d)
+    base = model_from_dict(d)
     ip = kin.inverse_position(base, base.home_pose)
     u_old = base.joints.universal_axes[0]
     ang = np.radians(12.0)
     u1 = np.cos(ang) * ip.n[0] + np.sin(ang) * u_old
     u1 /= np.linalg.norm(u1)
     d['joints']['universal_axes'][0] = u1.tolist()
-    m = HexapodModel.from_dict(d)
+    m = model_from_dict(d)
     q = m.home_pose.copy()
     q[:3] += base.base_points[0] + ip.l[0] * u1 - ip.a[0]                # a₁ = b₁ + l₁u₁
     return m, q

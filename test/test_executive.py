@@ -8,7 +8,7 @@ import pytest
 
 from hexapod_control import executive as exe
 from hexapod_control import kinematics as kin
-from hexapod_control.model import load_model
+from hexapod_control.loader import load_model
 from hexapod_control.trajectory import LinearMove
 
 T = 0.001

@@ -123,7 +123,7 @@ def test_friction_summary_names_both_sides():
 def test_friction_report_of_the_nodes():
     from conftest import make_model
     from hexapod_control.nodes.common import friction_report
-    from hexapod_control.model import load_model
+    from hexapod_control.loader import load_model
     model = load_model()
     assert friction_report(model, True, 'friction', 'simulated') == \
         'joint friction simulated (μ = 0.1, friction: true)'

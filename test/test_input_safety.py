@@ -25,7 +25,7 @@ def bounds(model):
 
 @pytest.fixture(scope='module')
 def model():
-    from hexapod_control.model import load_model
+    from hexapod_control.loader import load_model
     return load_model()
 
 

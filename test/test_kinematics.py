@@ -344,7 +344,7 @@ def test_strut_setpoints_agree_with_the_jacobian_formulation():
     """l, l̇, l̈ from the strut vectors differentiated directly equal (8), (15)
     and (23) through J⁻¹ and dJ⁻¹/dt, batched and for one sample, and l̇, l̈
     agree with central differences of l along a smooth motion."""
-    from hexapod_control.model import load_model
+    from hexapod_control.loader import load_model
     m = load_model()
     rng = np.random.default_rng(7)
     q = m.home_pose + rng.uniform(-1, 1, (50, 6)) * [0.1, 0.1, 0.1, 0.2, 0.2, 0.2]

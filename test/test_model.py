@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import yaml
 
-from hexapod_control.model import HexapodModel, ModelError, load_model
+from hexapod_control.loader import load_model, model_from_dict, model_from_yaml
+from hexapod_control.model import ModelError, parse_model
 from conftest import MACHINE_FILE, machine_dict
 
 
@@ -77,7 +78,7 @@ def test_bad_machine_rejected(path, value, key, words):
     d = machine_dict()
     _set(d, path, value)
     with pytest.raises(ModelError) as e:
-        HexapodModel.from_dict(d)
+        model_from_dict(d)
     assert e.value.key == key
     assert words in str(e.value)
     assert str(e.value).startswith(key + ':')
@@ -90,21 +91,32 @@ def test_universal_axis_parallel_to_strut_rejected(model):
     axes[3] = kin.inverse_position(model, model.home_pose).n[3]
     d['joints']['universal_axes'] = axes.tolist()
     with pytest.raises(ModelError) as e:
-        HexapodModel.from_dict(d)
+        model_from_dict(d)
     assert e.value.key == 'joints.universal_axes' and 'strut 4' in str(e.value)
     assert 'nearly parallel' in str(e.value)
+
+
+def test_home_pose_is_checked_by_the_loader():
+    """model.parse_model checks each entry by itself; the home pose, which needs
+    inverse kinematics, is checked by the loader every machine goes through."""
+    d = machine_dict()
+    d['strut']['length_range'] = [0.1, 0.2]
+    assert parse_model(d).strut.length_range.tolist() == [0.1, 0.2]
+    with pytest.raises(ModelError) as e:
+        model_from_dict(d)
+    assert e.value.key == 'strut.length_range' and 'excludes the home pose' in str(e.value)
 
 
 def test_bad_files(tmp_path):
     p = tmp_path / 'broken.yaml'
     p.write_text('gravity: [0, -9.81\n')
     with pytest.raises(ModelError, match='not valid YAML'):
-        HexapodModel.from_yaml(p)
+        model_from_yaml(p)
     with pytest.raises(ModelError, match='cannot read'):
-        HexapodModel.from_yaml(tmp_path / 'missing.yaml')
+        model_from_yaml(tmp_path / 'missing.yaml')
     p.write_text('- just a list\n')
     with pytest.raises(ModelError, match='mapping'):
-        HexapodModel.from_yaml(p)
+        model_from_yaml(p)
 
 
 def test_written_file_round_trip(tmp_path):
@@ -113,5 +125,5 @@ def test_written_file_round_trip(tmp_path):
     d['joints'] = {'base': 'spherical', 'platform': 'spherical'}
     p = tmp_path / 'ss.yaml'
     p.write_text(yaml.safe_dump(d))
-    m = HexapodModel.from_yaml(p)
+    m = model_from_yaml(p)
     assert m.layout == 'SS' and m.joints.universal_axes is None

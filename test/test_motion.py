@@ -12,7 +12,7 @@ import pytest
 
 from hexapod_control import kinematics as kin
 from hexapod_control import motion as mo
-from hexapod_control.model import load_model
+from hexapod_control.loader import load_model
 from hexapod_control.toolpath import (Arc, Blend, Dwell, End, Line, Pause, Source, load_setup,
                                       rotation_abc)
 from hexapod_control.trajectory import so3_log

@@ -14,7 +14,7 @@ from std_msgs.msg import Bool
 
 from hexapod_control import conversions as cv
 from hexapod_control import kinematics as kin
-from hexapod_control.model import load_model
+from hexapod_control.loader import load_model
 
 from ros_helpers import LIB, ROOT, SHARE, Launcher, Probe, diagnostics_of, launcher, probe, \
     require_install  # noqa: F401 - fixtures
@@ -538,8 +538,8 @@ def test_path_through_a_singularity_is_refused(launcher, probe, tmp_path):
     start = np.array([0.0, 0.3, 0.0, 0.0, -0.6, 0.0])
     R_goal = kin.so3_exp(np.array([1.2, 0.0, 0.0])) @ kin.rotation_zxz(start[3:])   # through θ = 0
     goal = np.concatenate((start[:3], kin.euler_zxz_from_rotation(R_goal, start[3:])))
-    from hexapod_control.model import HexapodModel
-    m = HexapodModel.from_yaml(machine)
+    from hexapod_control.loader import model_from_yaml
+    m = model_from_yaml(machine)
     assert kin.check_pose(m, start) == [] and kin.check_pose(m, goal) == []
     launcher.start('ik_node', params={'machine_file': str(machine), 'start_pose': start.tolist(),
                                       'start_from': 'start_pose', 'max_target_rotation': 2.0})

@@ -333,7 +333,7 @@ def test_params_file_names_only_declared_parameters(node):
     import yaml
     from importlib import import_module
 
-    from hexapod_control.model import load_model
+    from hexapod_control.loader import load_model
     from hexapod_control.nodes.common import COMMON_PARAMS
     mod = import_module(f'hexapod_control.nodes.{node}')
     cls = next(v for v in vars(mod).values() if isinstance(v, type) and hasattr(v, 'PARAMS')

@@ -14,7 +14,7 @@ import yaml
 from hexapod_control import conversions as cv
 from hexapod_control import dynamics as dyn
 from hexapod_control import kinematics as kin
-from hexapod_control.model import load_model
+from hexapod_control.loader import load_model
 
 from ros_helpers import Launcher, Probe, SHARE, diagnostics_of, require_install
 

@@ -160,7 +160,7 @@ def test_ci_entry_point_is_executable():
 # or below, and the imports form no circle.
 LAYERS = (
     {'_linalg', 'timing', 'plausibility', 'brakes', 'cdr', 'model'},
-    {'kinematics', 'toolpath', 'gcode'},
+    {'kinematics', 'loader', 'toolpath', 'gcode'},
     {'friction', 'dynamics', 'trajectory'},
     {'drives', 'plant', 'control', 'motion', 'drivecheck', 'executive'},
     {'contract', 'conversions'},
@@ -168,9 +168,7 @@ LAYERS = (
     {'tools'},
 )
 # upward imports still to remove, each with the reason it is there
-UPWARD_ALLOWED = {
-    ('model', 'kinematics'): 'the home check runs inverse kinematics at load (from_dict)',
-}
+UPWARD_ALLOWED = {}
 
 
 def _package_imports():

@@ -16,7 +16,7 @@ import pytest
 
 from hexapod_control import conversions as cv
 from hexapod_control.executive import program_id
-from hexapod_control.model import load_model
+from hexapod_control.loader import load_model
 from hexapod_control.toolpath import W_R_M, load_setup
 from hexapod_control.tools._analysis import segment_distance
 from ros_helpers import LIB, SHARE, Launcher, Probe, require_install

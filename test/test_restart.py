@@ -49,7 +49,7 @@ import numpy as np
 import pytest
 
 from hexapod_control import conversions as cv
-from hexapod_control.model import load_model
+from hexapod_control.loader import load_model
 from hexapod_control.tools import graph
 
 from ros_helpers import Launcher, Probe, diagnostics_of, require_install

@@ -18,7 +18,8 @@ import pytest
 import yaml
 
 from hexapod_control import kinematics as kin
-from hexapod_control.model import load_model, share_file
+from hexapod_control.loader import load_model
+from hexapod_control.model import share_file
 from hexapod_control.tools import _analysis as an
 
 ROOT = Path(__file__).resolve().parents[1]

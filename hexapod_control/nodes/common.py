@@ -44,7 +44,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 
 from .. import conversions as cv
 from ..contract import ContractError, load_contract
-from ..model import ModelError, default_machine_file, load_model
+from ..loader import load_model
+from ..model import ModelError, default_machine_file
 from ..plausibility import InputBounds
 from ..timing import ClockGuard, LateTicks, Watchdog, WindowSamples, WindowStats
 

@@ -749,7 +749,7 @@ def _plan_offline(text, model, period, ik_overrides: dict, jerk_limited: bool, s
 
 def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -> int:
     from ..contract import load_contract
-    from ..model import load_model
+    from ..loader import load_model
     from ._procs import ChildDied, ProcessGroup
     _ensure_installed(args.no_setup)
     contract = load_contract()

@@ -46,7 +46,7 @@ def _node_class(module):
 def node_specs(model=None) -> dict:
     """{'common': [ParamSpec...], node: [ParamSpec...]}: the declared specs, callable
     defaults resolved for ``model`` (default: the shipped machine file)."""
-    from hexapod_control.model import load_model
+    from hexapod_control.loader import load_model
     from hexapod_control.nodes.common import COMMON_PARAMS, machine_file_spec
     model = load_model() if model is None else model
     out = {'common': [machine_file_spec(), *COMMON_PARAMS]}
@@ -247,7 +247,7 @@ def main(argv=None) -> int:
                     'setup files')
     args = ap.parse_args(argv)
     if args.figures and not args.check:
-        from ..model import load_model
+        from ..loader import load_model
         from ..toolpath import load_setup
         from ._plots import frames_figure
         print('gen_docs: wrote ' + os.path.relpath(frames_figure(

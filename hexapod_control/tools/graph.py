@@ -42,7 +42,8 @@ from typing import Dict, List, Optional, Tuple
 
 import yaml
 
-from ..model import load_model, share_file
+from ..loader import load_model
+from ..model import share_file
 
 __all__ = ['PKG', 'SIM_NODES', 'CONTROLLER_NODES', 'MODES', 'Argument', 'ARGUMENTS', 'NodeSpec',
            'GraphError', 'format_param', 'parse_bool', 'nodes', 'params_file', 'friction_summary',

@@ -130,7 +130,7 @@ def dry_run(text, params_file=None, machine_file=None, start_pose=None, out=None
     ``name``: the program's name in the figure's title."""
     from .. import kinematics as kin
     from ..executive import REJECTED, Executive, TargetLimits, program_config
-    from ..model import load_model
+    from ..loader import load_model
     model = load_model(machine_file)
     p = ik_parameters(params_file, model)
     if machine_file is None and getattr(p, 'machine_file', ''):

@@ -217,7 +217,8 @@ def main(argv=None) -> int:
 
 def _main(argv=None) -> int:
     from .. import trajectory as tr
-    from ..model import ModelError, load_model
+    from ..loader import load_model
+    from ..model import ModelError
 
     args = build_parser().parse_args(argv)
     try:

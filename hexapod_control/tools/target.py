@@ -128,14 +128,14 @@ class MotionStatus:
 
 def _home_orientation():
     try:
-        from ..model import load_model
+        from ..loader import load_model
         return load_model().home_pose[3:]
     except Exception:  # noqa: BLE001 - the machine file is optional for this tool
         return np.array([0.0, -math.pi / 2, 0.0])
 
 
 def _named_pose(name):
-    from ..model import load_model
+    from ..loader import load_model
     m = load_model()
     if name == 'home':
         return np.asarray(m.home_pose, dtype=float)
