@@ -227,7 +227,7 @@ def friction_single_pose(model, K, ks, out, J1a, fa, w, gt, request: FrictionReq
     ``StrutKinematics`` and ``StrutForces`` of the fused path; J1a : (6, 6) J₁⁻¹
     (14); fa : six fᵃᵢ [N]; w : platform ω (3-tuple) [rad/s]; gt : G (3-tuple)
     [m/s²], all in W."""
-    kw, guess = request
+    kw, guess = request.options, request.guess
     m1, m12 = K.m1, K.m1 + K.m2
     gx, gy, gz = gt
     lay = K.layout
