@@ -133,11 +133,12 @@ def _strut_kin(K, R, q, qd, qdd, w, al, Pa, b, u):
     nddy = (addy - ldd * ny - tl * ndy) * il
     nddz = (addz - ldd * nz - tl * ndz) * il
     n, nd, ndd = (nx, ny, nz), (ndx, ndy, ndz), (nddx, nddy, nddz)
-    if K.layout == 'SS':                                                      # (49), (50): no spin
+    lay = K.layout
+    if lay == 'SS':                                                           # (49), (50): no spin
         return _tuple_new(StrutKinematics, ((Rx, Ry, Rz), n, l, il, ld, nd, ldd, ndd, 0.0, 0.0,
                                             None, None, None, None, False))
     ux, uy, uz = u
-    if K.layout == 'SU':                                                      # u fixed in P
+    if lay == 'SU':                                                           # u fixed in P
         ux, uy, uz = (R00 * ux + R01 * uy + R02 * uz, R10 * ux + R11 * uy + R12 * uz,
                       R20 * ux + R21 * uy + R22 * uz)
     vx, vy, vz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx      # uᵢ × nᵢ
@@ -152,7 +153,7 @@ def _strut_kin(K, R, q, qd, qdd, w, al, Pa, b, u):
     ndv = ndx * vx + ndy * vy + ndz * vz
     nddv = nddx * vx + nddy * vy + nddz * vz
     ndc = ndx * cx + ndy * cy + ndz * cz
-    if K.layout == 'US':
+    if lay == 'US':
         s = -mu * ndv * icn
         mud = ux * ndx + uy * ndy + uz * ndz                                  # μ̇ (u̇ = 0)
         k = mu * mud * ir
@@ -451,7 +452,8 @@ def _id_single(model, q, qd, qdd, g, terms, fric=None):
     if terms:
         fa, far_, fag_ = zip(*fa)
     dfr = None
-    if fric is not None and not any(k.singular for k in ks):
+    singular = any(k.singular for k in ks)
+    if fric is not None and not singular:
         dfr = friction_single_pose(model, K, ks, out, J1a, fa, w, gt, fric)
     dlt = None if dfr is None else dfr.delta
     rows = []
@@ -507,7 +509,7 @@ def _id_single(model, q, qd, qdd, g, terms, fric=None):
                                             A[:, 30])))
     if dfr is not None:
         res['_friction'] = dfr
-    if any(k.singular for k in ks):
+    if singular:
         _mask_singular(res)
     return res
 
