@@ -13,8 +13,8 @@ from _helpers import MACHINE_FILE, make_model  # noqa: E402 (the path above firs
 @pytest.fixture(scope='session')
 def model():
     """The shipped machine (config/hexapod.yaml)."""
-    from hexapod_control.model import HexapodModel
-    return HexapodModel.from_yaml(MACHINE_FILE)
+    from hexapod_control.loader import model_from_yaml
+    return model_from_yaml(MACHINE_FILE)
 
 
 @pytest.fixture(scope='session', params=['US', 'SU', 'SS'])

@@ -14,7 +14,8 @@ from rclpy.node import Node
 
 from .. import conversions as cv
 from ..contract import load_contract
-from ..model import ModelError, load_model
+from ..loader import load_model
+from ..model import ModelError
 from ..plausibility import InputBounds
 from ..process import GcPauses, parse_cpu_list, set_cpu_affinity, set_realtime_priority
 from ..timing import ClockGuard

@@ -124,10 +124,14 @@ def test_ament_index_resolves_package_and_venv_messages():
 
 # ---------------------------------------------------------------- (c) ----
 def _core_modules():
+    """The package, its top-level modules and its core subpackages (not nodes/, tools/)."""
     mods = [PKG]
     for path in sorted((ROOT / PKG).glob('*.py')):
         if path.stem != '__init__' and path.stem not in ROS_ALLOWED_MODULES:
             mods.append(f'{PKG}.{path.stem}')
+    for init in sorted((ROOT / PKG).glob('*/__init__.py')):
+        if init.parent.name not in ('nodes', 'tools'):
+            mods.append(f'{PKG}.{init.parent.name}')
     return mods
 
 
@@ -156,7 +160,7 @@ def test_ci_entry_point_is_executable():
 # or below, and the imports form no circle.
 LAYERS = (
     {'_linalg', 'timing', 'process', 'plausibility', 'brakes', 'cdr', 'model'},
-    {'kinematics', 'toolpath', 'gcode'},
+    {'kinematics', 'loader', 'toolpath', 'gcode'},
     {'friction', 'dynamics', 'trajectory'},
     {'drives', 'plant', 'simulated', 'control', 'motion', 'drivecheck', 'executive'},
     {'contract', 'conversions'},
@@ -164,9 +168,7 @@ LAYERS = (
     {'tools'},
 )
 # upward imports still to remove, each with the reason it is there
-UPWARD_ALLOWED = {
-    ('model', 'kinematics'): 'the home check runs inverse kinematics at load (from_dict)',
-}
+UPWARD_ALLOWED = {}
 
 
 def _package_imports():
