@@ -65,7 +65,8 @@ def takes_weight(model, i_hold, v, fraction: float = WEIGHT_FRACTION):
     the command is finite and |v| ≥ fraction · R |i_hold| (norms over the
     struts; at least 0.1 % of the rail, for a machine that needs almost no
     current to stand).  Zero voltage — a stopped controller's output — never
-    is; a holding command (|v| = R |i_hold|) or a moving one is."""
+    is; a holding command (|v| = R |i_hold|) or a moving one is.
+    """
     v = np.asarray(v, dtype=float)
     norm = float(np.linalg.norm(v))
     threshold = max(fraction * model.motor.resistance * float(np.linalg.norm(i_hold)),
@@ -84,7 +85,8 @@ class DriveBrakes:
     ``hold_at_start``: engaged (STARTUP) until the first command that takes
     the weight;
     ``brake_on_timeout``: :meth:`command_timeout` engages COMMAND_TIMEOUT
-    (False: the owner coasts, as a drive without brakes)."""
+    (False: the owner coasts, as a drive without brakes).
+    """
 
     def __init__(self, hold_at_start: bool = True, brake_on_timeout: bool = True):
         self.reason = STARTUP if hold_at_start else ''
@@ -131,7 +133,8 @@ class DriveBrakes:
 
     def command(self, takes: bool = False):
         """A valid command arrived; ``takes``: :func:`takes_weight` of it
-        (only needed when :meth:`wants_weight_check`)."""
+        (only needed when :meth:`wants_weight_check`).
+        """
         if self.wants_weight_check() and takes:
             self.reason = ''
             self.enabled_since_stop = False

@@ -46,20 +46,31 @@ def servo_voltages(model, gains, period, ff, l_set, ld_set, l, ld, integral, i_p
 
     Parameters
     ----------
-    model : HexapodModel (its motor and drive).
-    gains : (kp, kd, ki, integral_limit) [N/m, N·s/m, N/(m·s), N].
-    period : control period T [s].
-    ff : (..., 6) feedforward force per strut, τ_m/K_a of the inverse dynamics [N].
-    l_set, ld_set : (..., 6) strut setpoint length [m] and rate [m/s].
-    l, ld : (..., 6) measured strut length [m] and rate [m/s].
-    integral : (..., 6) ∫e before this step [m·s].
-    i_prev : (..., 6) the previous step's current [A], or None (no di/dt term).
+    model
+        HexapodModel (its motor and drive).
+    gains
+        (kp, kd, ki, integral_limit) [N/m, N·s/m, N/(m·s), N].
+    period
+        control period T [s].
+    ff
+        (..., 6) feedforward force per strut, τ_m/K_a of the inverse dynamics [N].
+    l_set, ld_set
+        (..., 6) strut setpoint length [m] and rate [m/s].
+    l, ld
+        (..., 6) measured strut length [m] and rate [m/s].
+    integral
+        (..., 6) ∫e before this step [m·s].
+    i_prev
+        (..., 6) the previous step's current [A], or None (no di/dt term).
+    inductance_compensation
+        add L di/dt with di/dt the change of i over one period (needs i_prev).
 
     Returns
     -------
     (v, integral, i): the voltages (..., 6) [V] clamped to the rail, ∫e after
     the step [m·s] and the commanded current (..., 6) [A] (the next step's
     ``i_prev``).
+
     """
     kp, kd, ki, ilim = gains
     e = np.asarray(l_set, dtype=float) - l
@@ -161,7 +172,8 @@ DESIGN_INTEGRAL_RATIO = 0.125
 def design_bandwidth(period: float = DESIGN_PERIOD) -> float:
     """Closed-loop natural frequency [Hz] of the default gains at ``period`` [s]:
     25 Hz up to 1 ms, 25 Hz · (1 ms / period) beyond (ω·T, the phase one
-    period of delay costs at ω, kept at its 1 kHz value of 9°)."""
+    period of delay costs at ω, kept at its 1 kHz value of 9°).
+    """
     return DESIGN_BANDWIDTH_HZ * min(1.0, DESIGN_PERIOD / float(period))
 
 
@@ -228,7 +240,8 @@ def loop_poles(model, kp, kd, ki, period, delay=1, mass=None, inductance_compens
     time, the plant takes it at its next tick).  Regulation about a setpoint
     (the feedforward and the back-emf of l̇_set cancel in the error dynamics);
     mechanical damping left out (it only adds damping).  Stable when every
-    |pole| < 1."""
+    |pole| < 1.
+    """
     mo, dr = model.motor, model.drive
     M = default_gains(model)['mass'] if mass is None else float(mass)
     T = float(period)

@@ -37,10 +37,10 @@ Times: the motion advances by the clock increments given to
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
 import hashlib
 import math
 import sys
-from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -81,7 +81,8 @@ OVERRIDE_RANGE = (0.0, 2.0)
 
 def program_id(text: str) -> str:
     """Identifier of a program text (12 hex digits of its SHA-256): what
-    ``motion_status`` reports, so a sender matches the status to its program."""
+    ``motion_status`` reports, so a sender matches the status to its program.
+    """
     return hashlib.sha256(text.encode('utf-8')).hexdigest()[:12]
 
 
@@ -119,6 +120,7 @@ class TargetLimits:
     max_target_rotation [rad]: the step bound from the start of the move;
     path_samples: poses of the path checked for reachability (≥ 2).
     """
+
     linear_speed: float = 0.2
     linear_acceleration: float = 1.0
     angular_speed: float = 0.5
@@ -149,6 +151,7 @@ class Status:
     [0, 1] of the path done; remaining [s]; feed: the commanded tool-tip
     speed [m/s]; override: the feed override in force.
     """
+
     state: str = IDLE
     reason: str = ''
     stamp_ns: int = 0
@@ -178,7 +181,8 @@ class Status:
 
 class _TargetMotion:
     """An accepted target move: the trajectory, its target's stamp and sequence
-    number, and the current block of sampled setpoints."""
+    number, and the current block of sampled setpoints.
+    """
 
     def __init__(self, move: LinearMove, stamp_ns: int, seq: int, goal):
         self.move = move
@@ -200,7 +204,6 @@ class _ProgramRun:
     lines: int = 0
     last_state: str = RUNNING
     last_line: int = 0
-
 
 
 INTERNAL_PLANNING_ERROR = 'INTERNAL_PLANNING_ERROR'
@@ -251,7 +254,8 @@ class BackgroundPlanner:
         """After a tick: start (or reject) a program whose plan is ready,
         install a target plan that is ready, and submit the target job the
         executive says is due.  Returns [(topic, Status, exception or None)]
-        ('program' or 'pose_target') for the caller to publish and report."""
+        ('program' or 'pose_target') for the caller to publish and report.
+        """
         out = []
         fut = self.program
         if fut is not None and fut.done():
@@ -280,11 +284,13 @@ class BackgroundPlanner:
 
     def close(self) -> None:
         """Stop the thread (a plan under way is abandoned) and restore the
-        switch interval."""
+        switch interval.
+        """
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
         self.program = self.target = None
         sys.setswitchinterval(self._restore)
+
 
 START_FROM = ('auto', 'estimate', 'start_pose')
 
@@ -294,7 +300,8 @@ def waits_for_estimate(start_from: str, sim_time: bool) -> bool:
     before its first setpoint: ``start_from`` 'estimate', or 'auto' in real
     time; 'start_pose', or 'auto' on sim time (the lockstep simulation,
     whose plant starts at the same pose: deterministic), starts at the given
-    pose."""
+    pose.
+    """
     if start_from not in START_FROM:
         raise ValueError(f'start_from must be one of {START_FROM} (got {start_from!r})')
     return start_from == 'estimate' or (start_from == 'auto' and not sim_time)
@@ -336,13 +343,14 @@ class StartGate:
         self._reported = ''                 # the waiting state last reported as timed out
 
     @property
-    def open(self) -> bool:
+    def open(self) -> bool:  # noqa: A003 - the gate's state, read as gate.open
         """An estimate was accepted: :attr:`pose` is the start."""
         return self.pose is not None
 
     def offer(self, q, stamp_ns: int, now_ns: int) -> tuple[str, str] | None:
         """None when the estimate q is accepted (or the gate was open already),
-        else (code, reason) of its refusal."""
+        else (code, reason) of its refusal.
+        """
         if self.pose is not None:
             return None
         self.offered += 1
@@ -360,10 +368,10 @@ class StartGate:
             return ESTIMATE_NON_FINITE, f'an estimate of shape {q.shape}, not (6,)'
         age = now_ns - stamp_ns
         if age > self.max_age_ns:
-            return ESTIMATE_STALE, (f'the estimate is stamped {age * 1e-9:.3f} s before the node\'s '
+            return ESTIMATE_STALE, (f"the estimate is stamped {age * 1e-9:.3f} s before the node's "
                                     f'clock (at most {self.max_age_ns * 1e-9:g} s)')
         if -age > self.max_lead_ns:
-            return ESTIMATE_AHEAD, (f'the estimate is stamped {-age * 1e-9:.3f} s after the node\'s '
+            return ESTIMATE_AHEAD, (f"the estimate is stamped {-age * 1e-9:.3f} s after the node's "
                                     f'clock (at most {self.max_lead_ns * 1e-9:g} s)')
         v = kin.check_pose(self.model, q)
         if v:
@@ -379,7 +387,8 @@ class StartGate:
         """The fault to report (log) at time t [s]: :meth:`message` when the wait
         has timed out and this is its first report, or the last refusal's code
         changed since the last one (nothing received counts as one reason);
-        else None — one report per reason, not one per call."""
+        else None — one report per reason, not one per call.
+        """
         if not self.timed_out(t):
             return None
         key = self.last_refusal[0] or 'none'
@@ -400,7 +409,7 @@ class StartGate:
             why = (f'{self.refused} pose_estimate(s) refused in {waited}, the last {code}: {reason}')
         timeout = (f'{START_TIMEOUT} (start_timeout {self.timeout:g} s): ' if self.timed_out(t)
                    else '')
-        return (f'{timeout}waiting for the machine\'s pose: {why}; no setpoint is published until '
+        return (f"{timeout}waiting for the machine's pose: {why}; no setpoint is published until "
                 'an estimate is accepted, targets and programs are refused (NOT_STARTED)')
 
 
@@ -435,7 +444,8 @@ class ServoTicks:
     def step(self, t_ns: int, repeatable: bool = True) -> str:
         """The tick at t_ns [ns]; ``repeatable``: the last advancing tick's
         setpoint is at hand to send again (otherwise a repeated time advances
-        by 0 as a new tick)."""
+        by 0 as a new tick).
+        """
         dt = self.guard.step(t_ns)
         if dt is None:
             self.backwards = t_ns < self.guard.last_ns
@@ -449,7 +459,8 @@ class ServoTicks:
 
     def pose_due(self, decimation: int) -> bool:
         """Whether the last advancing tick publishes the decimated pose: the
-        first, then every ``decimation``-th."""
+        first, then every ``decimation``-th.
+        """
         return (self.count - 1) % decimation == 0
 
 
@@ -496,13 +507,14 @@ class Executive:
         self.rejected = 0
         self.started = not wait_for_start
         if wait_for_start:
-            self.status = Status(WAITING, text='waiting for the machine\'s pose')
+            self.status = Status(WAITING, text="waiting for the machine's pose")
         self._set_hold(start)
 
     def start_at(self, q) -> Status:
         """Begin at the machine's pose q (6,) [X, Y, Z, φ, θ, ψ] in W [m, rad],
         at rest (the pose a :class:`StartGate` accepted): the hold, and the
-        first setpoint.  ValueError when started already or q is not reachable."""
+        first setpoint.  ValueError when started already or q is not reachable.
+        """
         if self.started:
             raise ValueError('the executive has started already')
         q = np.array(q, dtype=float)
@@ -516,14 +528,15 @@ class Executive:
                                  override=self.override))
 
     def _not_started(self, stamp_ns: int, **kw) -> Status:
-        return self._reject(NOT_STARTED, 'not started: waiting for the machine\'s pose '
+        return self._reject(NOT_STARTED, "not started: waiting for the machine's pose "
                             '(pose_estimate) before the first setpoint', stamp_ns, **kw)
 
     # ------------------------------------------------------------ state --
     @property
     def busy(self) -> bool:
         """Whether a target move or a program is under way (held programs and
-        one being planned too)."""
+        one being planned too).
+        """
         return (self.active is not None or self.program is not None or self.pending is not None
                 or self.inbox is not None or self.planning_job is not None)
 
@@ -561,7 +574,8 @@ class Executive:
     # ---------------------------------------------------------- targets --
     def submit_target(self, goal, stamp_ns: int) -> Status:
         """A pose target (6,) [X, Y, Z, φ, θ, ψ] in W, planned now: accepted
-        (moving), queued behind the running target, or rejected with a code."""
+        (moving), queued behind the running target, or rejected with a code.
+        """
         self.seq += 1
         if not self.started:
             return self._not_started(stamp_ns)
@@ -591,7 +605,8 @@ class Executive:
     def offer_target(self, goal, stamp_ns: int) -> Status:
         """Real time: take a pose target (6,) [X, Y, Z, φ, θ, ψ] in W for
         planning by :meth:`target_job` (newest wins): QUEUED, or rejected
-        (a program is loaded)."""
+        (a program is loaded).
+        """
         self.seq += 1
         if self.program is not None or self.pending is not None:
             return self._refuse_target_for_program(stamp_ns)
@@ -602,7 +617,8 @@ class Executive:
     def target_job(self):
         """The plan to run now for the offered target, or None (none offered,
         one being planned, or not due yet): a job for :meth:`plan_target`
-        (thread-safe) and then :meth:`install_target`."""
+        (thread-safe) and then :meth:`install_target`.
+        """
         if self.inbox is None or self.planning_job is not None:
             return None
         m = self.active
@@ -620,14 +636,16 @@ class Executive:
 
     def plan_target(self, job):
         """Plan a target job (start, goal, stamp_ns, seq): (motion, '', '') or
-        (None, code, reason).  Changes no state: safe in another thread."""
+        (None, code, reason).  Changes no state: safe in another thread.
+        """
         start, goal, stamp_ns, seq = job
         return self._plan_target(start, goal, stamp_ns, seq)
 
     def install_target(self, job, result) -> Status | None:
         """Put a planned target job in place: its status (moving, queued or
         rejected), or None when the machine's queue moved on while it was
-        planned (it is offered again, unless a newer target is waiting)."""
+        planned (it is offered again, unless a newer target is waiting).
+        """
         self.planning_job = None
         if np.max(np.abs(job[0] - self.queue_start())) > 0.0:
             if self.inbox is None:
@@ -690,7 +708,8 @@ class Executive:
 
     def _sample(self, m: _TargetMotion, k0: int) -> None:
         """Setpoints of ticks k0 … k0 + sample_block − 1 of a target move, in one
-        vectorised call: (q, q̇, q̈) and the strut setpoints l (8), l̇ (15), l̈ (23)."""
+        vectorised call: (q, q̇, q̈) and the strut setpoints l (8), l̇ (15), l̈ (23).
+        """
         T = self.period
         ks = k0 + np.arange(self.sample_block)
         ks = ks[ks * T < m.move.duration + T]
@@ -703,7 +722,8 @@ class Executive:
     def prefetch(self) -> None:
         """Before a real-time tick takes its stamp: sample the next block of the
         target move when the coming tick leaves the current one, so the
-        vectorised call never sits between a tick's stamp and its publication."""
+        vectorised call never sits between a tick's stamp and its publication.
+        """
         m = self.active
         if m is None or m.block is None:
             return
@@ -723,7 +743,8 @@ class Executive:
         running, or rejected naming line, column and reason.  The same as
         :meth:`begin_program`, :meth:`prepare_program` and :meth:`finish_program`
         in a row (a caller with a servo loop to keep runs the middle one, which
-        changes no state, in another thread)."""
+        changes no state, in another thread).
+        """
         refused = self.begin_program(text, stamp_ns)
         if refused is not None:
             return refused
@@ -736,10 +757,11 @@ class Executive:
 
     def begin_program(self, text: str, stamp_ns: int = 0) -> Status | None:
         """Accept a program for planning (None) or refuse it (its status): not
-        configured, or anything under way (targets are refused while it plans)."""
+        configured, or anything under way (targets are refused while it plans).
+        """
         self.seq += 1
         pid = program_id(text)
-        kw = dict(kind='program', program=pid)
+        kw = {'kind': 'program', 'program': pid}
         if not self.started:
             return self._not_started(stamp_ns, **kw)
         if self.setup is None or self.motion_limits is None:
@@ -757,7 +779,8 @@ class Executive:
     def prepare_program(self, text: str):
         """Parse, plan and check the program of :meth:`begin_program` (no state
         changes: safe in another thread): ('ok', lines, motion.Execution) or
-        ('rejected', code, reason, line, col)."""
+        ('rejected', code, reason, line, col).
+        """
         from . import gcode, motion
         _pid, _seq, _stamp, (p_tip, R_tip), setup, limits, check = self.pending
         try:
@@ -785,7 +808,8 @@ class Executive:
         on a scratch Executive of the same machine and settings at the hold
         pose — this one is not touched — so that the planner's imports and
         first calls are paid now (real time: before the servo loop starts),
-        not beside the servo timer when the first program comes."""
+        not beside the servo timer when the first program comes.
+        """
         scratch = Executive(self.model, self.hold, self.period, self.limits, 1, self.setup,
                             self.motion_limits, self.drive_check)
         scratch.submit_program(self.WARM_UP_PROGRAM)
@@ -794,7 +818,7 @@ class Executive:
         """Start the prepared program (running) or report its rejection."""
         pid, seq, stamp_ns = self.pending[:3]
         self.pending = None
-        kw = dict(kind='program', program=pid)
+        kw = {'kind': 'program', 'program': pid}
         if result[0] != 'ok':
             _, code, reason, line, col = result
             return self._reject(code, reason, stamp_ns, line=line, col=col, **kw)
@@ -807,7 +831,8 @@ class Executive:
 
     def _check_plan(self, plan):
         """Reachability of the whole planned trajectory, one batched call at the
-        servo period: None, or (code, reason, line) of the first bad sample."""
+        servo period: None, or (code, reason, line) of the first bad sample.
+        """
         n = max(2, int(math.ceil(plan.duration / self.period)) + 1)
         t = np.linspace(0.0, plan.duration, n)
         q = plan.sample(t)[0]
@@ -863,7 +888,8 @@ class Executive:
 
     def set_override(self, f: float) -> Status | None:
         """Feed override in [0, 2] (NaN, inf or out of range: refused, unchanged).
-        Returns the refusal's status, or None when accepted."""
+        Returns the refusal's status, or None when accepted.
+        """
         f = float(f)
         if not (math.isfinite(f) and OVERRIDE_RANGE[0] <= f <= OVERRIDE_RANGE[1]):
             self.rejected += 1
@@ -880,7 +906,8 @@ class Executive:
         """Setpoint after the motion time advanced by dt_ns ≥ 0:
         (q, q̇, q̈) (6,) each in W [m, rad, /s, /s²] and the strut setpoints
         (l, l̇, l̈) (6,) each [m, m/s, m/s²]; None before :meth:`start_at`
-        (``wait_for_start``: no setpoint yet)."""
+        (``wait_for_start``: no setpoint yet).
+        """
         if not self.started:
             return None
         if self.program is not None:
@@ -923,7 +950,7 @@ class Executive:
             return self.hold_setpoint
         if state != r.last_state:
             text = {HELD: f'held at line {ex.line}' + (' (program pause)'
-                                                      if getattr(ex, 'paused_at_line', None) else ''),
+                                                       if getattr(ex, 'paused_at_line', None) else ''),
                     HOLDING: 'holding: stopping on the path', RUNNING: 'running'}.get(state, state)
             r.last_state = state
             self._emit(self._program_status(state, text))

@@ -45,8 +45,8 @@ between the regular root and the pivoting limit: it is reported unconverged.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -114,7 +114,8 @@ def coulomb_torque(R, w_r, mu, radius, omega_eps=OMEGA_EPS):
 
 def coulomb_torque_paper(R, w_r, mu, radius, omega_eps=OMEGA_EPS):
     """The same torque by the paper's construction (103)–(106); same arguments
-    and returns as :func:`coulomb_torque`.  Kept as an independent check."""
+    and returns as :func:`coulomb_torque`.  Kept as an independent check.
+    """
     R = np.asarray(R, dtype=float)
     w_r = np.asarray(w_r, dtype=float)
     speed = np.sqrt(_dot(w_r, w_r))
@@ -255,6 +256,7 @@ class FrictionResult:
     change : (...) last change of the strut forces [N];
     no_solution : (..., 6, 2) joints where (106) had no real root.
     """
+
     tau_a: np.ndarray
     tau_b: np.ndarray
     reactions: object

@@ -10,9 +10,9 @@ bᵢ to the platform joint aᵢ, unit vector nᵢ = (aᵢ − bᵢ)/lᵢ.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import functools
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,8 +32,6 @@ __all__ = [
 ]
 
 
-
-
 def _dot(a, b):
     """Dot product over the last axis."""
     if a.size + b.size <= 96:
@@ -47,7 +45,7 @@ def _mv(A, x):
 
 
 def skew(w):
-    """Skew-symmetric matrix: w (..., 3) -> (..., 3, 3) with skew(w) @ v = w × v."""
+    """Skew-symmetric matrix: w (..., 3) -> (..., 3, 3) [w]× with [w]× v = w × v."""
     w = np.asarray(w, dtype=float)
     z = np.zeros(w.shape[:-1])
     return np.stack((np.stack((z, -w[..., 2], w[..., 1]), -1),
@@ -194,6 +192,7 @@ class InversePosition:
     [m]; a: (..., 6, 3) platform joints in W [m]; L: (..., 6, 3) strut vectors
     aᵢ − bᵢ [m]; l: (..., 6) lengths [m]; n: (..., 6, 3) unit strut vectors.
     """
+
     R: np.ndarray
     Ri: np.ndarray
     a: np.ndarray
@@ -204,7 +203,8 @@ class InversePosition:
 
 def _rotate_points(R, P):
     """R (..., 3, 3) applied to the rows of P (6, 3): (..., 6, 3).  Uses a
-    BLAS contraction for batches (much faster than a plain einsum there)."""
+    BLAS contraction for batches (much faster than a plain einsum there).
+    """
     if R.ndim == 2:
         return P @ R.T
     return np.einsum('...jk,ik->...ij', R, P, optimize=True)
@@ -261,7 +261,8 @@ def _single_lengths(model, q, x):
 
 def _single_jacobian(model, l, LP, R, theta, psi):
     """Single-pose J⁻¹ (6, 6) from :func:`_single_lengths`: the angular part of
-    row i is (Rᵢ × nᵢ)ᵀE = (ᴾaᵢ × ᴾnᵢ)ᵀ(RᵀE), with RᵀE the z-x-z rate matrix in P."""
+    row i is (Rᵢ × nᵢ)ᵀE = (ᴾaᵢ × ᴾnᵢ)ᵀ(RᵀE), with RᵀE the z-x-z rate matrix in P.
+    """
     nP = LP / l[:, None]                                                  # (9) in P
     st, ct = math.sin(theta), math.cos(theta)
     sp, cp = math.sin(psi), math.cos(psi)
@@ -274,7 +275,8 @@ def _single_jacobian(model, l, LP, R, theta, psi):
 
 def _lengths_jacobian_single(model, q, want_j=True):
     """Single-pose fast path: (l (6,), J⁻¹ (6, 6) or None); the batched code
-    costs several times more for one pose."""
+    costs several times more for one pose.
+    """
     ql = q.tolist()
     l, LP, R = _single_lengths(model, ql, q[:3])
     return l, (_single_jacobian(model, l, LP, R, ql[4], ql[5]) if want_j else None)
@@ -295,7 +297,8 @@ def strut_lengths(model: HexapodModel, q):
 def _strut_lengths_columns(model, q):
     """Batched (8) in structure-of-arrays form: every operation is on one
     coordinate of every pose at once (1-D, contiguous), and no (..., 6, 3)
-    temporaries are made; much faster than ``inverse_position(...).l``."""
+    temporaries are made; much faster than ``inverse_position(...).l``.
+    """
     shape = q.shape[:-1]
     qf = q.reshape(-1, 6).T
     X, Y, Z = qf[0], qf[1], qf[2]
@@ -402,7 +405,8 @@ def strut_setpoints(model: HexapodModel, q, qd, qdd):
     L̈ᵢ = p̈ₒ + α × Rᵢ + ω × (ω × Rᵢ) with ω (4), α (5); l̇ = nᵢ·L̇ᵢ and
     l̈ = nᵢ·L̈ᵢ + (|L̇ᵢ|² − l̇²)/l — the same values as (8), (15) and (23)
     through the Jacobian, at a fraction of the cost for one sample (the
-    servo tick's path)."""
+    servo tick's path).
+    """
     q = np.asarray(q, dtype=float)
     qd = np.asarray(qd, dtype=float)
     qdd = np.asarray(qdd, dtype=float)
@@ -427,7 +431,8 @@ def strut_setpoints(model: HexapodModel, q, qd, qdd):
 
 def universal_axes_world(model: HexapodModel, R):
     """uᵢ in W: (..., 6, 3).  Fixed axes (base universal joints) are returned
-    as they are; platform-fixed axes are rotated by R = W_R_P (..., 3, 3)."""
+    as they are; platform-fixed axes are rotated by R = W_R_P (..., 3, 3).
+    """
     u = model.joints.universal_axes
     if u is None:
         raise ValueError('the model has no universal joints')
@@ -448,6 +453,7 @@ class StrutMotion:
     axes in W (c = u × v); c_dot_n (..., 6) = cᵢ·nᵢ (→ 0: singular joint);
     omega_u, omega_v, alpha_u, alpha_v (..., 6) the components of (38)/(43)/(47).
     """
+
     R: np.ndarray
     omega: np.ndarray
     alpha: np.ndarray
@@ -531,9 +537,9 @@ def strut_motion(model: HexapodModel, q, qd, qdd) -> StrutMotion:
         wcd = 0.0 if base_u else _dot(A, c) + _dot(W, cd)
         sd = (wcd - _dot(omega_s, cd) - _dot(a_perp, c) - s * _dot(nd, c)) / cn
         alpha_s = a_perp + sd[..., None] * n + s[..., None] * nd               # (43) / (48)
-        extra = dict(u=u, v=v, c=c, c_dot_n=cn,
-                     omega_u=_dot(omega_s, u), omega_v=_dot(omega_s, v),
-                     alpha_u=_dot(alpha_s, u), alpha_v=_dot(alpha_s, v))
+        extra = {'u': u, 'v': v, 'c': c, 'c_dot_n': cn,
+                 'omega_u': _dot(omega_s, u), 'omega_v': _dot(omega_s, v),
+                 'alpha_u': _dot(alpha_s, u), 'alpha_v': _dot(alpha_s, v)}
     return StrutMotion(R=ip.R, omega=w, alpha=al, xdd=xdd, Ri=Ri, a=ip.a, ad=ad, add=add,
                        l=l, ld=ld, ldd=ldd, n=n, nd=nd, omega_s=omega_s, alpha_s=alpha_s, **extra)
 
@@ -563,6 +569,7 @@ class FKResult:
     reason: (...) str, one of FK_REASONS ('ok' when converged);
     history: (k+1, 6) every iterate, q0 first (single pose only, else None).
     """
+
     q: np.ndarray
     converged: np.ndarray
     iterations: np.ndarray
@@ -709,7 +716,8 @@ def _fk_single(model, lg, q0, tol, max_iter, max_step, min_sin_theta, check_rang
     """Fast path of :func:`forward_kinematics` for one pose with the paper's
     q-update (29).  Returns None to hand over to the general code when
     anything unusual happens (bad input, |sin θ| small, singular J⁻¹, no
-    convergence), which then also diagnoses the failure."""
+    convergence), which then also diagnoses the failure.
+    """
     if not math.isfinite(float(lg.sum()) + float(q0.sum())):
         return None
     if check_range:
@@ -763,6 +771,7 @@ class PoseMargins:
     base_angle, platform_angle: (..., 6) angle of each strut from its home
     direction at the base (in W) and at the platform (in P) [rad].
     """
+
     l: np.ndarray
     det_J_inv: np.ndarray
     cond_J1_inv: np.ndarray
@@ -798,7 +807,9 @@ def pose_margins(model: HexapodModel, q) -> PoseMargins:
 @dataclass(frozen=True)
 class Violation:
     """One violated limit: ``code`` (stable, machine-readable), ``strut`` (1-6
-    or None), the offending ``value`` and its ``limit``, and a message."""
+    or None), the offending ``value`` and its ``limit``, and a message.
+    """
+
     code: str
     strut: int | None
     value: float

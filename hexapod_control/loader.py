@@ -15,7 +15,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from . import kinematics as kin
-from .model import HexapodModel, ModelError, default_machine_file, parse_model, read_machine_file
+from .model import default_machine_file, HexapodModel, ModelError, parse_model, read_machine_file
 
 __all__ = ['load_model', 'model_from_yaml', 'model_from_dict', 'check_home']
 
@@ -24,7 +24,8 @@ HOME_MIN_AXIS_ANGLE_DEG = 10.0   # a universal axis closer to its strut than thi
 
 def load_model(path: str | os.PathLike | None = None) -> HexapodModel:
     """The machine of ``path`` (default: the shipped config/hexapod.yaml,
-    :func:`~hexapod_control.model.default_machine_file`), validated."""
+    :func:`~hexapod_control.model.default_machine_file`), validated.
+    """
     return model_from_yaml(path or default_machine_file())
 
 
@@ -35,7 +36,8 @@ def model_from_yaml(path: str | os.PathLike) -> HexapodModel:
 
 def model_from_dict(d: Mapping[str, Any], source: str = '<dict>') -> HexapodModel:
     """Build and validate from a mapping with the keys of config/hexapod.yaml;
-    raises ModelError (key + reason)."""
+    raises ModelError (key + reason).
+    """
     model = parse_model(d, source=source)
     check_home(model)
     return model
@@ -44,7 +46,8 @@ def model_from_dict(d: Mapping[str, Any], source: str = '<dict>') -> HexapodMode
 def check_home(model: HexapodModel) -> None:
     """Home must be a sound pose: every strut length inside ``strut.length_range``
     and every universal axis at least HOME_MIN_AXIS_ANGLE_DEG away from its
-    strut.  Raises ModelError('strut.length_range' or 'joints.universal_axes', reason)."""
+    strut.  Raises ModelError('strut.length_range' or 'joints.universal_axes', reason).
+    """
     ik = kin.inverse_position(model, model.home_pose)
     lo, hi = model.strut.length_range
     bad = np.flatnonzero((ik.l < lo) | (ik.l > hi))

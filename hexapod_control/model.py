@@ -13,8 +13,8 @@ starts with the key path, e.g. ``strut.moving_part.mass: must be > 0 (got -1)``.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
+import os
 from typing import Any, Mapping
 
 import numpy as np
@@ -88,6 +88,7 @@ class RigidPart:
     part, l₂ from the base joint for the fixed part); inertia_axial /
     inertia_normal [kg·m²] about the part's centre of mass (Ī_aa, Ī_nn).
     """
+
     mass: float
     com_distance: float
     inertia_axial: float
@@ -97,6 +98,7 @@ class RigidPart:
 @dataclass(frozen=True)
 class Platform:
     """Moving platform: mass [kg], center_of_mass (3,) in P [m], inertia (3, 3) about the COM in P [kg·m²]."""
+
     mass: float
     center_of_mass: np.ndarray
     inertia: np.ndarray
@@ -105,6 +107,7 @@ class Platform:
 @dataclass(frozen=True)
 class Strut:
     """Identical struts: moving part 1, fixed part 2, length_range (2,) [m]."""
+
     moving_part: RigidPart
     fixed_part: RigidPart
     length_range: np.ndarray
@@ -114,7 +117,9 @@ class Strut:
 class Joints:
     """Joint layout.  ``universal_axes`` (6, 3), unit: uᵢ in W when the
     universal joint is at the base, in P when at the platform; None when both
-    ends are spherical."""
+    ends are spherical.
+    """
+
     base: str
     platform: str
     universal_axes: np.ndarray | None
@@ -129,7 +134,9 @@ class Joints:
 class Drive:
     """Ballscrew drive (82)–(85): pitch p [m/rev], gear ratio n (motor turns per
     screw turn), screw/motor inertia J_s, J_m [kg·m²], viscous damping b_s, b_m
-    [N·m·s/rad]."""
+    [N·m·s/rad].
+    """
+
     screw_pitch: float
     gear_ratio: float
     screw_inertia: float
@@ -163,7 +170,9 @@ class Drive:
 @dataclass(frozen=True)
 class Motor:
     """Brush DC motor (94)–(95): K_t [N·m/A], K_b [V·s/rad], R [Ω], L [H],
-    voltage_limit [V], current_limit [A]."""
+    voltage_limit [V], current_limit [A].
+    """
+
     torque_constant: float
     back_emf_constant: float
     resistance: float
@@ -175,7 +184,9 @@ class Motor:
 @dataclass(frozen=True)
 class Friction:
     """Coulomb friction in the spherical joints (97)–(111): μ [-], ball radius r [m].
-    ``coefficient == 0`` switches friction off."""
+    ``coefficient == 0`` switches friction off.
+    """
+
     coefficient: float
     ball_radius: float
 
@@ -196,6 +207,7 @@ class Limits:
     strut_speed [m/s] / strut_acceleration [m/s²]: largest |l̇ᵢ| / |l̈ᵢ| the
     motion planner (``motion.plan_program``) allows (None: unlimited).
     """
+
     min_sin_theta: float = 0.05
     max_condition: float = 1000.0
     min_universal_margin: float = 0.1
@@ -206,9 +218,10 @@ class Limits:
 
 
 def share_file(*parts: str) -> str:
-    """Path of a file the package ships (``share_file('config', 'hexapod.yaml')``):
+    """Path of a file the package ships (e.g. ``config``, ``hexapod.yaml``):
     the installed ``<prefix>/share/hexapod_control/<parts>`` when the package is
-    installed with ament, else the source tree's copy."""
+    installed with ament, else the source tree's copy.
+    """
     try:
         from ament_index_python.packages import get_package_share_directory
         p = os.path.join(get_package_share_directory('hexapod_control'), *parts)
@@ -238,7 +251,9 @@ class HexapodModel:
     joints, platform, strut, drive, motor, friction, limits : sub-records.
     poses : mapping name -> (6,) named poses (always contains 'home').
     name : free text; source : the file it came from (or '<dict>').
+
     """
+
     gravity: np.ndarray
     home_pose: np.ndarray
     platform_points: np.ndarray
@@ -263,7 +278,8 @@ class HexapodModel:
 
 def read_machine_file(path: str | os.PathLike) -> Any:
     """The YAML document of a machine file; raises ModelError('<file>', reason)
-    when it cannot be read or is not YAML."""
+    when it cannot be read or is not YAML.
+    """
     import yaml  # local: the core stays importable with numpy alone
     try:
         with open(path, encoding='utf-8') as f:
@@ -366,7 +382,6 @@ def parse_model(d: Mapping[str, Any], source: str = '<dict>') -> HexapodModel:
                         platform=platform, strut=strut, drive=drive, motor=motor,
                         friction=friction, limits=limits, poses=poses,
                         name=str(d.get('name', 'hexapod')), source=source)
-
 
 
 def _spd(a: np.ndarray, path: str) -> np.ndarray:

@@ -49,9 +49,9 @@ slow (an iterated inverse dynamics per evaluation): a hook, not the hot path.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import functools
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -60,7 +60,8 @@ from . import kinematics as kin
 from ._linalg import expm as _expm, solve_batch as _gusolve
 
 __all__ = ['forward_dynamics', 'forward_dynamics_cartesian', 'actuator_forces', 'PlantState',
-           'initial_state', 'step', 'simulate', 'SimulationResult', 'Energy', 'plant_energy', 'potential_energy',
+           'initial_state', 'step', 'simulate', 'SimulationResult', 'Energy', 'plant_energy',
+           'potential_energy',
            'plant_power', 'state_derivative', 'STEP_MODES', 'SIMULATE_MODES', 'FRICTION_TOL',
            'FRICTION_MAX_ITER', 'FrozenPlant', 'FROZEN_WINDOW']
 
@@ -71,7 +72,8 @@ __all__ = ['forward_dynamics', 'forward_dynamics_cartesian', 'actuator_forces', 
 
 def _solve(A, b):
     """Solve A x = b, A (..., 6, 6) (SPD here; LU is as fast as Cholesky at
-    this size in numpy), b (..., 6)."""
+    this size in numpy), b (..., 6).
+    """
     return np.linalg.solve(A, b[..., None])[..., 0]
 
 
@@ -124,7 +126,8 @@ def _accel_corrected(model, q, qd, tau_m, guess, A, JiT, friction=False):
     q̈ = guess + A_ref⁻¹J⁻ᵀ_ref r with A_ref, J⁻ᵀ_ref from a nearby state.
     Exact when they belong to (q, q̇) (τ^ID is affine in q̈ without
     friction); otherwise the error is (I − A_ref⁻¹J⁻ᵀ_ref M_c)(q̈ − guess),
-    the product of two small differences."""
+    the product of two small differences.
+    """
     r = dyn.inverse_dynamics(model, q, qd, guess, friction=bool(friction), terms=False)
     return guess + _solve(A, _mv(JiT, tau_m - r.motor_torques)), r.ld
 
@@ -150,7 +153,8 @@ def actuator_forces(model, q, qd, i, friction=False):
 def forward_dynamics_cartesian(model, q, qd, motor_torques):
     """(90) literally: M_c q̈ = τ_m − N_c − G_c with ``dynamics.drive_cartesian``
     (general LU solve).  Same arguments and result as :func:`forward_dynamics`
-    without friction; kept as the reference the fast route is tested against."""
+    without friction; kept as the reference the fast route is tested against.
+    """
     M_c, N_c, G_c = dyn.drive_cartesian(model, q, qd)
     rhs = np.asarray(motor_torques, dtype=float) - N_c - G_c
     return np.linalg.solve(M_c, rhs[..., None])[..., 0]
@@ -165,7 +169,8 @@ def _friction_fixed_point(model, q, qd, tau_m, qdd, A, JiT):
     q̈ ← q̈ + A⁻¹J⁻ᵀ(τ_m − τ_m^ID(q, q̇, q̈; friction on)), from the
     frictionless q̈.  The friction torques depend on q̈ only through the joint
     reactions (weakly, μ r ≪ 1), so it converges in a few passes; raises
-    RuntimeError if it does not within FRICTION_MAX_ITER."""
+    RuntimeError if it does not within FRICTION_MAX_ITER.
+    """
     for _ in range(FRICTION_MAX_ITER):
         r = dyn.inverse_dynamics(model, q, qd, qdd, friction=True, terms=False).motor_torques
         dq = _solve(A, _mv(JiT, tau_m - r))
@@ -194,6 +199,7 @@ class PlantState:
     t : time [s]; q : (6,) pose [X, Y, Z, φ, θ, ψ] in W [m, rad];
     qd : (6,) Euler-angle rates [m/s, rad/s]; i : (6,) motor currents [A].
     """
+
     t: float
     q: np.ndarray
     qd: np.ndarray
@@ -262,7 +268,8 @@ def _di_dt(model, i, v, ld):
 
 def _stage_voltages(model, voltages, t, dt):
     """(v(t), v(t + dt/2), v(t + dt)) clamped, from a (6,) hold value, a (3, 6)
-    array of those three values, or a callable v(t) -> (6,)."""
+    array of those three values, or a callable v(t) -> (6,).
+    """
     if callable(voltages):
         v = np.array([voltages(t), voltages(t + 0.5 * dt), voltages(t + dt)], dtype=float)
     else:
@@ -479,7 +486,8 @@ class FrozenPlant:
 
     def _refresh(self):
         """Coefficients at the predicted window midpoint; the window's Van Loan
-        matrix and its exponential (φ₀, hφ₁g, hφ₁B)."""
+        matrix and its exponential (φ₀, hφ₁g, hφ₁B).
+        """
         model, h, x = self.model, self.dt, self._x
         q, qd, i = x[:6], x[6:12], x[12:]
         first = self._Z is None
@@ -536,7 +544,8 @@ class FrozenPlant:
         """A slowly varying coefficient at time t: ``evaluate()`` (at the current
         window midpoint) once every SLOW_PERIODS[key] seconds, in between the
         straight line through its last two evaluations (error O(Δt²) along a
-        smooth motion instead of O(Δt) for a held value)."""
+        smooth motion instead of O(Δt) for a held value).
+        """
         c = self._cache.get(key)
         if c is None or t - c[1] >= self._slow_periods[key] - 1e-12:
             val = evaluate()
@@ -552,7 +561,8 @@ class FrozenPlant:
         ``inverse_dynamics`` at q̈ = 0 less its damping V_a l̇) and the strut
         acceleration at q̈ = 0, J̇⁻¹q̇ = Σⱼₖ q̇ⱼq̇ₖ Hⱼₖ.  Both are exactly quadratic
         in q̇ at fixed q, so one batched call at q̇ ∈ {0, εeⱼ, ε(eⱼ + eₖ)}
-        (22 rates) gives them by polarization."""
+        (22 rates) gives them by polarization.
+        """
         e = self._GAMMA_EPS
         iu = np.triu_indices(6, 1)
         QD = np.zeros((22, 6))
@@ -573,7 +583,8 @@ class FrozenPlant:
 
     def acceleration(self):
         """q̈ (6,) [m/s², rad/s²] at the current state from the current window's
-        model (opens a window if none is open)."""
+        model (opens a window if none is open).
+        """
         if self._Z is None:
             self._refresh()
         x, Zq = self._x, self._Z[6:12]
@@ -585,7 +596,8 @@ class FrozenPlant:
         solved for F, K_a F = K_t i − M_a l̈ − V_a l̇, from the window's model:
         q̈ (:meth:`acceleration`), l̇ = J⁻¹q̇ and l̈ = J⁻¹q̈ + J̇⁻¹q̇ with the
         window's J⁻¹ and H (no extra dynamics call; the frozen coefficients
-        make it differ slightly from the exact value)."""
+        make it differ slightly from the exact value).
+        """
         qdd = self.acceleration()
         x, Ji = self._x, self._Ji
         qd = x[6:12]
@@ -607,7 +619,8 @@ class FrozenPlant:
     def step(self, voltages) -> PlantState:
         """Advance by dt under ``voltages`` (as for :func:`step`: (6,) held over
         the step, (3, 6) values at t, t + dt/2, t + dt, or a callable v(t));
-        returns the new state (also ``self.state``)."""
+        returns the new state (also ``self.state``).
+        """
         if self._k >= self.refresh or self._Z is None:
             self._refresh()
         v = voltages
@@ -643,6 +656,7 @@ class FrozenPlant:
 @dataclass(frozen=True)
 class SimulationResult:
     """Samples of a simulation: t (n+1,) [s]; q, qd, i (n+1, 6); final : PlantState."""
+
     t: np.ndarray
     q: np.ndarray
     qd: np.ndarray
@@ -695,7 +709,9 @@ def simulate(model, state: PlantState, voltages, dt: float, n_steps: int,
 @dataclass(frozen=True)
 class Energy:
     """Energies of the plant [J]: kinetic (platform + struts + rotors),
-    potential (gravity), magnetic (motor inductances); total = their sum."""
+    potential (gravity), magnetic (motor inductances); total = their sum.
+    """
+
     kinetic: float
     potential: float
     magnetic: float
@@ -708,7 +724,8 @@ class Energy:
 def potential_energy(model, q):
     """Gravitational potential V_g = −Σ m g·r [J] of the platform COM and both
     strut-part COMs (part 1 at aᵢ − l₁nᵢ, part 2 at bᵢ + l₂nᵢ).
-    q : (..., 6) -> (...).  ∂V_g/∂q = G(q) of (76)."""
+    q : (..., 6) -> (...).  ∂V_g/∂q = G(q) of (76).
+    """
     q = np.asarray(q, dtype=float)
     ip = kin.inverse_position(model, q)
     g = model.gravity
@@ -722,7 +739,8 @@ def potential_energy(model, q):
 
 def plant_energy(model, state: PlantState) -> Energy:
     """Kinetic ½q̇ᵀM(q)q̇ + ½(M_a/K_a)|l̇|² (rotors: M_a/K_a = (2π/p)²(J_s + n²J_m)),
-    potential (``potential_energy``) and magnetic ½L|i|² energies [J]."""
+    potential (``potential_energy``) and magnetic ½L|i|² energies [J].
+    """
     M = dyn.mass_matrix(model, state.q)
     ld = kin.strut_rates(model, state.q, state.qd)
     d = model.drive
@@ -734,7 +752,8 @@ def plant_energy(model, state: PlantState) -> Energy:
 def plant_power(model, state: PlantState, voltages):
     """Power flows [W] at a state: (input vᵀi, resistive R|i|², drive damping
     (V_a/K_a)|l̇|²); dE/dt = input − resistive − damping (friction and the
-    current clip aside).  voltages (6,) [V] as applied (after clamping)."""
+    current clip aside).  voltages (6,) [V] as applied (after clamping).
+    """
     v = np.asarray(voltages, dtype=float)
     ld = kin.strut_rates(model, state.q, state.qd)
     d = model.drive

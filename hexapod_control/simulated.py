@@ -39,7 +39,8 @@ EFFORTS = ('actuator', 'motor')
 
 def substeps(period: float, step: float) -> int:
     """Integration steps of ``step`` [s] in one control ``period`` [s]; ValueError
-    unless the period is a whole multiple (≥ 1) of the step."""
+    unless the period is a whole multiple (≥ 1) of the step.
+    """
     n = period / step
     if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
         raise ValueError(f'control_period ({period} s) must be a whole multiple of '
@@ -66,7 +67,8 @@ class Encoder:
 
     def measure(self, l, ld):
         """Readings (l, l̇) (..., 6) [m, m/s] of the true strut lengths l and rates
-        l̇ (..., 6)."""
+        l̇ (..., 6).
+        """
         if self.noise > 0:
             l = l + self.rng.normal(0.0, self.noise, np.shape(l))
         if self.resolution > 0:
@@ -80,7 +82,9 @@ class Command(NamedTuple):
     """What :meth:`SimulatedMachine.command` made of a voltage command: v (6,)
     [V] as applied (clamped to the rail), clamped (it was beyond the rail) and
     released (the reason of the stop the command released the brakes from, a
-    ``brakes`` reason; '' when it released nothing)."""
+    ``brakes`` reason; '' when it released nothing).
+    """
+
     v: np.ndarray
     clamped: bool
     released: str
@@ -137,7 +141,8 @@ class SimulatedMachine:
 
     def set_rest(self, q) -> None:
         """The machine at rest at q (6,), with the currents that hold it (and
-        the FrozenPlant integrator started there)."""
+        the FrozenPlant integrator started there).
+        """
         self.state = plant.initial_state(self.model, np.asarray(q, dtype=float))
         self.fast = (plant.FrozenPlant(self.model, self.state, self.dt)
                      if self.integrator == 'frozen' else None)
@@ -152,7 +157,8 @@ class SimulatedMachine:
         """A valid voltage command v (6,) [V] (finite): clamped to the rail, held
         as :attr:`v`; it releases the brakes when they may release and it takes
         the platform's weight (``brakes.takes_weight``), the machine then at rest
-        where it stands with the holding currents."""
+        where it stands with the holding currents.
+        """
         lim = self.model.motor.voltage_limit
         clamped = bool(np.any(np.abs(v) > lim))
         if clamped:
@@ -175,7 +181,8 @@ class SimulatedMachine:
     def drive_enable(self, on: bool) -> str | None:
         """The controller's drive_enable: false engages the brakes (latched
         ``DRIVE_DISABLED``; returns 'engaged' when they were off), true marks the
-        re-enable (they release at the next command that takes the weight)."""
+        re-enable (they release at the next command that takes the weight).
+        """
         event = self.brakes.drive_enable(bool(on))
         if event == 'engaged':
             self.set_rest(self.state.q)
@@ -187,7 +194,8 @@ class SimulatedMachine:
         watchdog's stop: brakes, latched ``COMMAND_TIMEOUT``), 'coasting' (it
         began coasting: zero voltage held, without brakes) or None.  Unless
         braked, the held command is counted in ``repeated`` when it is not
-        fresh."""
+        fresh.
+        """
         event = None
         if expired and self.brakes.command_timeout() == 'engaged':
             self.set_rest(self.state.q)
@@ -208,7 +216,8 @@ class SimulatedMachine:
     def step(self, v):
         """One control period (n_substeps integration steps) under the voltages
         v (6,) [V] held over it (counted in ``steps``); while braked nothing
-        moves and nothing is counted.  Returns the state."""
+        moves and nothing is counted.  Returns the state.
+        """
         if self.braked:
             return self.state
         if self.fast is not None:
@@ -226,7 +235,8 @@ class SimulatedMachine:
     def feedback(self):
         """The strut feedback of the current state: (l, l̇, f) (6,) each — the
         encoders' lengths [m] and rates [m/s] (:class:`Encoder`) and the force
-        [N] of ``effort``.  FloatingPointError when the state is not finite."""
+        [N] of ``effort``.  FloatingPointError when the state is not finite.
+        """
         s, model = self.state, self.model
         if not math.isfinite(s.q.sum() + s.qd.sum()):
             raise FloatingPointError('plant state is not finite')
@@ -238,7 +248,8 @@ class SimulatedMachine:
     def actuator_force(self):
         """The force (6,) [N] of ``effort`` at the current state: ``motor`` K_t i /
         K_a; ``actuator`` the screw on the nut (82) — FrozenPlant's window model
-        (no extra dynamics call) or ``plant.actuator_forces``."""
+        (no extra dynamics call) or ``plant.actuator_forces``.
+        """
         s = self.state
         if self.effort == 'motor':
             return self._motor_force * s.i

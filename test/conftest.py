@@ -1,7 +1,8 @@
 """Fixtures of the whole suite; plain helpers live in ``_helpers`` (core) and
-``ros_helpers`` (processes, the probe), importable from every test folder."""
-import sys
+``ros_helpers`` (processes, the probe), importable from every test folder.
+"""
 from pathlib import Path
+import sys
 
 import pytest
 

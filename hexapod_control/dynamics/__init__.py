@@ -55,7 +55,7 @@ from ._friction_solve import FrictionResponse, solve_friction
 from ._inverse import bias_forces, gravity_forces, inverse_dynamics
 from ._mass import mass_matrix, mass_matrix_columns
 from ._newton_euler import newton_euler
-from ._results import TERM_KEYS, InverseDynamicsResult, Reactions
+from ._results import InverseDynamicsResult, Reactions, TERM_KEYS
 
 __all__ = [
     'SINGULAR_TOL', 'Reactions', 'InverseDynamicsResult', 'TERM_KEYS', 'newton_euler',

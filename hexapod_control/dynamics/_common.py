@@ -47,6 +47,7 @@ class ModelConstants(NamedTuple):
     Pa_c, B_c, U_c : Pa, B, U as three (6, 1) column arrays (x, y, z), for the
         batched path (U_c None when U is).
     """
+
     layout: str
     M_a: float
     V_a: float
@@ -90,7 +91,7 @@ def model_constants(model: HexapodModel) -> ModelConstants:
 
 
 def gravity_vector(model, gravity):
-    """gravity argument -> (3,) in W [m/s²]: None/True model's, False zeros, else the vector."""
+    """The gravity argument -> (3,) in W [m/s²]: None/True model's, False zeros, else the vector."""
     if gravity is None or gravity is True:
         return np.asarray(model.gravity, dtype=float)
     if gravity is False:
@@ -102,8 +103,9 @@ def gravity_vector(model, gravity):
 
 
 def solve(A, b):
-    """np.linalg.solve(A, b) (b (..., 6) or (..., 6, k)); an exactly singular
-    matrix gives NaN for that element instead of raising."""
+    """The x of A x = b, as numpy.linalg does it (b (..., 6) or (..., 6, k)); an exactly
+    singular matrix gives NaN for that element instead of raising.
+    """
     vec = b.ndim == A.ndim - 1
     bb = b[..., None] if vec else b
     try:
@@ -123,7 +125,8 @@ def solve(A, b):
 
 def E_from_R(R):
     """E(φ, θ) (4) from W_R_P on the working branch θ ≤ 0 (used only when
-    :func:`newton_euler` is not given q)."""
+    :func:`newton_euler` is not given q).
+    """
     e = kin.euler_zxz_from_rotation(R)
     return kin.euler_rate_matrix(e)
 
@@ -138,7 +141,8 @@ def guard(rho, tol):
 
 def states(*arrays):
     """The state arguments as float arrays: as given when all are (6,), else
-    broadcast together to (..., 6), contiguous."""
+    broadcast together to (..., 6), contiguous.
+    """
     out = [np.asarray(a, dtype=float) for a in arrays]
     if all(a.shape == (6,) for a in out):
         return out

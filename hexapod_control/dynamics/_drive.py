@@ -1,14 +1,15 @@
 """The joint-space (78)–(81) and drive forms (86)–(93) of the dynamics, from
-M, the bias and the gravity forces."""
+M, the bias and the gravity forces.
+"""
 from __future__ import annotations
 
 import numpy as np
 
-from .. import kinematics as kin
-from ..model import HexapodModel
 from ._common import solve as _solve, states
 from ._inverse import bias_forces, gravity_forces
 from ._mass import mass_matrix
+from .. import kinematics as kin
+from ..model import HexapodModel
 
 __all__ = ['joint_space_dynamics', 'drive_joint_space', 'drive_cartesian']
 

@@ -19,10 +19,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._linalg import solve_one_list as _solve_small
-from ._common import SINGULAR_TOL, guard as _guard, model_constants, solve as _solve
+from ._common import guard as _guard, model_constants, SINGULAR_TOL, solve as _solve
 from ._friction_solve import friction_single_pose
 from ._results import TERM_KEYS
+from .._linalg import solve_one_list as _solve_small
 
 __all__ = ['CHUNK', 'StrutKinematics', 'StrutForces', 'platform_motion', 'fused']
 
@@ -45,6 +45,7 @@ class StrutKinematics(NamedTuple):
     icn : 1/(cᵢ·nᵢ) (None for SS; −1 where singular, see ``singular``).
     singular : |cᵢ·nᵢ| < SINGULAR_TOL (bool or bool array; False for SS).
     """
+
     Ri: tuple
     n: tuple
     l: object
@@ -72,6 +73,7 @@ class StrutForces(NamedTuple):
     N : Nᵢ (57), 3-tuple [N·m]; a1, a2 : a₁, a₂ (51), (52), 3-tuples [m/s²]
         (N, a1, a2 None for the rigid-inertial and gravity sets).
     """
+
     f_part: object
     Fn: tuple
     RF: tuple
@@ -499,10 +501,10 @@ def _id_single(model, q, qd, qdd, g, terms, fric=None):
     for i in range(6):
         rows[i] += (tau[i],)
     A = np.array(rows)                                                        # one array, then views
-    res = dict(strut_forces=A[:, 23], cartesian_forces=A[:, -1],
-               axial=A[:, 22], normal=A[:, 0:3], N=A[:, 3:6], a1=A[:, 6:9], a2=A[:, 9:12],
-               reaction_a=A[:, 12:15], reaction_b=A[:, 15:18], ld=A[:, 18], ldd=A[:, 19],
-               universal_moments=A[:, 20], singular=A[:, 21] != 0.0, motor_torques=A[:, 24])
+    res = {'strut_forces': A[:, 23], 'cartesian_forces': A[:, -1],
+           'axial': A[:, 22], 'normal': A[:, 0:3], 'N': A[:, 3:6], 'a1': A[:, 6:9], 'a2': A[:, 9:12],
+           'reaction_a': A[:, 12:15], 'reaction_b': A[:, 15:18], 'ld': A[:, 18], 'ldd': A[:, 19],
+           'universal_moments': A[:, 20], 'singular': A[:, 21] != 0.0, 'motor_torques': A[:, 24]}
     if terms:
         res['_F_rigid'], res['_F_grav'] = A[:, 25], A[:, 29]
         res['terms'] = dict(zip(TERM_KEYS, (A[:, 25], A[:, 26], A[:, 27], A[:, 28], A[:, 29],
@@ -515,7 +517,7 @@ def _id_single(model, q, qd, qdd, g, terms, fric=None):
 
 
 def _mask_singular(res):
-    """NaN where a universal joint is singular (see :class:`Reactions`)."""
+    """Set NaN where a universal joint is singular (see :class:`Reactions`)."""
     sing = res['singular']
     bad = np.any(sing, -1)
     res['universal_moments'] = np.where(sing, np.nan, res['universal_moments'])
@@ -547,15 +549,16 @@ def _finish(model, res, n, g, F):
 def _id_batch(model, q, qd, qdd, g, terms, geo=False):
     """Fused inverse dynamics for a flat batch (B, 6), chunked structure-of-arrays.
     ``geo``: also return what the friction response needs ('_n', '_l', '_Ri',
-    '_c', '_icn' (NaN where singular), strut and platform angular velocities '_ws', '_w')."""
+    '_c', '_icn' (NaN where singular), strut and platform angular velocities '_ws', '_w').
+    """
     K = model_constants(model)
     B = q.shape[0]
     nset = 3 if terms else 1
-    o = dict(strut_forces=np.empty((B, 6, nset)), cartesian_forces=np.empty((B, 6, nset)),
-             axial=np.empty((B, 6)), normal=np.empty((B, 6, 3)), universal_moments=np.empty((B, 6)),
-             N=np.empty((B, 6, 3)), a1=np.empty((B, 6, 3)), a2=np.empty((B, 6, 3)),
-             singular=np.zeros((B, 6), bool), ld=np.empty((B, 6)), ldd=np.empty((B, 6)),
-             n=np.empty((B, 6, 3)))
+    o = {'strut_forces': np.empty((B, 6, nset)), 'cartesian_forces': np.empty((B, 6, nset)),
+         'axial': np.empty((B, 6)), 'normal': np.empty((B, 6, 3)), 'universal_moments': np.empty((B, 6)),
+         'N': np.empty((B, 6, 3)), 'a1': np.empty((B, 6, 3)), 'a2': np.empty((B, 6, 3)),
+         'singular': np.zeros((B, 6), bool), 'ld': np.empty((B, 6)), 'ldd': np.empty((B, 6)),
+         'n': np.empty((B, 6, 3))}
     if geo:
         o.update(_l=np.empty((B, 6)), _Ri=np.empty((B, 6, 3)), _ws=np.empty((B, 6, 3)),
                  _w=np.empty((B, 3)))
@@ -641,11 +644,11 @@ def fused(model, q, qd, qdd, g, terms, fric=None):
     """Dispatch the fused path on the batch shape; returns a dict of arrays.
     ``fric`` (a ``FrictionRequest`` or None): one pose, solve the friction fixed
     point on floats too (``'_friction'``: a ``FloatFrictionSolution``); a batch,
-    also return the geometry of the friction response (see :func:`_id_batch`)."""
+    also return the geometry of the friction response (see :func:`_id_batch`).
+    """
     shape = q.shape[:-1]
     if shape == ():
         return _id_single(model, q, qd, qdd, g, terms, fric)
     res = _id_batch(model, q.reshape(-1, 6), qd.reshape(-1, 6), qdd.reshape(-1, 6), g, terms,
                     geo=fric is not None)
     return {k: v.reshape(shape + v.shape[1:]) for k, v in res.items()}
-

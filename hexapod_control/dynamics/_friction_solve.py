@@ -1,19 +1,20 @@
 """Friction (§10): the Newton-Euler solution is affine in the friction torques
 (110), (109), so the fixed point re-evaluates only the torque-linear part:
 :class:`FrictionResponse` on numpy batches, :func:`friction_single_pose` on
-Python floats for one pose, from the fused frictionless solution."""
+Python floats for one pose, from the fused frictionless solution.
+"""
 from __future__ import annotations
 
 from typing import NamedTuple
 
 import numpy as np
 
+from ._common import E_from_R, SINGULAR_TOL, solve as _solve
+from ._newton_euler import newton_euler
+from ._results import Reactions
 from .. import friction as fr
 from .. import kinematics as kin
 from .._linalg import cross as _cross, solve_one_list as _solve_small
-from ._common import SINGULAR_TOL, E_from_R, solve as _solve
-from ._newton_euler import newton_euler
-from ._results import Reactions
 
 __all__ = ['FrictionResponse', 'solve_friction', 'FrictionRequest', 'FrictionDelta',
            'FloatFrictionSolution', 'friction_single_pose']
@@ -25,6 +26,7 @@ class FrictionRequest(NamedTuple):
     options : keywords of ``friction.fixed_point_floats`` (tol, max_iter, omega_eps).
     guess : (tau_a, tau_b), each (6, 3) [N·m] in W, to start from, or None (cold).
     """
+
     options: dict
     guess: tuple | None
 
@@ -38,6 +40,7 @@ class FrictionDelta(NamedTuple):
     Fn : six 3-tuples ΔFⁿᵢ (61) [N].
     fa : six Δfᵃᵢ (68) [N].
     """
+
     N: list
     m: list
     Fn: list
@@ -53,6 +56,7 @@ class FloatFrictionSolution(NamedTuple):
     tau_a, tau_b : six 3-tuples each, the torques on strut i at aᵢ and bᵢ [N·m] in W
         (zero at a universal joint end).
     """
+
     delta: FrictionDelta | None
     converged: bool
     iterations: int
@@ -78,7 +82,8 @@ class FrictionResponse:
 
     def __init__(self, model, shape, n, l, Ri, c, icn, react0, R=None):
         """n, Ri, c (..., 6, 3), l, icn = 1/(cᵢ·nᵢ) (NaN where singular) (..., 6);
-        c, icn None for SS; R (..., 3, 3) only for τ without q."""
+        c, icn None for SS; R (..., 3, 3) only for τ without q.
+        """
         self.shape = shape
         B = int(np.prod(shape, dtype=int))
         self.B = B
@@ -132,7 +137,8 @@ class FrictionResponse:
 
     def delta(self, tau_a, tau_b, idx=slice(None)):
         """(ΔN, Δm, ΔFⁿ, Δfᵃ) of the states ``idx`` for the torques (k, 6, 3) (None: zero),
-        in components ((k, 6) arrays: no strided (..., 3) arithmetic)."""
+        in components ((k, 6) arrays: no strided (..., 3) arithmetic).
+        """
         nx, ny, nz = self._comps('n', idx)
         Rx, Ry, Rz = self._comps('Ri', idx)
         l = self.l[idx]
@@ -214,7 +220,7 @@ def solve_friction(model, sm, tol=1e-8, max_iter=50, omega_eps=fr.OMEGA_EPS, gra
     react0 = newton_euler(model, sm, gravity=gravity, q=q) if reactions is None else reactions
     lin = FrictionResponse.from_motion(model, sm, react0)
     return fr.fixed_point(model, lin, sm.omega_s, sm.omega, tol=tol, max_iter=max_iter,
-                       omega_eps=omega_eps, tau_guess=tau_guess, q=q)
+                          omega_eps=omega_eps, tau_guess=tau_guess, q=q)
 
 
 def friction_single_pose(model, K, ks, out, J1a, fa, w, gt, request: FrictionRequest
@@ -226,7 +232,8 @@ def friction_single_pose(model, K, ks, out, J1a, fa, w, gt, request: FrictionReq
     K : the model's ``ModelConstants``; ks, out : the six per-strut
     ``StrutKinematics`` and ``StrutForces`` of the fused path; J1a : (6, 6) J₁⁻¹
     (14); fa : six fᵃᵢ [N]; w : platform ω (3-tuple) [rad/s]; gt : G (3-tuple)
-    [m/s²], all in W."""
+    [m/s²], all in W.
+    """
     kw, guess = request.options, request.guess
     m1, m12 = K.m1, K.m1 + K.m2
     gx, gy, gz = gt
@@ -299,4 +306,3 @@ def friction_single_pose(model, K, ks, out, J1a, fa, w, gt, request: FrictionReq
         forces, w_a if sph_a else None, w_b if sph_b else None, model.friction.coefficient,
         model.friction.ball_radius, guess=guess, **kw)
     return FloatFrictionSolution(state[3], conv, it, ta, tb)
-

@@ -1,16 +1,17 @@
 """The public entry points of the fused path: inverse dynamics with or without
-friction, the bias and gravity forces."""
+friction, the bias and gravity forces.
+"""
 from __future__ import annotations
 
 import numpy as np
 
-from .. import friction as fr
-from .. import kinematics as kin
-from ..model import HexapodModel
 from ._common import gravity_vector, model_constants, states
 from ._fast import fused
 from ._friction_solve import FrictionRequest, FrictionResponse, solve_friction
-from ._results import REACTION_FIELDS, InverseDynamicsResult, Reactions, new_result
+from ._results import InverseDynamicsResult, new_result, REACTION_FIELDS, Reactions
+from .. import friction as fr
+from .. import kinematics as kin
+from ..model import HexapodModel
 
 __all__ = ['inverse_dynamics', 'bias_forces', 'gravity_forces']
 
@@ -23,10 +24,13 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
 
     Parameters
     ----------
-    model : HexapodModel
-    q, qd, qdd : (..., 6) pose [X, Y, Z, φ, θ, ψ] in W [m, rad] and its first
+    model
+        HexapodModel
+    q, qd, qdd
+        (..., 6) pose [X, Y, Z, φ, θ, ψ] in W [m, rad] and its first
         and second time derivatives.
-    friction : None (on iff model.friction.coefficient > 0), True or False.
+    friction
+        None (on iff model.friction.coefficient > 0), True or False.
         On: the Coulomb joint friction of §10, the fixed point of
         ``friction.solve_friction(model, sm, **friction_kw)`` (tol, max_iter,
         omega_eps, …; a non-default ``gravity`` is passed on as ``gravity=``),
@@ -34,11 +38,14 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
         Python floats (``friction.fixed_point_floats``; other ``friction_kw``
         than tol, max_iter, omega_eps take the numpy route).  Off: the fast
         fused path only (no StrutMotion is built).
-    terms : also return the split of the joint force into the terms (78)–(82)
+    terms
+        also return the split of the joint force into the terms (78)–(82)
         (two more Newton-Euler sets and one more 6×6 solve;
         control loops that need only the torques pass terms=False).
-    gravity : None/True (model.gravity), False (none), or (3,) in W [m/s²].
-    friction_guess : None, or the friction torques to start the fixed point
+    gravity
+        None/True (model.gravity), False (none), or (3,) in W [m/s²].
+    friction_guess
+        None, or the friction torques to start the fixed point
         from: a previous :class:`InverseDynamicsResult` (its friction_tau_a,
         friction_tau_b) or a pair (tau_a, tau_b) of (..., 6, 3) [N·m] in W,
         broadcast to the batch.  A servo loop passes back the result of the
@@ -58,6 +65,7 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
     >>> r = inverse_dynamics(model, model.home_pose, np.zeros(6), np.zeros(6), friction=False)
     >>> r.strut_forces.round(1)
     array([-425.4, -489.3, -425.4, -489.3, -425.4, -489.3])
+
     """
     q, qd, qdd = states(q, qd, qdd)
     g = gravity_vector(model, gravity)
@@ -83,8 +91,8 @@ def inverse_dynamics(model: HexapodModel, q, qd, qdd, friction=None, terms=True,
         if '_n' in res:
             # a batch: the friction response from the fused solution and its geometry
             lin = FrictionResponse(model, q.shape[:-1], res['_n'], res['_l'], res['_Ri'],
-                                    res.get('_c'), res.get('_icn'),
-                                    Reactions(**{k: res[k] for k in REACTION_FIELDS}))
+                                   res.get('_c'), res.get('_icn'),
+                                   Reactions(**{k: res[k] for k in REACTION_FIELDS}))
             fres = fr.fixed_point(model, lin, res['_ws'], res['_w'], tau_guess=guess, q=q,
                                   **friction_kw)
         else:                                                                 # the reference route
@@ -139,7 +147,7 @@ def _friction_guess(guess):
 
 
 def bias_forces(model: HexapodModel, q, qd, gravity=None):
-    """h = N + G (76): τ at q̈ = 0 without friction, (..., 6) [N, N·m], conjugate to q."""
+    """Bias forces h = N + G (76): τ at q̈ = 0 without friction, (..., 6) [N, N·m], conjugate to q."""
     q, qd = states(q, qd)
     return fused(model, q, qd, np.zeros_like(q), gravity_vector(model, gravity), False)['cartesian_forces']
 
@@ -149,4 +157,3 @@ def gravity_forces(model: HexapodModel, q, gravity=None):
     q, = states(q)
     z = np.zeros_like(q)
     return fused(model, q, z, z, gravity_vector(model, gravity), False)['cartesian_forces']
-

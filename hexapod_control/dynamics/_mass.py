@@ -1,18 +1,19 @@
 """The mass matrix M(q) (76) two ways: assembled from the kinetic energy
 (:func:`mass_matrix`, the fast path) and column by column from Newton-Euler
-(:func:`mass_matrix_columns`, the paper's §7); the tests hold them together."""
+(:func:`mass_matrix_columns`, the paper's §7); the tests hold them together.
+"""
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
+from ._common import dot as _dot, model_constants, SINGULAR_TOL, states
+from ._fast import platform_motion
+from ._newton_euler import newton_euler
 from .. import kinematics as kin
 from .._linalg import cross as _cross
 from ..model import HexapodModel
-from ._common import SINGULAR_TOL, dot as _dot, model_constants, states
-from ._fast import platform_motion
-from ._newton_euler import newton_euler
 
 __all__ = ['mass_matrix', 'mass_matrix_columns']
 
@@ -164,7 +165,8 @@ def _mass_matrix_single(model, q):
 
 def mass_matrix_columns(model: HexapodModel, q):
     """M(q) the paper's way (§7): column j = τ of :func:`newton_euler` at
-    (q, q̇ = 0, q̈ = e_j) with G = 0, one call per column.  (..., 6, 6)."""
+    (q, q̇ = 0, q̈ = e_j) with G = 0, one call per column.  (..., 6, 6).
+    """
     q, = states(q)
     z = np.zeros_like(q)
     cols = []
@@ -174,4 +176,3 @@ def mass_matrix_columns(model: HexapodModel, q):
         sm = kin.strut_motion(model, q, z, e)
         cols.append(newton_euler(model, sm, gravity=np.zeros(3), q=q).cartesian_forces)
     return np.stack(cols, axis=-1)
-

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._common import dot as _dot, E_from_R, gravity_vector, SINGULAR_TOL, solve as _solve
+from ._results import Reactions
 from .. import kinematics as kin
 from .._linalg import cross as _cross
 from ..model import HexapodModel
-from ._common import SINGULAR_TOL, E_from_R, dot as _dot, gravity_vector, solve as _solve
-from ._results import Reactions
 
 __all__ = ['newton_euler']
 
@@ -18,23 +18,29 @@ def newton_euler(model: HexapodModel, sm: kin.StrutMotion, gravity=None, tau_a=N
 
     Parameters
     ----------
-    model : HexapodModel
-    sm : StrutMotion from :func:`kinematics.strut_motion` (batch shape ``...``).
-    gravity : None (model.gravity), bool, or (3,) in W [m/s²]; zeros give the
+    model
+        HexapodModel
+    sm
+        StrutMotion from :func:`kinematics.strut_motion` (batch shape ``...``).
+    gravity
+        None (model.gravity), bool, or (3,) in W [m/s²]; zeros give the
         pure inertial forces (used to build M).
-    tau_a, tau_b : (..., 6, 3) in W [N·m] or None: friction torques acting ON
+    tau_a, tau_b
+        (..., 6, 3) in W [N·m] or None: friction torques acting ON
         strut i at its platform joint aᵢ and its base joint bᵢ.  They enter
         as N_fᵢ = −τ_bᵢ − τ_aᵢ added to Nᵢ (110); the platform receives −τ_aᵢ,
         so −Σ τ_aᵢ is added to the moment block of C (69), (109).  With
         spherical joints at both ends the axial component of N_fᵢ is balanced
         by nothing (mᵢ = 0): it is dropped, as in the paper (§10 Note).
-    q : (..., 6) or None.  Only τ needs it, through E(φ, θ) (74): StrutMotion
+    q
+        (..., 6) or None.  Only τ needs it, through E(φ, θ) (74): StrutMotion
         does not carry the Euler angles, and E is not a function of W_R_P.
         None: the angles are recovered from sm.R on the working branch θ ≤ 0.
 
     Returns
     -------
     Reactions (all in W).
+
     """
     g = gravity_vector(model, gravity)
     p1, p2 = model.strut.moving_part, model.strut.fixed_part
@@ -104,5 +110,3 @@ def newton_euler(model: HexapodModel, sm: kin.StrutMotion, gravity=None, tau_a=N
             arr[singular] = np.nan
     return Reactions(strut_forces=f, cartesian_forces=tau, axial=fa, normal=Fn, universal_moments=m,
                      N=N, a1=a1, a2=a2, reaction_a=Ra, reaction_b=Rb, singular=singular)
-
-

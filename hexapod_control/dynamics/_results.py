@@ -32,6 +32,7 @@ class Reactions:
         singular J₁⁻¹, a configuration singularity, also gives NaN, unflagged:
         see ``kinematics.pose_margins``.)
     """
+
     strut_forces: np.ndarray
     cartesian_forces: np.ndarray
     axial: np.ndarray
@@ -67,6 +68,7 @@ class InverseDynamicsResult(Reactions):
         without friction.  Pass the result (or the pair) back as
         ``friction_guess=`` at the next, nearby state to start from them.
     """
+
     ld: np.ndarray = None
     ldd: np.ndarray = None
     motor_torques: np.ndarray = None
@@ -79,7 +81,8 @@ class InverseDynamicsResult(Reactions):
 
 def new_result(fields):
     """InverseDynamicsResult(**fields) without the frozen dataclass's 19
-    object.__setattr__ calls (on the single-pose hot path); every field given."""
+    object.__setattr__ calls (on the single-pose hot path); every field given.
+    """
     r = object.__new__(InverseDynamicsResult)
     r.__dict__.update(fields)
     return r

@@ -5,13 +5,16 @@ callbacks (an exception is counted and reported, the node goes on).
 """
 from __future__ import annotations
 
+from collections import Counter
 import time
 import traceback
-from collections import Counter
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from .inputs import BAD_CLOCK, CLOCK_MAX_STEP, clock_refusal
+from .params import COMMON_PARAMS, declare_parameters, machine_file_spec, ParameterError, Params
+from .reporting import Diagnostics, ERROR, INTERNAL_ERROR, OK, ThrottledLog, WARN
 from .. import conversions as cv
 from ..contract import load_contract
 from ..loader import load_model
@@ -19,11 +22,9 @@ from ..model import ModelError
 from ..plausibility import InputBounds
 from ..process import GcPauses, parse_cpu_list, set_cpu_affinity, set_realtime_priority
 from ..timing import ClockGuard
-from .inputs import BAD_CLOCK, CLOCK_MAX_STEP, clock_refusal
-from .params import COMMON_PARAMS, ParameterError, Params, declare_parameters, machine_file_spec
-from .reporting import ERROR, INTERNAL_ERROR, OK, WARN, Diagnostics, ThrottledLog
 
 __all__ = ['HexapodNode']
+
 
 class HexapodNode(Node):
     """Base of the four nodes: contract, parameters, model, diagnostics.
@@ -93,7 +94,8 @@ class HexapodNode(Node):
         serialized bytes; see :class:`RawInput`); ``callback(msg)`` is guarded:
         an InputError is counted and reported, any other exception is logged
         with its traceback (throttled) and reported as INTERNAL_ERROR; the
-        node keeps running either way."""
+        node keeps running either way.
+        """
         c = self.contract
         if key == 'clock' and not raw:
             # the node's own /clock ticks (use_sim_time): a Clock that is not a
@@ -135,7 +137,8 @@ class HexapodNode(Node):
         is created at that instant: sleep, spin on the clock for the last 0.2
         ms, create, and check — a process preempted there (a loaded machine)
         tries again, up to 5 times, and says so if it never got within
-        max(0.1 period, 0.3 ms) (at most a quarter period)."""
+        max(0.1 period, 0.3 ms) (at most a quarter period).
+        """
         callback = self._timer_guard(callback)
         clock = self.get_clock()
         P = int(round(period * 1e9))
@@ -164,7 +167,8 @@ class HexapodNode(Node):
         fills and returns the response.  Guarded: any exception is logged
         with its traceback (throttled) and reported as INTERNAL_ERROR, and
         answers a failed response with the reason (``success``/``message``
-        fields, when the type has them)."""
+        fields, when the type has them).
+        """
         c = self.contract
 
         def guarded(request, response):
@@ -181,14 +185,16 @@ class HexapodNode(Node):
 
     def steady_timer(self, period: float, callback):
         """Timer on the steady clock (fires in wall time also with use_sim_time);
-        ``callback()`` guarded as the servo timer's."""
+        ``callback()`` guarded as the servo timer's.
+        """
         return self.create_timer(period, self._timer_guard(callback),
                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _timer_guard(self, callback):
         """``callback()`` (no argument: the executor passes a TimerInfo to a
         callback that takes one) with any exception counted and reported as
-        an INTERNAL_ERROR of ``timer`` (:meth:`fault`): the timer goes on."""
+        an INTERNAL_ERROR of ``timer`` (:meth:`fault`): the timer goes on.
+        """
         def guarded():
             try:
                 callback()
@@ -197,12 +203,13 @@ class HexapodNode(Node):
         return guarded
 
     def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
-        """rclpy's ``Node.create_subscription`` with the callback guarded: a
+        """Create a subscription as rclpy's ``Node.create_subscription``, callback guarded: a
         callback that :meth:`subscription` did not wrap already has its
         exceptions counted as INTERNAL_ERROR of the topic (and is not called
         once the node is ``stopping``); rclpy's own /clock
         subscription (the TimeSource's, created with ``use_sim_time``) goes
-        through :meth:`_clock_guard`."""
+        through :meth:`_clock_guard`.
+        """
         from rclpy.time_source import TimeSource
         if isinstance(getattr(callback, '__self__', None), TimeSource):
             callback = self._clock_guard(callback)
@@ -229,7 +236,8 @@ class HexapodNode(Node):
         (a clock that restarted is adopted after a few consistent ticks:
         ``hexapod_control.timing.ClockGuard``); any other exception is an
         INTERNAL_ERROR of ``clock``.  Installed while the node is being built
-        (before ``self.diag`` exists); a message can only come once it spins."""
+        (before ``self.diag`` exists); a message can only come once it spins.
+        """
         guard = ClockGuard(int(CLOCK_MAX_STEP * 1e9))
 
         def on_clock(msg):
@@ -268,7 +276,8 @@ class HexapodNode(Node):
     def apply_scheduling(self) -> None:
         """``cpu_affinity`` and ``realtime_priority`` for all the node's threads
         (called by :func:`run` before it spins; the executor's timer thread,
-        created by the first spin, inherits both)."""
+        created by the first spin, inherits both).
+        """
         cpus = parse_cpu_list(self.p.cpu_affinity)
         if cpus:
             reason = set_cpu_affinity(cpus)
@@ -289,7 +298,8 @@ class HexapodNode(Node):
 
     def _reported_status(self):
         """The node's own status, raised to WARN when the real-time priority was
-        refused and to ERROR while internal errors exist."""
+        refused and to ERROR while internal errors exist.
+        """
         level, msg, vals = self.diagnostic_status()
         vals = {**vals, 'scheduling': self.scheduling, 'cpus': self.affinity,
                 **self.gc_pauses.values()}
@@ -305,11 +315,10 @@ class HexapodNode(Node):
     # -- stamped inputs
     def now_ns(self) -> int:
         """The node's clock [ns]: /clock with use_sim_time, else the system
-        clock (what rclpy's clock reads then, without its ~µs of objects)."""
+        clock (what rclpy's clock reads then, without its ~µs of objects).
+        """
         return self.get_clock().now().nanoseconds if self._sim_clock else time.time_ns()
 
     def stamp_guard(self, allow_zero: bool = False) -> cv.StampGuard:
         """A StampGuard with the node's stamp window (STAMP_PARAMS in PARAMS)."""
         return cv.StampGuard(allow_zero, lead=self.p.max_stamp_lead, age=self.p.max_stamp_age)
-
-

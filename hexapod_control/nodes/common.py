@@ -14,16 +14,16 @@ Each concern lives in its own module; this one only re-exports them:
   pauses) and :mod:`hexapod_control.timing` (watchdogs, late ticks, window
   statistics), which need no rclpy.
 """
-from ..process import (GcPauses, StopSignals, parse_cpu_list, set_cpu_affinity,
-                       set_realtime_priority)
-from ..timing import LateTicks, Watchdog, WindowSamples, WindowStats
 from .base import HexapodNode
-from .inputs import BAD_CLOCK, CLOCK_MAX_STEP, RawInput, clock_refusal
-from .params import (COMMON_PARAMS, STAMP_PARAMS, ParameterError, Params, ParamSpec,
-                     declare_parameters, machine_file_spec)
-from .reporting import (ERROR, INTERNAL_ERROR, OK, STALE, WARN, Diagnostics, ThrottledLog,
-                        friction_report)
+from .inputs import BAD_CLOCK, CLOCK_MAX_STEP, clock_refusal, RawInput
+from .params import (COMMON_PARAMS, declare_parameters, machine_file_spec,
+                     ParameterError, Params, ParamSpec, STAMP_PARAMS)
+from .reporting import (Diagnostics, ERROR, friction_report, INTERNAL_ERROR, OK, STALE,
+                        ThrottledLog, WARN)
 from .runner import EXECUTOR_ERROR_WINDOW, MAX_EXECUTOR_ERRORS, run
+from ..process import (GcPauses, parse_cpu_list, set_cpu_affinity,
+                       set_realtime_priority, StopSignals)
+from ..timing import LateTicks, Watchdog, WindowSamples, WindowStats
 
 __all__ = [
     'OK', 'WARN', 'ERROR', 'STALE', 'ParamSpec', 'Params', 'ParameterError',

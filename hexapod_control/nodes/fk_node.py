@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .common import ERROR, HexapodNode, OK, ParamSpec, RawInput, run, STAMP_PARAMS, WARN
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
-from .common import ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, ParamSpec, RawInput, run
 
 NODE_NAME = 'fk_node'
 
@@ -111,7 +111,8 @@ class FkNode(HexapodNode):
     def note_failure(self, r):
         reason = str(r.reason)
         self.failures[reason] = self.failures.get(reason, 0) + 1
-        self.last_failure = f'{reason} after {int(r.iterations)} iterations, residual {float(r.residual):.3g} m'
+        self.last_failure = (f'{reason} after {int(r.iterations)} iterations, '
+                             f'residual {float(r.residual):.3g} m')
         self.log.warn(f'fk.{reason}', f'forward kinematics failed: {self.last_failure}')
 
     def diagnostic_status(self):

@@ -40,14 +40,14 @@ import time
 
 import numpy as np
 
+from .common import (ERROR, HexapodNode, LateTicks, OK, ParameterError, ParamSpec, run,
+                     STAMP_PARAMS, WARN)
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
-from ..executive import (ADVANCE, MOVING, QUEUED, REFUSED, REJECTED, RUNNING, START_FROM,
-                         BackgroundPlanner, Executive, ServoTicks, StartGate, TargetLimits,
-                         program_config, program_id, waits_for_estimate)
-from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, LateTicks, ParameterError,
-                     ParamSpec, run)
+from ..executive import (ADVANCE, BackgroundPlanner, Executive, MOVING, program_config,
+                         program_id, QUEUED, REFUSED, REJECTED, RUNNING, ServoTicks,
+                         START_FROM, StartGate, TargetLimits, waits_for_estimate)
 
 NODE_NAME = 'ik_node'
 
@@ -62,9 +62,9 @@ class IkNode(HexapodNode):
         ParamSpec('control_period', 0.001, 'servo period: setpoint rate without sim time and the '
                   'sampling grid of the motion', 's', range=(1e-4, 0.1), read_only=True),
         ParamSpec('timer_phase', 0.2, 'real time: where in each control period (fraction, on the '
-                  'system clock) the servo timer ticks; 0.2 of a period after plant_node\'s step '
+                  "system clock) the servo timer ticks; 0.2 of a period after plant_node's step "
                   '(0.0), so that the setpoint -> voltage chain ends before '
-                  'the plant\'s next step: the voltages act one period after the setpoint',
+                  "the plant's next step: the voltages act one period after the setpoint",
                   '', range=(0.0, 1.0), read_only=True),
         ParamSpec('linear_speed', 0.2, 'largest speed of p_o along the move (12 m/min as in '
                   'the paper)', 'm/s', range=(1e-6, 2.0), positive=True),
@@ -85,7 +85,7 @@ class IkNode(HexapodNode):
                   range=(1, 100000)),
         ParamSpec('quaternion_tolerance', 1e-3, 'largest deviation of the target quaternion norm '
                   'from 1 (normalised within it)', '', range=(1e-9, 0.5)),
-        ParamSpec('pose_decimation', 10, 'publish setpoint/pose (for viewers and fk_node\'s '
+        ParamSpec('pose_decimation', 10, "publish setpoint/pose (for viewers and fk_node's "
                   're-seed) every N-th servo tick (10: 100 Hz at 1 kHz)', '', range=(1, 100000)),
         ParamSpec('status_period', 0.2, 'period of motion_status while moving (wall clock)', 's',
                   range=(0.01, 60.0)),
@@ -107,13 +107,13 @@ class IkNode(HexapodNode):
         ParamSpec('blend_tolerance', 1e-4, 'programs: corner blend tolerance of G64 without P',
                   'm', range=(0.0, 0.01)),
         ParamSpec('jerk_limited', True, 'programs: jerk-limited feed profiles; false: trapezoidal '
-                  '(no jerk limit), as in the paper\'s study'),
+                  "(no jerk limit), as in the paper's study"),
         ParamSpec('drive_margin', 0.9, 'programs: share of the motor current and voltage limits '
                   'a planned program may use (the feed is lowered where it would need more)', '',
                   range=(0.1, 1.0)),
         ParamSpec('drive_friction', False, 'programs: include the joint friction in the drive '
                   'check (as the controller compensates it)'),
-        ParamSpec('start_from', 'auto', 'where the setpoints start: estimate (the machine\'s '
+        ParamSpec('start_from', 'auto', "where the setpoints start: estimate (the machine's "
                   'measured pose: no setpoint until a pose_estimate is accepted, then the motion '
                   'begins there at rest; the real-time graph), start_pose (the start_pose '
                   'parameter; a simulation whose plant starts there), auto (estimate in real '
@@ -124,7 +124,7 @@ class IkNode(HexapodNode):
                   '/diagnostics); the wait goes on and the first acceptable estimate still starts '
                   'the node (wall clock)', 's', range=(0.1, 86400.0), read_only=True),
         ParamSpec('start_max_age', 0.5, 'start_from estimate: a pose_estimate stamped more than '
-                  'this before the node\'s clock is not the machine\'s pose now (refused as '
+                  "this before the node's clock is not the machine's pose now (refused as "
                   'ESTIMATE_STALE)', 's', range=(0.001, 60.0), read_only=True),
         ParamSpec('start_pose', lambda model: model.home_pose.tolist(),
                   'start_from start_pose: the initial setpoint [X, Y, Z, phi, theta, psi] '
@@ -181,7 +181,7 @@ class IkNode(HexapodNode):
             self.servo_timer(p.control_period, self.on_timer, p.timer_phase)
         self.steady_timer(p.status_period, self.on_status_timer)
         self.publish_status(self.exec.status)
-        where = ('waiting for the machine\'s pose (pose_estimate) before the first setpoint'
+        where = ("waiting for the machine's pose (pose_estimate) before the first setpoint"
                  if wait else f'start pose {np.round(start, 6).tolist()}')
         self.get_logger().info(
             f'ready: {where}, ticks from '
@@ -202,7 +202,8 @@ class IkNode(HexapodNode):
     # ------------------------------------------------------------- start --
     def on_estimate(self, msg):
         """start_from estimate: a pose_estimate offered to the StartGate; the
-        first accepted one starts the executive there, at rest."""
+        first accepted one starts the executive there, at rest.
+        """
         if self.exec.started:
             return
         q = cv.pose_from_msg(msg, self.p.world_frame, reference=self.exec.hold,
@@ -222,7 +223,8 @@ class IkNode(HexapodNode):
     def check_start(self):
         """While waiting for the machine's pose (steady timer): the timeout is an
         ERROR, logged when it begins and whenever the reason changes.  Once
-        started, the estimate subscription goes (not from its own callback)."""
+        started, the estimate subscription goes (not from its own callback).
+        """
         if self.start_gate is None:
             return
         if self.exec.started:
@@ -319,7 +321,8 @@ class IkNode(HexapodNode):
 
     def tick(self, t_ns: int):
         """One servo tick at time t_ns: the motion advances by the clock's increment
-        (nothing before the executive started: no setpoint yet)."""
+        (nothing before the executive started: no setpoint yet).
+        """
         if not self.exec.started:
             return
         servo = self.servo

@@ -32,7 +32,8 @@ class RawInput:
     :meth:`joint_state`, :meth:`trajectory`, :meth:`float_array` pass one
     mapping to both).  A message too short to hold a header, or one rclpy
     cannot deserialize, is refused as ``BAD_MESSAGE`` naming the expected
-    type."""
+    type.
+    """
 
     __slots__ = ('reader', 'msg_type', 'convert', 'fields', 'stamped', 'checks')
 
@@ -93,10 +94,9 @@ class RawInput:
 
 def clock_refusal(msg) -> str | None:
     """None if the rosgraph_msgs/Clock ``msg`` is a time (sec >= 0, 0 <= nanosec
-    < 1e9), else the reason it is not."""
+    < 1e9), else the reason it is not.
+    """
     t = msg.clock
     if t.sec < 0 or t.nanosec >= 1_000_000_000:
         return f'/clock sec {t.sec}, nanosec {t.nanosec} is not a time (sec >= 0, nanosec < 1e9)'
     return None
-
-

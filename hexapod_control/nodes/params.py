@@ -11,15 +11,15 @@ logs the reason and exits with status 2.  ``COMMON_PARAMS`` every node has,
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
+import math
 from typing import Any, Callable, Mapping, Sequence
 
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
 
 from .. import conversions as cv
 from ..model import default_machine_file
@@ -56,11 +56,12 @@ class ParamSpec:
     length: required array length.  choices: allowed strings.  check:
     callable(value) -> None or a reason string, for anything else.
     """
+
     name: str
     default: Any
     description: str
     unit: str = ''
-    range: tuple | None = None
+    range: tuple | None = None  # noqa: A003 - the descriptor's name for it
     read_only: bool = False
     length: int | None = None
     choices: tuple | None = None
@@ -70,14 +71,16 @@ class ParamSpec:
 
     def resolved(self, model, values: Mapping[str, Any] | None = None) -> 'ParamSpec':
         """This spec with a callable default evaluated for ``model`` (and, with
-        ``values``, the values of the parameters it ``uses``)."""
+        ``values``, the values of the parameters it ``uses``).
+        """
         if callable(self.default):
             args = [values[n] for n in self.uses] if values is not None else []
             return replace(self, default=self.default(model, *args))
         return self
 
     @property
-    def type(self) -> Parameter.Type:
+    def type(self) -> Parameter.Type:  # noqa: A003 - rclpy's name (Parameter.type_)
+        """The rclpy parameter type the default implies."""
         if isinstance(self.default, (list, tuple)):
             return Parameter.Type.DOUBLE_ARRAY
         return _TYPES[type(self.default)]
@@ -251,11 +254,10 @@ COMMON_PARAMS = (
 # the stamp window of the nodes with stamped inputs (conversions.StampGuard)
 STAMP_PARAMS = (
     ParamSpec('max_stamp_lead', cv.STAMP_LEAD, 'stamp window: an input stamped more than this '
-              'ahead of the node\'s clock is refused (STAMP_AHEAD) and advances nothing, so '
+              "ahead of the node's clock is refused (STAMP_AHEAD) and advances nothing, so "
               'one message stamped in the future cannot make the genuine stream "backwards"',
               's', range=(1e-3, 1e9), read_only=True),
     ParamSpec('max_stamp_age', cv.STAMP_AGE, 'stamp window: an input stamped more than this '
-              'behind the node\'s clock is refused as stale (STAMP_STALE)', 's',
+              "behind the node's clock is refused as stale (STAMP_STALE)", 's',
               range=(1e-3, 1e9), read_only=True),
 )
-

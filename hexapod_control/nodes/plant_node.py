@@ -58,14 +58,14 @@ import time
 
 import numpy as np
 
+from .common import (ERROR, friction_report, HexapodNode, LateTicks, OK, ParamSpec,
+                     RawInput, run, WARN, Watchdog)
 from .. import brakes as br
 from .. import cdr
 from .. import conversions as cv
 from .. import kinematics as kin
 from .. import simulated as sim
 from ..timing import PeriodClock
-from .common import (ERROR, OK, WARN, HexapodNode, LateTicks, ParamSpec, RawInput, Watchdog,
-                     friction_report, run)
 
 NODE_NAME = 'plant_node'
 COMMAND_TIMEOUT_STOP = 'COMMAND_TIMEOUT_STOP'     # the diagnostics' code of the watchdog stop
@@ -90,7 +90,7 @@ class PlantNode(HexapodNode):
                   'pose at start [X, Y, Z, phi, theta, psi], at rest with the currents that hold it '
                   '(default: the machine home pose)', 'm, rad', length=6, read_only=True),
         ParamSpec('friction', False, 'simulate the joint friction of the machine file (when '
-                  'friction.coefficient > 0); a much costlier step; feedforward_node\'s '
+                  "friction.coefficient > 0); a much costlier step; feedforward_node's "
                   'enable_friction should agree (both: friction:=true of sim.launch.py / bringup)',
                   read_only=True),
         ParamSpec('effort', 'actuator', 'JointState effort: actuator (force of the screw on the nut '
@@ -114,11 +114,11 @@ class PlantNode(HexapodNode):
                   range=(0.001, 60.0)),
         ParamSpec('on_command_timeout', 'brake', 'realtime, no valid command for command_timeout: '
                   'brake (the drive watchdog engages the holding brakes, latched until drive_enable '
-                  'true and a command that takes the weight; IEC 60204-1 stop category 1) or coast (zero voltage: '
-                  'the platform sinks under gravity; for studies)', choices=('brake', 'coast'),
+                  'true and a command that takes the weight; IEC 60204-1 stop category 1) or coast '
+                  '(zero voltage: the platform sinks under gravity; for studies)', choices=('brake', 'coast'),
                   read_only=True),
         ParamSpec('hold_until_commanded', True, 'realtime: the machine stands still (its brakes '
-                  'hold it) until the first valid motor_voltages command that takes the platform\'s '
+                  "hold it) until the first valid motor_voltages command that takes the platform's "
                   'weight; false: it coasts at zero voltage from the start (and sags under gravity '
                   'while the graph comes up)', read_only=True),
         ParamSpec('republish_period', 0.25, 'lockstep: publish the current feedback and /clock '
@@ -200,7 +200,7 @@ class PlantNode(HexapodNode):
         self.watchdog.feed()
         if cmd.released == br.STARTUP:
             self.get_logger().info('start-up brakes released: the first command that '
-                                   'takes the platform\'s weight')
+                                   "takes the platform's weight")
         elif cmd.released:
             self.log.warn('brakes', f'{cmd.released} cleared: drive_enable true and a command '
                                     'that takes the weight; brakes released')
@@ -216,7 +216,8 @@ class PlantNode(HexapodNode):
         """drive_enable (the controller's): false engages the holding brakes —
         the struts stop where they are, at rest; true re-enables: the brakes
         release at the next command that takes the platform's weight (the
-        drives take over from the holding currents; see hexapod_control.brakes)."""
+        drives take over from the holding currents; see hexapod_control.brakes).
+        """
         on = bool(msg.data)
         brakes = self.machine.brakes
         if self.machine.drive_enable(on) == 'engaged':
@@ -226,7 +227,7 @@ class PlantNode(HexapodNode):
         elif on and brakes.latched:
             self.log.warn('brakes.enable', f'drive_enable true during {brakes.reason}: '
                                            'the brakes release at the next command that takes '
-                                           'the platform\'s weight')
+                                           "the platform's weight")
             self.diag.soon()
 
     def on_timer(self):
@@ -239,7 +240,7 @@ class PlantNode(HexapodNode):
                 f'(command_timeout {self.p.command_timeout} s): the drive watchdog stopped the '
                 f'struts on the holding brakes (IEC 60204-1 stop category '
                 f'{br.STOP_CATEGORY[br.COMMAND_TIMEOUT]}); latched until drive_enable true and '
-                f'a command that takes the platform\'s weight')
+                f"a command that takes the platform's weight")
             self.log.warn('command_timeout', self.stop_message)      # (ERROR on /diagnostics)
             self.diag.soon()
         elif event == 'coasting':
@@ -330,7 +331,7 @@ class PlantNode(HexapodNode):
                      if brakes.enabled_since_stop else '')
         if brakes.reason == br.DRIVE_DISABLED:               # the controller's stop, either mode
             level, msg = WARN, ('drive_enable false: standing on the holding brakes (the '
-                                'controller\'s stop, IEC 60204-1 category 0)' + releasing)
+                                "controller's stop, IEC 60204-1 category 0)" + releasing)
         elif brakes.reason == br.COMMAND_TIMEOUT:            # the drive's own watchdog stop
             level, msg = ERROR, self.stop_message + releasing
         return level, msg, vals

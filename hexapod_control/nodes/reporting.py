@@ -3,9 +3,9 @@ node with its refusal counts) and its log (:class:`ThrottledLog`).
 """
 from __future__ import annotations
 
+from collections import Counter
 import math
 import time
-from collections import Counter
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
@@ -25,7 +25,8 @@ INTERNAL_ERROR = 'INTERNAL_ERROR'
 def friction_report(model, used: bool, param: str, verb: str) -> str:
     """Which joint friction a node uses, for its start-up log (/diagnostics
     carries ``friction``: used).  ``param``: the node's switch, ``verb``:
-    simulated / compensated."""
+    simulated / compensated.
+    """
     mu = float(model.friction.coefficient)
     if used:
         return f'joint friction {verb} (μ = {mu:g}, {param}: true)'
@@ -41,7 +42,8 @@ class ThrottledLog:
     rclpy binds a severity to each call site of a logger (a second severity
     from the same line raises ``ValueError: Logger severity cannot be changed
     between calls``): every severity is emitted from its own line
-    (``_EMIT``), whatever method or ``__call__`` level asked for it."""
+    (``_EMIT``), whatever method or ``__call__`` level asked for it.
+    """
 
     _EMIT = {
         'debug': lambda logger, text: logger.debug(text),
@@ -60,7 +62,8 @@ class ThrottledLog:
 
     def __call__(self, level: str, key: str, message: str) -> bool:
         """Log ``message`` at ``level`` (debug, info, warn/warning, error,
-        fatal) unless ``key`` logged less than ``period`` s ago; True if logged."""
+        fatal) unless ``key`` logged less than ``period`` s ago; True if logged.
+        """
         emit = self._EMIT[self._ALIASES.get(level, level)]
         now = time.monotonic()
         last = self._last.get(key)
@@ -130,7 +133,8 @@ class Diagnostics:
 
     def on_timer(self) -> None:
         """The report period: published now, or right after the next servo
-        cycle while the node's cycles run (one within the last 0.1 s)."""
+        cycle while the node's cycles run (one within the last 0.1 s).
+        """
         if time.monotonic() - self._last_cycle < 0.1:
             self.pending = True
         else:
@@ -158,5 +162,3 @@ class Diagnostics:
         st = cv.diagnostic_status(self.node.get_fully_qualified_name(), level, message,
                                   self.hardware_id, vals)
         self.pub.publish(cv.diagnostic_array(self.node.get_clock().now().nanoseconds, [st]))
-
-

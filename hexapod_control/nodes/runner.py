@@ -17,9 +17,9 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from .params import ParameterError
 from ..contract import ContractError
 from ..process import StopSignals
-from .params import ParameterError
 
 __all__ = ['run', 'MAX_EXECUTOR_ERRORS', 'EXECUTOR_ERROR_WINDOW']
 
@@ -29,7 +29,7 @@ EXECUTOR_ERROR_WINDOW = 10.0  # s
 
 def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
         spin_timeout: float = 0.2) -> int:
-    """init → node → EventsExecutor loop → clean shutdown; returns the exit status
+    """Run a node: init → node → EventsExecutor loop → clean shutdown; returns the exit status
     (0; 2 when the node refused its parameters or machine file; 1 when the
     executor failed persistently).
 
@@ -43,7 +43,8 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
     callback's exception is caught at the callback (HexapodNode's guards);
     one that escapes to the executor is counted as INTERNAL_ERROR of
     ``executor`` and the node goes on, unless more than MAX_EXECUTOR_ERRORS
-    come within EXECUTOR_ERROR_WINDOW s (a FATAL line, status 1)."""
+    come within EXECUTOR_ERROR_WINDOW s (a FATAL line, status 1).
+    """
     from collections import deque
 
     from rclpy.experimental import EventsExecutor

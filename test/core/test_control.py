@@ -1,7 +1,7 @@
 """The servo law (control.py): PD+I on the strut error and the DC-motor voltage (82), (94)-(96)."""
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose, assert_array_equal
+import pytest
 
 from hexapod_control import control
 
@@ -11,7 +11,7 @@ T = 0.001
 
 
 def _inputs(rng, n, scale=1.0):
-    """n steps of (ff, l_set, ld_set, l, ld), each (n, 4, 6): four independent loops."""
+    """Inputs of n steps (ff, l_set, ld_set, l, ld), each (n, 4, 6): four independent loops."""
     sh = (n, 4, 6)
     l = 3.0 + 0.1 * rng.standard_normal(sh)
     return (2000.0 * rng.standard_normal(sh),                 # ff [N]
@@ -23,9 +23,10 @@ def _inputs(rng, n, scale=1.0):
 
 @pytest.mark.parametrize('induct', [True, False])
 def test_joint_servo_equals_the_vectorised_law(model, induct):
-    """JointServo (floats, stateful) and servo_voltages (numpy over a batch of
+    """The JointServo (floats, stateful) and servo_voltages (numpy over a batch of
     loops, state passed in and out) step four loops alike for 300 cycles,
-    through saturation of the rail and of the integrator, and a reset."""
+    through saturation of the rail and of the integrator, and a reset.
+    """
     rng = np.random.default_rng(3)
     ff, ls, lds, l, ld = _inputs(rng, 300, scale=30.0)     # errors up to ~2 mm: rail and windup
     servos = [control.JointServo(model, *GAINS, T, induct) for _ in range(4)]
@@ -52,7 +53,8 @@ def test_servo_law_by_hand(model):
     """Constant error e on a strut at rest: the integral grows by e·T per cycle
     up to integral_limit / Ki, and v = R K_a (f_ff + Kp e + Ki ∫e) / K_t
     (no back-emf at l̇_set = 0, no L di/dt at constant current); the first
-    cycle after a change of f_ff adds L Δi / T."""
+    cycle after a change of f_ff adds L Δi / T.
+    """
     mo, K_a = model.motor, model.drive.K_a
     kp, kd, ki, ilim = GAINS
     s = control.JointServo(model, *GAINS, T)

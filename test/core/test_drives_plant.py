@@ -2,9 +2,10 @@
 import math
 
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
+import pytest
 
+from _helpers import make_model, random_states
 from hexapod_control import _linalg
 from hexapod_control import drives
 from hexapod_control import dynamics as dyn
@@ -12,10 +13,8 @@ from hexapod_control import kinematics as kin
 from hexapod_control import plant
 from hexapod_control import trajectory as tr
 
-from _helpers import make_model, random_states
-
 # A lossless mechanism: no viscous drive damping, no joint friction.
-LOSSLESS = dict(drive={'screw_damping': 0.0, 'motor_damping': 0.0}, friction={'coefficient': 0.0})
+LOSSLESS = {'drive': {'screw_damping': 0.0, 'motor_damping': 0.0}, 'friction': {'coefficient': 0.0}}
 # A weakly coupled motor (R/L = 100 /s, back-emf braking ≈ 0.04 /s) so that a
 # free motion lasts the whole 10 s instead of being braked in milliseconds.
 SLOW_MOTOR = {'resistance': 1.0e4, 'inductance': 100.0, 'voltage_limit': 1.0e6}
@@ -43,7 +42,7 @@ def test_motor_relations(model):
     ld, i, di = rng.normal(size=(3, 4, 6))
     p, n = model.drive.screw_pitch, model.drive.gear_ratio
     assert_allclose(drives.motor_rates(model, ld), 2 * math.pi * n / p * ld, rtol=1e-15)      # (96)
-    assert_allclose(2 * math.pi * n / p, 1256.6370614359173, rtol=1e-15)                      # shipped 10 mm, 2:1
+    assert_allclose(2 * math.pi * n / p, 1256.6370614359173, rtol=1e-15)      # shipped 10 mm, 2:1
     m = model.motor
     assert_allclose(drives.back_emf(model, ld), m.back_emf_constant * 2 * math.pi * n / p * ld, rtol=1e-15)
     assert_allclose(drives.motor_voltage(model, i, di, ld),
@@ -63,7 +62,8 @@ def test_clamps(model):
 
 def test_static_feedforward_is_a_static_force_balance(model):
     """At rest the feedforward is v = R i with K_a F = K_t i and (J⁻¹)ᵀF = ∂V_g/∂q
-    (virtual work), V_g the potential energy — independent of the Newton-Euler code."""
+    (virtual work), V_g the potential energy — independent of the Newton-Euler code.
+    """
     q = random_states(model, 5, seed=11)[0]
     z = np.zeros_like(q)
     v, i, tau = drives.feedforward_voltages(model, q, z, z, friction=False)
@@ -79,7 +79,8 @@ def test_static_feedforward_is_a_static_force_balance(model):
 
 def test_feedforward_current_rate_is_the_time_derivative():
     """di/dt implied by the voltage, (v − R i − K_b θ̇)/L, equals the central
-    time difference of i(t) along the trajectory (circle and a rotating move)."""
+    time difference of i(t) along the trajectory (circle and a rotating move).
+    """
     model = make_model()
     mv = tr.LinearMove(model.home_pose, model.home_pose + np.array([0.1, 0.05, -0.1, 0.2, 0.15, -0.2]),
                        v_lin=0.2, a_lin=1.0, v_ang=0.3, a_ang=1.5)
@@ -138,8 +139,9 @@ def test_rotor_energy_coefficient(model):
 def test_potential_energy_gradient_is_gravity_forces(layout_model):
     q = random_states(layout_model, 6, seed=14)[0]
     h = 1e-5
-    dV = np.stack([(plant.potential_energy(layout_model, q + h * e) - plant.potential_energy(layout_model, q - h * e))
-                   / (2 * h) for e in np.eye(6)], -1)
+    V = plant.potential_energy
+    dV = np.stack([(V(layout_model, q + h * e) - V(layout_model, q - h * e)) / (2 * h)
+                   for e in np.eye(6)], -1)
     G = dyn.gravity_forces(layout_model, q)
     assert_allclose(dV, G, atol=1e-6 * np.abs(G).max())
 
@@ -198,7 +200,8 @@ def test_current_clamp_acts(model):
 
 def test_hold_currents_keep_the_platform_still(model):
     """initial_state's default currents with v = R i hold the platform: q̈ = 0
-    and di/dt = 0, so it stays put."""
+    and di/dt = 0, so it stays put.
+    """
     q0 = random_states(model, 1, seed=15)[0][0]
     s = plant.initial_state(model, q0)
     res = plant.simulate(model, s, model.motor.resistance * s.i, 1e-3, 100)
@@ -234,7 +237,8 @@ def test_energy_is_conserved_with_zero_voltage():
 
 def test_energy_balance_shipped_motor_strong_braking():
     """The shipped motor brakes a free motion within ~ 20 ms: all the kinetic
-    energy ends in the resistors (dt = 0.1 ms, 0.1 s, both step modes)."""
+    energy ends in the resistors (dt = 0.1 ms, 0.1 s, both step modes).
+    """
     model = make_model(gravity=[0.0, 0.0, 0.0], **LOSSLESS)
     q0, qd0 = _free_start(model)
     s = plant.initial_state(model, q0, qd0, i=np.zeros(6))
@@ -249,7 +253,8 @@ def test_energy_balance_shipped_motor_strong_braking():
 
 def test_energy_balance_with_gravity_and_holding_voltage():
     """Gravity on, constant holding voltages: E(t) + ∫R|i|² − ∫vᵀi = E(0), the
-    potential energy (platform and both strut parts) included."""
+    potential energy (platform and both strut parts) included.
+    """
     model = make_model(motor=SLOW_MOTOR, **LOSSLESS)
     q0, qd0 = _free_start(model)
     i_hold = plant.initial_state(model, q0).i
@@ -289,7 +294,8 @@ def test_plant_power_matches_energy_rate():
 def _replay(model, traj, t0, T, dt, mode):
     """Feed the plant the feedforward voltages of traj at every RK4 stage time
     from the trajectory's state (and current) at t0; return the max errors of
-    q̇ and i over [t0, t0 + T]."""
+    q̇ and i over [t0, t0 + T].
+    """
     n = int(round(T / dt))
     tk = t0 + dt * np.arange(n)
     v = drives.trajectory_feedforward(model, traj, np.stack((tk, tk + dt / 2, tk + dt), 1), friction=False)[0]
@@ -305,7 +311,8 @@ def _replay(model, traj, t0, T, dt, mode):
 @pytest.mark.parametrize('mode', plant.STEP_MODES)
 def test_feedforward_drives_the_plant_along_the_circle(model, mode):
     """Constant-speed part of the §9.1 circle (smooth input): the error of RK4
-    falls ~16× per halving of dt (fourth order); asserted > 8×."""
+    falls ~16× per halving of dt (fourth order); asserted > 8×.
+    """
     c = tr.circle_path()
     t0, T = 1.0, 0.2
     e1 = _replay(model, c, t0, T, 2e-3, mode)
@@ -318,7 +325,8 @@ def test_feedforward_drives_the_plant_along_the_circle(model, mode):
 
 def test_fast_and_exact_modes_agree(model):
     """The defect-corrected 'fast' step stays within a tiny fraction of RK4's
-    own error of the 'exact' step, over a vigorous run."""
+    own error of the 'exact' step, over a vigorous run.
+    """
     q0 = random_states(model, 1, seed=17)[0][0]
     s = plant.initial_state(model, q0, np.array([0.05, -0.03, 0.04, 0.05, -0.04, 0.03]))
     rng = np.random.default_rng(18)
@@ -340,7 +348,7 @@ def test_fast_and_exact_modes_agree(model):
 # ---------------------------------------------------------------------------
 
 def test_gravity_closed_form_is_newton_euler(layout_model):
-    """FrozenPlant's closed-form G(q) = ∂V_g/∂q equals the Newton-Euler G of (76)."""
+    """The FrozenPlant's closed-form G(q) = ∂V_g/∂q equals the Newton-Euler G of (76)."""
     q = random_states(layout_model, 8, seed=20)[0]
     for g in (layout_model.gravity, np.array([0.3, -9.0, 1.2])):
         for k in range(len(q)):
@@ -351,7 +359,8 @@ def test_gravity_closed_form_is_newton_euler(layout_model):
 
 def test_expm_matches_a_long_series():
     """The degree-8 Taylor/squaring exponential against a 30-term series on
-    Z/2¹⁰ squared back, for normal-ish and strongly non-normal matrices."""
+    Z/2¹⁰ squared back, for normal-ish and strongly non-normal matrices.
+    """
     rng = np.random.default_rng(21)
 
     def reference(Z):
@@ -384,7 +393,8 @@ def test_frozen_plant_vigorous_run_within_rk4_error(model):
     dt/4 the frozen plant at dt = 1 ms is about as accurate as RK4 itself at
     1 ms (measured 3.5e-8 m vs 3.2e-8 m in q); asserted within 2× of RK4's
     own error and absolutely: q < 1e-7 m over 0.2 s, i.e. < 0.5 nm per
-    control period against the 10 nm encoder quantum."""
+    control period against the 10 nm encoder quantum.
+    """
     s, v = _vigorous(model)
     fr = plant.simulate(model, s, v, 1e-3, 200, mode='frozen')
     ex = plant.simulate(model, s, v, 1e-3, 200, mode='exact')
@@ -404,7 +414,8 @@ def test_frozen_plant_replays_the_circle_start(model):
     does, against RK4 at dt/4 with the same held voltages.  Bounds (measured
     ×~3): q < 2e-8 m, its error changes by < 5e-9 m per 1 ms step (the
     encoder quantum is 1e-8 m), q̇ < 1e-5 m/s, i < 1e-2 A (a ripple within
-    each window from the frozen back-emf Jacobian, ~6e-4 of the current)."""
+    each window from the frozen back-emf Jacobian, ~6e-4 of the current).
+    """
     c = tr.circle_path()
     dt, n = 1e-3, 500
     tk = dt * np.arange(n)
@@ -434,7 +445,8 @@ def test_frozen_plant_replays_the_circle_start(model):
 def test_frozen_plant_energy_is_conserved_with_zero_voltage():
     """As test_energy_is_conserved_with_zero_voltage (10 s at 1 ms, lossless,
     no gravity): the same 1e-6 bound on E(t) + ∫R|i|² − E(0) (measured 2.7e-7;
-    RK4 1.4e-9): freezing the coefficients does not make energy appear."""
+    RK4 1.4e-9): freezing the coefficients does not make energy appear.
+    """
     model = make_model(gravity=[0.0, 0.0, 0.0], motor=SLOW_MOTOR, **LOSSLESS)
     q0, qd0 = _free_start(model)
     s = plant.initial_state(model, q0, qd0, i=np.zeros(6))

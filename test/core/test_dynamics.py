@@ -1,18 +1,19 @@
 """Dynamics (docs/equations.md §6–8) against independent mechanics: potential and
 kinetic energy computed body by body from the kinematics alone, power balance
-along trajectories, and the equation-by-equation Newton-Euler reference."""
+along trajectories, and the equation-by-equation Newton-Euler reference.
+"""
 import warnings
 
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
+import pytest
 
+from _helpers import machine_dict, make_model, random_states
 from hexapod_control import dynamics as dyn
+from hexapod_control import kinematics as kin
 from hexapod_control._linalg import solve_one_list
 from hexapod_control.dynamics._fast import CHUNK
-from hexapod_control import kinematics as kin
 from hexapod_control.loader import model_from_dict
-from _helpers import machine_dict, make_model, random_states
 
 LAYOUTS = ['US', 'SU', 'SS']
 REACTION_FIELDS = ('strut_forces', 'cartesian_forces', 'axial', 'normal', 'universal_moments', 'N',
@@ -25,7 +26,8 @@ def _dot(a, b):
 
 def frictionless(layout, axial=None):
     """The shipped machine with friction off; ``axial`` = (Ī_aa1, Ī_aa2) overrides
-    the strut parts' axial inertias [kg·m²] (to make the strut spin matter)."""
+    the strut parts' axial inertias [kg·m²] (to make the strut spin matter).
+    """
     over = {'friction': {'coefficient': 0.0}}
     if axial is not None:
         s = machine_dict()['strut']
@@ -62,7 +64,8 @@ def potential_energy(m, q, g=None):
 
 def kinetic_energy(m, q, qd):
     """T body by body [J]: platform ½m v_g² + ½ωᵀĪ_pω; each strut part
-    ½m v_cᵀv_c + ½ω_sᵀĪω_s with Ī = Ī_aa nnᵀ + Ī_nn(I − nnᵀ) (Appendix (d))."""
+    ½m v_cᵀv_c + ½ω_sᵀĪω_s with Ī = Ī_aa nnᵀ + Ī_nn(I − nnᵀ) (Appendix (d)).
+    """
     sm = kin.strut_motion(m, q, qd, np.zeros_like(q))
     p1, p2 = m.strut.moving_part, m.strut.fixed_part
     rbar = sm.R @ m.platform.center_of_mass
@@ -92,7 +95,8 @@ def num_grad(f, x, h=1e-6):
 def test_independent_helpers():
     """The energy helpers themselves, on a machine with (almost) massless struts:
     V grows by m_p g per metre of lift, T of a translation is ½m_p|ẋ|², T of a
-    rotation about the COM is ½ωᵀĪ_pω."""
+    rotation about the COM is ½ωᵀĪ_pω.
+    """
     s = machine_dict()['strut']
     for part in ('moving_part', 'fixed_part'):
         s[part].update(mass=1e-12, inertia_axial=0.0, inertia_normal=1e-12)
@@ -133,7 +137,8 @@ def test_fused_path_equals_newton_euler_reference(spin_model):
 
 def test_paper_forms_of_the_strut_equations(spin_model):
     """(56) holds: lᵢnᵢ × Fᵢⁿ + mᵢcᵢ = Nᵢ; Fⁿ ⟂ n; (63) the platform's Newton
-    equation; (70) part 1's axial balance; (111) the whole strut's Newton equation."""
+    equation; (70) part 1's axial balance; (111) the whole strut's Newton equation.
+    """
     m = spin_model
     q, qd, qdd = random_states(m, 30, seed=32)
     sm = kin.strut_motion(m, q, qd, qdd)
@@ -171,7 +176,8 @@ def test_newton_euler_without_q_uses_working_branch():
 
 def test_static_forces_equal_potential_energy_gradient(fmodel):
     """At q̇ = q̈ = 0: τ = G = ∂V/∂q (virtual work), and the strut forces solve
-    (J⁻¹)ᵀF = ∂V/∂q, with V from the kinematics alone (central differences)."""
+    (J⁻¹)ᵀF = ∂V/∂q, with V from the kinematics alone (central differences).
+    """
     m = fmodel
     q, _, _ = random_states(m, 25, seed=41)
     z = np.zeros_like(q)
@@ -210,7 +216,8 @@ def test_gravity_argument(fmodel):
 
 def test_mass_matrix_two_assemblies(spin_model):
     """Energy-based M equals the paper's column-by-column Newton-Euler M (1e-10);
-    M is symmetric and positive definite on 60 random poses."""
+    M is symmetric and positive definite on 60 random poses.
+    """
     m = spin_model
     q, _, _ = random_states(m, 60, seed=51)
     M = dyn.mass_matrix(m, q)
@@ -273,11 +280,13 @@ def _trajectory(m, seed):
 def test_power_balance_along_trajectory(spin_model, gravity):
     """d/dt (T + V) = τ·q̇ = F·l̇ along a trajectory (4th-order central difference):
     checks every inertial, gyroscopic and strut-spin term at once.  The universal
-    joint moment does no work (ωᵢ·cᵢ = κ·cᵢ), so it holds for all three layouts."""
+    joint moment does no work (ωᵢ·cᵢ = κ·cᵢ), so it holds for all three layouts.
+    """
     m = spin_model
     q, qd, qdd = _trajectory(m, seed=61)
     g = m.gravity if gravity else np.zeros(3)
     t = np.linspace(0.0, 1.0, 41)
+
     def E(s):
         return kinetic_energy(m, q(s[:, None]), qd(s[:, None])) + potential_energy(m, q(s[:, None]), g)
 
@@ -297,7 +306,8 @@ def test_power_balance_along_trajectory(spin_model, gravity):
 def lagrange_forces(m, q, qd, qdd, h=1e-5):
     """τ = d/dt(∂T/∂q̇) − ∂T/∂q by finite differences of the body-by-body T alone
     (Lagrange's equations, no gravity).  ∂T/∂q̇ is an exact central difference
-    (T is quadratic in q̇); d/dt along q(t) = q + q̇t + ½q̈t²."""
+    (T is quadratic in q̇); d/dt along q(t) = q + q̇t + ½q̈t².
+    """
     p = lambda x, v: num_grad(lambda w: kinetic_energy(m, x, w), v, h=0.1)  # noqa: E731
     dp = (p(q + h * qd + 0.5 * h * h * qdd, qd + h * qdd)
           - p(q - h * qd + 0.5 * h * h * qdd, qd - h * qdd)) / (2 * h)
@@ -308,7 +318,8 @@ def test_lagrange_equations(spin_model):
     """Newton-Euler = Lagrange: τ(q, q̇, q̈) with G = 0 equals d/dt(∂T/∂q̇) − ∂T/∂q
     of the independent body-by-body T, coordinate by coordinate.  Unlike the
     power balance this also sees the workless terms (gyroscopic ω × Īω, the
-    strut-spin term Ī_aa s ṅ, Coriolis): at q̈ = 0 it checks N(q, q̇) alone."""
+    strut-spin term Ī_aa s ṅ, Coriolis): at q̈ = 0 it checks N(q, q̇) alone.
+    """
     m = spin_model
     q, qd, qdd = random_states(m, 12, seed=65, vmax=1.0, amax=3.0)
     for acc in (np.zeros_like(qdd), qdd):
@@ -349,7 +360,8 @@ def test_joint_space_and_drive_forms(fmodel):
 def test_terms_split(fmodel):
     """The paper's §9 term split: sums to τ_m/K_a; rigid = M_j l̈, coriolis = N_j,
     gravity = G_j = the static forces; coriolis vanishes at q̇ = 0; the inertial
-    terms vanish at q̇ = q̈ = 0; friction term zero with friction off."""
+    terms vanish at q̇ = q̈ = 0; friction term zero with friction off.
+    """
     m = fmodel
     dr = m.drive
     q, qd, qdd = random_states(m, 30, seed=72, vmax=0.5, amax=3.0)
@@ -387,7 +399,8 @@ def test_layouts_differ_only_through_strut_spin():
     (60) and Fⁿ (61) does not depend on the joint type — all three layouts give
     the same forces (1e-9).  With Ī_aa > 0 a universal joint makes the strut
     spin and transmits mᵢcᵢ: the forces differ, by an amount linear in Ī_aa
-    (F is affine in the inertia parameters).  At rest they agree again."""
+    (F is affine in the inertia parameters).  At rest they agree again.
+    """
     q, qd, qdd = random_states(frictionless('US'), 20, seed=81, vmax=0.5, amax=3.0)
     F0 = {lay: dyn.inverse_dynamics(frictionless(lay, axial=(0.0, 0.0)), q, qd, qdd) for lay in LAYOUTS}
     scale = np.abs(F0['SS'].strut_forces).max()
@@ -414,7 +427,8 @@ def test_layouts_differ_only_through_strut_spin():
 
 def _singular_case():
     """A US machine whose strut-1 pin u₁ is 12° from the strut at home (the model
-    accepts it), and a pose where strut 1 lies exactly along u₁: c₁·n₁ = 0."""
+    accepts it), and a pose where strut 1 lies exactly along u₁: c₁·n₁ = 0.
+    """
     d = machine_dict()
     d['friction']['coefficient'] = 0.0
     base = model_from_dict(d)
@@ -432,7 +446,8 @@ def _singular_case():
 
 def test_universal_joint_singularity_is_reported():
     """At c·n = 0: flagged, no exception and no warning from dynamics, the
-    undefined results NaN (never silent garbage); other poses of the batch intact."""
+    undefined results NaN (never silent garbage); other poses of the batch intact.
+    """
     m, q_s = _singular_case()
     assert_allclose(kin.inverse_position(m, q_s).n[0], m.joints.universal_axes[0], atol=1e-14)
     q, qd, qdd = random_states(m, 3, seed=91)
@@ -470,7 +485,8 @@ def test_universal_joint_singularity_is_reported():
 
 def test_batch_equals_one_by_one(fmodel):
     """(N, 6) and (2, 3, 6) batches equal single-pose calls (every field, every term);
-    the batch is split into chunks internally, so use more states than one chunk."""
+    the batch is split into chunks internally, so use more states than one chunk.
+    """
     m = fmodel
     n = CHUNK + 7
     q, qd, qdd = random_states(m, n, seed=101)
@@ -505,7 +521,8 @@ def test_friction_hook_power_and_paper_form(spin_model):
     """tau_a, tau_b act ON the struts (the platform gets −τ_a), so the drives must
     supply the friction power:  ΔF·l̇ = Δτ·q̇ = −Σ[τ_aᵢ·(ωᵢ − ω) + τ_bᵢ·ωᵢ]
     (the universal moment stays workless; with SS the dropped axial part meets
-    ωᵢ ⟂ nᵢ).  For SS also the paper's (107)–(109): Δτ = −J₂⁻ᵀC_f."""
+    ωᵢ ⟂ nᵢ).  For SS also the paper's (107)–(109): Δτ = −J₂⁻ᵀC_f.
+    """
     m = spin_model
     q, qd, qdd = random_states(m, 30, seed=111, vmax=0.5, amax=3.0)
     rng = np.random.default_rng(112)
@@ -532,7 +549,8 @@ def test_friction_hook_power_and_paper_form(spin_model):
 
 def test_inverse_dynamics_with_friction():
     """With the shipped μ = 0.1 (friction on by default): converged, the term split
-    still sums to τ_m/K_a, the friction term is F − F(friction off) and non-zero."""
+    still sums to τ_m/K_a, the friction term is F − F(friction off) and non-zero.
+    """
     m = make_model('US')
     q, qd, qdd = random_states(m, 8, seed=121, vmax=0.5, amax=2.0)
     r = dyn.inverse_dynamics(m, q, qd, qdd)
@@ -553,8 +571,9 @@ def test_inverse_dynamics_with_friction():
 def test_friction_one_pose_on_floats_equals_numpy(layout):
     """One pose: the float fixed point equals dynamics.solve_friction on numpy
     (same iteration count, every field, the term split), and a batch equals its
-    poses one by one (each state converges on its own)."""
-    fr = pytest.importorskip('hexapod_control.friction')
+    poses one by one (each state converges on its own).
+    """
+    pytest.importorskip('hexapod_control.friction')
     m = make_model(layout)
     q, qd, qdd = random_states(m, 12, seed=141, vmax=0.5, amax=3.0)
     batch = dyn.inverse_dynamics(m, q, qd, qdd)
@@ -587,7 +606,8 @@ def test_friction_guess_warm_start(layout):
     """A servo loop passing the previous cycle's result back as friction_guess:
     the same forces as a cold solve within the fixed point's tolerance, fewer
     iterations — one pose (float path) and batches; a pair works too, and a
-    result without torques (friction off) starts cold."""
+    result without torques (friction off) starts cold.
+    """
     pytest.importorskip('hexapod_control.friction')
     m = make_model(layout)
     q, qd, qdd = random_states(m, 20, seed=151, vmax=0.5, amax=3.0)
@@ -631,7 +651,8 @@ def test_single_pose_internals(monkeypatch):
     """The result of the single-pose path has every dataclass field (it is built
     without the frozen __init__), equals one built by it, and refuses attribute
     assignment; the 6×6 solve gives np.linalg.solve's answer, and NaN without
-    exception or warning when the matrix is exactly singular."""
+    exception or warning when the matrix is exactly singular.
+    """
     import dataclasses
     m = frictionless('US')
     q, qd, qdd = random_states(m, 1, seed=161)

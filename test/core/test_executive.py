@@ -1,6 +1,7 @@
 """The motion executive (hexapod_control.executive) call by call, no process:
 targets (accept, queue, refuse, reach), the refusal rules between targets and
-programs, the feed override's range."""
+programs, the feed override's range.
+"""
 import math
 
 import numpy as np
@@ -72,7 +73,8 @@ def _serve_offers(ex, ticks, plans, offers=()):
     """Real-time use of the executive as ik_node makes it: per tick, the
     offers due at that tick, the tick, then the plan the executive asks for
     (run at once here, as if the planner thread were instantaneous); the
-    number of plans is appended to ``plans``."""
+    number of plans is appended to ``plans``.
+    """
     offers = dict(offers)
     for k in range(ticks):
         if k in offers:
@@ -90,7 +92,8 @@ def _serve_offers(ex, ticks, plans, offers=()):
 
 def test_rapid_fire_targets_are_coalesced_and_the_last_one_is_reached(model):
     """100 targets a second (one per 10 ticks) for a second: the executive
-    plans a handful, never one per target, and ends at the last target."""
+    plans a handful, never one per target, and ends at the last target.
+    """
     home = model.home_pose
     ex = exe.Executive(model, home, T)
     rng = np.random.default_rng(3)
@@ -106,7 +109,8 @@ def test_rapid_fire_targets_are_coalesced_and_the_last_one_is_reached(model):
 def test_an_offered_target_is_planned_from_where_the_queue_then_ends(model):
     """A plan made while the queue moved on (the queued move became the
     running one) is not used: the target is offered again and planned from
-    the new end, so no move starts away from the previous one's end."""
+    the new end, so no move starts away from the previous one's end.
+    """
     home = model.home_pose
     ex = exe.Executive(model, home, T)
     a = home + np.array([0.01, 0, 0, 0, 0, 0])
@@ -209,7 +213,8 @@ def test_program_id_is_the_sha256_prefix():
 
 def test_a_program_runs_at_the_override_set_before_it(model):
     """Override 0.5 set while idle: the program's commanded speed never exceeds
-    half its F, from the first tick (no ramp from 1.0 at the start)."""
+    half its F, from the first tick (no ramp from 1.0 at the start).
+    """
     from hexapod_control import motion
     from hexapod_control.toolpath import load_setup
     limits = motion.MotionLimits()
@@ -228,7 +233,8 @@ def test_a_program_runs_at_the_override_set_before_it(model):
 
 def test_a_program_with_tool_changes_runs_to_done_without_a_jump(model):
     """G43 H1 / G43 H2 / G49 between moves: the program is accepted and runs; the
-    setpoints never jump (strut lengths move within the strut speed per tick)."""
+    setpoints never jump (strut lengths move within the strut speed per tick).
+    """
     from hexapod_control import motion
     from hexapod_control.toolpath import load_setup
     ex = exe.Executive(model, model.home_pose, T, setup=load_setup(), motion_limits=motion.MotionLimits())
@@ -255,7 +261,8 @@ def _gate(model, t0=100.0):
 def test_a_waiting_executive_publishes_nothing_and_refuses_requests(model):
     """wait_for_start: no setpoint (advance -> None), targets and programs
     refused NOT_STARTED (counted), until start_at; the start pose is never a
-    setpoint."""
+    setpoint.
+    """
     home = model.home_pose
     ex = exe.Executive(model, home, T, wait_for_start=True)
     assert ex.status.state == exe.WAITING and not ex.started
@@ -334,7 +341,8 @@ def test_the_start_gate_refuses_an_estimate_that_is_not_fresh(model, offset_s, c
 ])
 def test_the_start_gate_refuses_an_estimate_that_is_not_a_pose_to_start_from(model, q_fn, code):
     """Unreachable, singular, non-finite or malformed: refused with the
-    check_pose code behind ESTIMATE_ (the same code kinematics gives)."""
+    check_pose code behind ESTIMATE_ (the same code kinematics gives).
+    """
     q = q_fn(model.home_pose)
     if code is None:
         code = exe.ESTIMATE_PREFIX + kin.check_pose(model, q)[0].code
@@ -348,7 +356,8 @@ def test_the_start_gate_refuses_an_estimate_that_is_not_a_pose_to_start_from(mod
 def test_the_start_gate_times_out_says_why_and_still_accepts_afterwards(model):
     """The timeout is a fault to report (the message names START_TIMEOUT and
     the last refusal), not the end of the wait: a good estimate after it
-    still opens the gate."""
+    still opens the gate.
+    """
     g = _gate(model, t0=100.0)
     assert not g.timed_out(102.0) and g.timed_out(102.01)
     m = g.message(102.5)
@@ -364,7 +373,8 @@ def test_the_start_gate_times_out_says_why_and_still_accepts_afterwards(model):
 
 def test_the_start_timeout_is_reported_once_per_reason(model):
     """timeout_report: nothing before the timeout; then the message once, and
-    again only when the reason (the last refusal's code) changes."""
+    again only when the reason (the last refusal's code) changes.
+    """
     g = _gate(model, t0=100.0)
     assert g.timeout_report(101.0) is None                       # waiting, not a fault yet
     first = g.timeout_report(102.5)
@@ -409,7 +419,8 @@ def test_target_limits_from_parameters():
 def test_servo_ticks_advance_repeat_and_refuse(sim_time, max_step_ns):
     """The first tick advances by 0; later ones by the clock's increment; the
     time of the last advancing tick again is a repeat (nothing moves); a tick
-    back or too far ahead is refused and moves nothing."""
+    back or too far ahead is refused and moves nothing.
+    """
     st = exe.ServoTicks(T, sim_time)
     assert st.guard.max_step_ns == max_step_ns
     assert st.last_ns is None and st.count == 0
@@ -428,7 +439,8 @@ def test_servo_ticks_advance_repeat_and_refuse(sim_time, max_step_ns):
 
 def test_servo_ticks_adopt_a_restarted_clock():
     """A new timeline (a restarted simulation) is adopted after the guard's
-    run of agreeing ticks: that tick advances by 0, then the motion goes on."""
+    run of agreeing ticks: that tick advances by 0, then the motion goes on.
+    """
     st = exe.ServoTicks(T, True)
     st.step(100 * S)
     kinds = [st.step(k * NS) for k in range(1, st.guard.adopt_after + 1)]
@@ -462,7 +474,8 @@ def _poll_until(planner, want, timeout=120.0):
 
 def test_background_planner_starts_a_program_and_restores_the_switch_interval(model):
     """A program planned on the thread: poll() starts it (running) and, once
-    nothing is planned, the interpreter's switch interval is what it was."""
+    nothing is planned, the interpreter's switch interval is what it was.
+    """
     import sys
     from hexapod_control import motion
     from hexapod_control.toolpath import load_setup
@@ -487,7 +500,8 @@ def test_background_planner_starts_a_program_and_restores_the_switch_interval(mo
 
 def test_background_planner_turns_a_planner_bug_into_a_rejection(model, monkeypatch):
     """A planner that raises: the program is rejected as INTERNAL_PLANNING_ERROR
-    and the exception is handed back for the node to report; nothing moves."""
+    and the exception is handed back for the node to report; nothing moves.
+    """
     from hexapod_control import motion
     from hexapod_control.toolpath import load_setup
     ex = exe.Executive(model, model.home_pose, T, setup=load_setup(),
@@ -512,7 +526,8 @@ def test_background_planner_turns_a_planner_bug_into_a_rejection(model, monkeypa
 
 def test_background_planner_plans_offered_targets_and_the_last_one_is_reached(model):
     """offer_target (real time) + poll() after each tick: the targets are
-    planned on the thread and installed between ticks; the newest is reached."""
+    planned on the thread and installed between ticks; the newest is reached.
+    """
     import time
     ex = exe.Executive(model, model.home_pose, T)
     planner = exe.BackgroundPlanner(ex)

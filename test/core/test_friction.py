@@ -1,7 +1,7 @@
 """Coulomb joint friction (docs/equations.md §10): two constructions, signs, limits."""
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
+import pytest
 
 from hexapod_control import dynamics as dyn
 from hexapod_control import friction as fr
@@ -77,7 +77,8 @@ def test_no_coulomb_solution_is_reported_not_nan():
 
 def test_float_coulomb_equals_numpy():
     """The one-joint float construction used by the single-pose solve equals
-    coulomb_torque: random, near-Z, no-solution, zero-speed, μ = 0 and reversal cases."""
+    coulomb_torque: random, near-Z, no-solution, zero-speed, μ = 0 and reversal cases.
+    """
     R, w = _cases(seed=3)
     R = np.concatenate((R, [[0.0, 0.0, 1000.0], [1.0, 0.0, 1000.0], [300.0, -500.0, 200.0],
                             [0.0, 0.0, 0.0]]))
@@ -117,7 +118,8 @@ def friction_case(request):
 def test_batch_states_converge_independently(friction_case):
     """Each state iterates until it has converged itself: a batch equals its
     states solved one by one (same iteration counts), and the reactions equal
-    the reference Newton-Euler with the final torques."""
+    the reference Newton-Euler with the final torques.
+    """
     from hexapod_control import dynamics as dyn
     from hexapod_control import kinematics as kin
     m, q, qd, qdd, sm = friction_case
@@ -143,7 +145,8 @@ def test_batch_states_converge_independently(friction_case):
 
 def test_warm_start_same_forces_fewer_iterations(friction_case):
     """tau_guess = the converged torques of a nearby state (one 1 kHz servo
-    cycle earlier): the same fixed point within the tolerance, fewer updates."""
+    cycle earlier): the same fixed point within the tolerance, fewer updates.
+    """
     from hexapod_control import kinematics as kin
     m, q, qd, qdd, sm = friction_case
     dt = 1e-3

@@ -1,10 +1,10 @@
 """Kinematics against the paper and against finite differences (docs/equations.md §1, §3–5)."""
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
+import pytest
 
-from hexapod_control import kinematics as kin
 from _helpers import make_model, random_poses, random_states
+from hexapod_control import kinematics as kin
 
 # The paper's example: pose (30), its strut lengths (31) printed with 4 decimals.
 Q_PAPER = np.array([0.2, 0.3, -0.4, 0.1, -1.4, 0.1])
@@ -84,9 +84,11 @@ def test_rotation_is_proper_and_zxz(model):
     R = kin.rotation_zxz(e)
     assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-14)
     assert_allclose(np.linalg.det(R), 1.0, atol=1e-14)
+
     def rz(a):
         c, s = np.cos(a), np.sin(a)
         return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
     def rx(a):
         c, s = np.cos(a), np.sin(a)
         return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
@@ -137,7 +139,8 @@ def test_strut_acceleration_two_ways(layout_model):
     # and l̈ against a second difference of l along the trajectory q(t)
     h = 1e-4
     qt = lambda t: q + qd * t + 0.5 * qdd * t * t  # noqa: E731
-    ldd_n = (kin.strut_lengths(m, qt(h)) - 2 * kin.strut_lengths(m, qt(0)) + kin.strut_lengths(m, qt(-h))) / h**2
+    L = kin.strut_lengths
+    ldd_n = (L(m, qt(h)) - 2 * L(m, qt(0)) + L(m, qt(-h))) / h**2
     assert_allclose(sm.ldd, ldd_n, rtol=1e-5, atol=1e-5)
 
 
@@ -205,8 +208,8 @@ def test_strut_omega_alpha_spherical_vs_differences():
     # the paper's closed forms (49), (50)
     ip_a = np.cross(sm.n, sm.ad) / sm.l[..., None]
     assert_allclose(sm.omega_s, ip_a, atol=1e-14)
-    assert_allclose(sm.alpha_s, (np.cross(sm.n, sm.add) - 2 * sm.ld[..., None] * sm.omega_s) / sm.l[..., None],
-                    atol=1e-12)
+    alpha = (np.cross(sm.n, sm.add) - 2 * sm.ld[..., None] * sm.omega_s) / sm.l[..., None]
+    assert_allclose(sm.alpha_s, alpha, atol=1e-12)
 
 
 def test_universal_base_matches_paper_closed_forms():
@@ -288,14 +291,14 @@ def test_fk_failures_are_reported(model, case, reason):
         l[0] = model.strut.length_range[1] + 0.1
     elif case == 'triangle':
         l[0], l[1] = 1.0, 20.0
-        kw = dict(check_range=False)
+        kw = {'check_range': False}
     elif case == 'iteration_limit':
         l = kin.strut_lengths(model, Q_PAPER)
         q0 = TABLE_III[0]
-        kw = dict(max_iter=1)
+        kw = {'max_iter': 1}
     elif case == 'diverged':
         l = kin.strut_lengths(model, Q_PAPER)
-        kw = dict(max_step=0.05)
+        kw = {'max_step': 0.05}
     r = kin.forward_kinematics(model, l, q0, **kw)
     assert not r.converged
     assert r.reason == reason
@@ -343,7 +346,8 @@ def test_reachable_matches_check_pose(model):
 def test_strut_setpoints_agree_with_the_jacobian_formulation():
     """l, l̇, l̈ from the strut vectors differentiated directly equal (8), (15)
     and (23) through J⁻¹ and dJ⁻¹/dt, batched and for one sample, and l̇, l̈
-    agree with central differences of l along a smooth motion."""
+    agree with central differences of l along a smooth motion.
+    """
     from hexapod_control.loader import load_model
     m = load_model()
     rng = np.random.default_rng(7)

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import yaml
 
+from _helpers import machine_dict, MACHINE_FILE
 from hexapod_control.loader import load_model, model_from_dict, model_from_yaml
 from hexapod_control.model import ModelError, parse_model
-from _helpers import MACHINE_FILE, machine_dict
 
 
 def test_shipped_file_loads(model):
@@ -64,7 +64,8 @@ BAD = [
     ('drive.screw_pitch', 0.0, 'drive.screw_pitch', 'must be > 0'),
     ('motor.resistance', 'abc', 'motor.resistance', 'numeric'),
     ('platform.inertia', _mat([[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]), 'platform.inertia', 'not symmetric'),
-    ('platform.inertia', _mat([[1, 0, 0], [0, -1, 0], [0, 0, 1]]), 'platform.inertia', 'not positive definite'),
+    ('platform.inertia', _mat([[1, 0, 0], [0, -1, 0], [0, 0, 1]]), 'platform.inertia',
+     'not positive definite'),
     ('strut.length_range', [3.4, 4.0], 'strut.length_range', 'excludes the home pose'),
     ('strut.length_range', [4.0, 3.0], 'strut.length_range', 'min < max'),
     ('joints.base', 'ball', 'joints.base', 'must be one of'),
@@ -98,7 +99,8 @@ def test_universal_axis_parallel_to_strut_rejected(model):
 
 def test_home_pose_is_checked_by_the_loader():
     """model.parse_model checks each entry by itself; the home pose, which needs
-    inverse kinematics, is checked by the loader every machine goes through."""
+    inverse kinematics, is checked by the loader every machine goes through.
+    """
     d = machine_dict()
     d['strut']['length_range'] = [0.1, 0.2]
     assert parse_model(d).strut.length_range.tolist() == [0.1, 0.2]

@@ -1,16 +1,16 @@
 """The simulated machine behind plant_node (hexapod_control.simulated), no process:
-encoders, substeps, brakes and the drive watchdog, the actuator-force output."""
+encoders, substeps, brakes and the drive watchdog, the actuator-force output.
+"""
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose
+import pytest
 
+from _helpers import random_states
 from hexapod_control import brakes as br
 from hexapod_control import dynamics as dyn
 from hexapod_control import kinematics as kin
 from hexapod_control import plant
 from hexapod_control import simulated as sim
-
-from _helpers import random_states
 
 
 def _hold_voltage(model, m):
@@ -55,7 +55,8 @@ def test_encoder_noise_statistics_and_seed():
 
 def test_encoder_draws_position_then_rate_from_one_generator():
     """Reading by reading, the stream of default_rng(seed): six position draws,
-    then six rate draws (the order plant_node's runs are reproducible with)."""
+    then six rate draws (the order plant_node's runs are reproducible with).
+    """
     enc = sim.Encoder(0.0, 1e-6, 1e-3, seed=11)
     rng = np.random.default_rng(11)
     l, ld = np.full(6, 3.0), np.full(6, 0.1)
@@ -85,7 +86,8 @@ def test_substeps_of_a_period():
 @pytest.mark.parametrize('integrator', sim.INTEGRATORS)
 def test_substeps_equal_repeated_single_steps(model, integrator):
     """One period of n substeps is n steps of the integrator, bit for bit, and
-    n one-substep periods of the machine."""
+    n one-substep periods of the machine.
+    """
     q0 = model.home_pose + np.array([0.01, -0.02, 0.015, 0.02, -0.01, 0.01])
     dt, n = 2.5e-4, 4
     m = sim.SimulatedMachine(model, q0, dt, n, integrator, hold_at_start=False)
@@ -112,7 +114,7 @@ def test_friction_uses_rk4(model):
     assert model.friction.enabled and m.friction and m.integrator == 'rk4' and m.fast is None
     m = sim.SimulatedMachine(model, model.home_pose, 1e-3, 1, 'frozen', friction=False)
     assert not m.friction and m.integrator == 'frozen' and m.fast is not None
-    for bad in (dict(integrator='euler'), dict(effort='torque'), dict(n_substeps=0)):
+    for bad in ({'integrator': 'euler'}, {'effort': 'torque'}, {'n_substeps': 0}):
         with pytest.raises(ValueError):
             sim.SimulatedMachine(model, model.home_pose, 1e-3, **bad)
 
@@ -207,7 +209,8 @@ def test_watchdog_coast_holds_zero_voltage(model):
 def test_actuator_forces_are_the_newton_euler_strut_forces(model):
     """(82) solved for F with the plant's forward dynamics = the drive force fᵢ
     (70) of the Newton-Euler inverse dynamics at the acceleration the plant
-    has; batched."""
+    has; batched.
+    """
     q, qd, _ = random_states(model, 8, seed=21, vmax=0.2)
     rng = np.random.default_rng(22)
     i = rng.uniform(-5.0, 5.0, (8, 6))
@@ -229,7 +232,8 @@ def test_at_rest_the_actuator_forces_hold_the_platform_against_gravity(model):
     """Holding currents at rest: the actuator forces balance gravity by virtual
     work, Fᵀδl = δV_g, i.e. J⁻ᵀF = ∂V_g/∂q — here the numerical gradient of
     ``plant.potential_energy`` (positions of the COMs only, no dynamics); and
-    F = K_t i / K_a (no strut motion)."""
+    F = K_t i / K_a (no strut motion).
+    """
     q = random_states(model, 1, seed=31)[0][0]
     m = sim.SimulatedMachine(model, q, 1e-3, 1, 'rk4', effort='actuator')
     F = m.actuator_force()
@@ -258,7 +262,7 @@ def test_frozen_window_force_is_close_to_the_exact_one(model):
 
 def test_feedback_is_the_encoders_reading_of_the_state(model):
     q0 = model.home_pose + np.array([0.0, 0.01, 0.0, 0.01, 0.0, 0.0])
-    enc = dict(resolution=1e-8, noise=1e-7, velocity_noise=1e-4, seed=4)
+    enc = {'resolution': 1e-8, 'noise': 1e-7, 'velocity_noise': 1e-4, 'seed': 4}
     m = sim.SimulatedMachine(model, q0, 1e-3, 1, 'rk4', encoder=sim.Encoder(**enc),
                              hold_at_start=False)
     m.step(_hold_voltage(model, m) + 5.0)

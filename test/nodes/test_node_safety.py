@@ -3,20 +3,18 @@
 Each test starts only the processes it needs (installed executables, like
 ``ros2 run``) and drives them from a probe node.
 """
-import math
 import signal
 import time
 
 import numpy as np
 import pytest
-import yaml
 from std_msgs.msg import Bool
+import yaml
 
 from hexapod_control import conversions as cv
 from hexapod_control import kinematics as kin
 from hexapod_control.loader import load_model
-
-from ros_helpers import LIB, ROOT, SHARE, Launcher, Probe, diagnostics_of, require_install
+from ros_helpers import diagnostics_of, require_install, ROOT
 
 NAMES = [f'strut_{i}' for i in range(1, 7)]
 POSE = ['x', 'y', 'z', 'phi', 'theta', 'psi']
@@ -93,7 +91,8 @@ def test_fk_reseeds_from_the_commanded_pose_and_never_publishes_a_failure(launch
     """fk_node, fed strut lengths of a pose 0.2 m from its last estimate (beyond
     the 0.05 m divergence guard), fails from its warm start, retries from the
     commanded pose (setpoint/pose) and publishes the true pose; lengths no
-    pose has are never published and are reported."""
+    pose has are never published and are reported.
+    """
     require_install('fk_node')
     model = load_model()
     launcher.start('fk_node')
@@ -141,7 +140,8 @@ def test_feedforward_step_bound_follows_the_stamp_gap_and_holds_on_a_jump(launch
     20 mm after one period is refused, and the machine is then held, under
     control, at the last accepted pose (setpoint lengths of it, at rest).
     The feedback here is made up (it jumps with the setpoint, 20 mm from the
-    hold): the following-error trip, which would take over, is off."""
+    hold): the following-error trip, which would take over, is off.
+    """
     require_install('feedforward_node')
     model = load_model()
     # the stamps advance by exact periods, slower than the wall clock: a stamp
@@ -184,9 +184,10 @@ def test_feedforward_step_bound_follows_the_stamp_gap_and_holds_on_a_jump(launch
 
 
 def test_realtime_priority_is_applied_to_every_thread_or_reported(launcher, probe):
-    """cpu_affinity pins every thread of the node; realtime_priority: every thread of the node runs SCHED_FIFO at it (the
-    executor's timer thread, created later, inherits it), or — where the OS
-    refuses — the node runs normally and WARNs with the reason."""
+    """Affinity and priority: cpu_affinity pins every thread of the node; realtime_priority:
+    every thread of the node runs SCHED_FIFO at it (the executor's timer thread, created
+    later, inherits it), or — where the OS refuses — the node runs normally and WARNs with the reason.
+    """
     import os
     require_install('fk_node')
     cpu = os.cpu_count() - 1
@@ -215,7 +216,8 @@ def test_servo_timers_tick_at_their_phase_of_the_period(launcher, probe):
     after each multiple of the period on the system clock, plant_node's feedback
     just after the multiple (its stamp is taken after the step); with another
     phase the stamps move with it.  Period 10 ms, so that the wake-up latency of
-    a loaded machine (~0.1-1 ms) stays small against it."""
+    a loaded machine (~0.1-1 ms) stays small against it.
+    """
     require_install('ik_node', 'plant_node')
     P = 10_000_000
     launcher.start('plant_node', params={'control_period': 0.01, 'integration_step': 0.01,
@@ -249,7 +251,8 @@ def test_feedforward_reports_its_own_latency_in_real_time(launcher, probe):
     setpoints, how old each setpoint is when its callback starts and when the
     voltages computed from it are sent; /diagnostics carries the window's
     median, p99, largest and the count over one control period (bench/ros_loop.py
-    reads them).  Setpoints from ik_node at 100 Hz, feedback by hand."""
+    reads them).  Setpoints from ik_node at 100 Hz, feedback by hand.
+    """
     require_install('ik_node', 'feedforward_node')
     model = load_model()
     launcher.start('ik_node', params={'control_period': 0.01, 'start_from': 'start_pose'})
@@ -279,7 +282,8 @@ def test_feedforward_reports_its_own_latency_in_real_time(launcher, probe):
 
 def test_nodes_freeze_the_start_up_heap_and_report_collections(launcher, probe):
     """runner.run freezes what start-up built (gc.freeze): /diagnostics says how
-    many objects, and counts the collections of the loop and their longest pause."""
+    many objects, and counts the collections of the loop and their longest pause.
+    """
     require_install('ik_node')
     launcher.start('ik_node')
     probe.sub('diagnostics')
@@ -292,7 +296,8 @@ def test_nodes_freeze_the_start_up_heap_and_report_collections(launcher, probe):
 
 def test_plant_coasts_and_reports_without_commands(launcher, probe):
     """on_command_timeout: coast (for studies; the default brakes): zero voltage
-    after command_timeout, a WARN, time and feedback go on."""
+    after command_timeout, a WARN, time and feedback go on.
+    """
     require_install('plant_node')
     pl = launcher.start('plant_node', params={'command_timeout': 0.2, 'marker_period': 0.0,
                                               'on_command_timeout': 'coast'})
@@ -336,7 +341,8 @@ def test_plant_coasts_and_reports_without_commands(launcher, probe):
 
 def _plant_rig(launcher, probe, **params):
     """plant_node alone in real time: (feedback deque, voltage and drive_enable
-    publishers, moved(since) -> largest strut travel [m] since then)."""
+    publishers, moved(since) -> largest strut travel [m] since then).
+    """
     require_install('plant_node')
     launcher.start('plant_node', params={'marker_period': 0.0, **params})
     fb = probe.sub('strut_feedback')
@@ -363,7 +369,8 @@ def _send_until_taken(probe, send):
 
 def _holding_voltages(probe, model):
     """The voltages that hold the platform at rest where plant_node reports it
-    (R times the holding currents at its pose)."""
+    (R times the holding currents at its pose).
+    """
     import json
 
     from hexapod_control import plant
@@ -388,7 +395,8 @@ def _plant_values(probe, pred, what, timeout=20.0):
 def _released_only_by_a_command_that_takes_the_weight(probe, send, volts, moved, since, then):
     """Re-enabled: zero voltage (a stopped controller's output) leaves the
     brakes on — nothing moved since ``since`` — then the command ``then``
-    releases them."""
+    releases them.
+    """
     volts[0] = [0.0] * 6
     pump(probe, 0.5, send)
     assert moved(since) == 0.0
@@ -403,7 +411,8 @@ def test_plant_stands_on_its_brakes_while_the_drives_are_disabled(launcher, prob
     and stay, whatever voltage comes.  A true releases nothing while the
     commands are the zero voltage of a stopped controller (a stray true never
     drops the platform); the first command that takes the weight releases
-    them, and the voltages act again."""
+    them, and the voltages act again.
+    """
     # commands at ~100 Hz from the probe: a generous watchdog keeps its stop out of this test
     fb, pub_v, pub_en, moved = _plant_rig(launcher, probe, command_timeout=2.0)
     volts = [[30.0] * 6]                               # far from holding: the struts run
@@ -432,7 +441,8 @@ def test_plant_brakes_on_command_timeout_latched_until_reenabled(launcher, probe
     COMMAND_TIMEOUT_STOP with its stop category on /diagnostics; commands
     alone (even holding ones) do not release, nor does a drive_enable true
     with zero voltage (the controller's stop output); a true after the stop
-    and a holding command do, and the platform stays where it stopped."""
+    and a holding command do, and the platform stays where it stopped.
+    """
     model = load_model()
     fb, pub_v, pub_en, moved = _plant_rig(launcher, probe, command_timeout=0.2)
     pub_en.publish(Bool(data=True))                     # enabled before the stop: does not count
@@ -472,7 +482,8 @@ def test_lockstep_cycle_goes_on_after_hostile_setpoints_and_stamps(launcher, pro
     setpoint and a feedback stamped a year ahead, a truncated message.  Each
     is refused with its code, and every step still gets its voltages (before:
     FloatingPointError after the stamp was marked done, and the loop stopped
-    for good; a future stamp made the genuine stream 'backwards')."""
+    for good; a future stamp made the genuine stream 'backwards').
+    """
     from rosgraph_msgs.msg import Clock
     require_install('feedforward_node')
     model = load_model()
@@ -525,7 +536,8 @@ def test_lockstep_cycle_goes_on_after_hostile_setpoints_and_stamps(launcher, pro
 
 def test_path_through_a_singularity_is_refused(launcher, probe, tmp_path):
     """A target whose end pose is fine but whose straight path crosses the
-    Euler formulation singularity (a machine file with a wide |sin θ| margin)."""
+    Euler formulation singularity (a machine file with a wide |sin θ| margin).
+    """
     require_install('ik_node')
     with open(ROOT / 'config' / 'hexapod.yaml') as f:
         d = yaml.safe_load(f)
@@ -603,7 +615,8 @@ def test_nodes_stop_cleanly_on_signals(launcher, probe, sig):
 def _rest_voltages(model, q):
     """The voltages of a cycle at rest at pose q with no strut error: the
     feedforward at rest (q̇ = q̈ = 0) through (94), (95) — no PD+I, no di/dt,
-    no back-emf."""
+    no back-emf.
+    """
     from hexapod_control import drives
     from hexapod_control import dynamics as dyn
     z = np.zeros(6)
@@ -616,7 +629,8 @@ class _Rig:
     """feedforward_node alone in real time (sync latest), fed by hand: ``send(q,
     l)`` publishes feedback lengths l (at rest) and the setpoint q (at rest)
     with one stamp, 2 control periods after the previous (the step bound
-    then allows 10 mm)."""
+    then allows 10 mm).
+    """
 
     def __init__(self, launcher, probe):
         require_install('feedforward_node')
@@ -653,7 +667,8 @@ class _Rig:
 
     def trip(self, q1):
         """Flow at home, then a setpoint at q1 with the feedback left at home:
-        the strut error l(q1) - l(q0) trips the node; returns its diagnostics."""
+        the strut error l(q1) - l(q0) trips the node; returns its diagnostics.
+        """
         probe = self.probe
         probe.wait_for(lambda: self.send(self.q0, self.l0) or len(self.jf) > 5, 10,
                        'feedforward flowing')
@@ -673,7 +688,8 @@ def test_following_error_trips_into_a_hold_and_resets_only_near_the_machine(laun
     whatever the setpoint: with the feedback at those lengths the voltages are
     those of a cycle at rest at the last accepted pose.  The reset is refused
     while the setpoint is far from the machine and accepted once it is back;
-    the node then follows setpoints again."""
+    the node then follows setpoints again.
+    """
     rig = _Rig(launcher, probe)
     model, q0, l0 = rig.model, rig.q0, rig.l0
     q1 = q0 + np.array([0.0, 0.008, 0.0, 0.0, 0.0, 0.0])
@@ -737,7 +753,8 @@ def test_following_error_hold_lost_zeroes_the_voltage_latched(launcher, probe):
     """Stage 2: while holding, a strut that leaves its held length by less than
     the limit is pulled back (its voltage below the rest value, the others
     at it); by more than the limit the hold has failed: zero voltage,
-    FOLLOWING_ERROR_STOP, latched also when the strut comes back."""
+    FOLLOWING_ERROR_STOP, latched also when the strut comes back.
+    """
     rig = _Rig(launcher, probe)
     model, q0, l0 = rig.model, rig.q0, rig.l0
     q1 = q0 + np.array([0.0, 0.008, 0.0, 0.0, 0.0, 0.0])

@@ -1,7 +1,7 @@
 """The ROS adapter layer without processes: contract, conversions, parameter specs."""
 import math
-import re
 from pathlib import Path
+import re
 
 import numpy as np
 import pytest
@@ -86,7 +86,8 @@ def test_contract_refuses_malformed_services(broken, match):
 
 def test_no_topic_name_is_spelled_in_node_code():
     """Topic and service names come from the contract only (ROS name literals in
-    code are a bug)."""
+    code are a bug).
+    """
     c = load_contract()
     names = {t.name for t in c.topics.values()} | {c.name('feedforward_terms', term=t) for t in c.terms()}
     names |= {sv.name for sv in c.services.values()}
@@ -113,7 +114,8 @@ def test_pose_round_trip_and_quaternion(model):
 
 def test_quaternion_closed_form_equals_the_matrix_route():
     """qz(φ) qx(θ) qz(ψ) in closed form = Shepperd's quaternion of Rz Rx Rz,
-    w >= 0, also at θ = 0, ±π and across the ±π branch of φ + ψ."""
+    w >= 0, also at θ = 0, ±π and across the ±π branch of φ + ψ.
+    """
     rng = np.random.default_rng(3)
     e = np.concatenate((rng.uniform(-4, 4, (500, 3)),
                         [[0.0, 0.0, 0.0], [1.0, 0.0, 2.0], [0.3, np.pi, -0.2], [2.0, -np.pi, 1.2],
@@ -284,7 +286,8 @@ def test_default_gains_keep_the_sampled_loop_stable(model, period):
     motor R/L/back-emf, ZOH, PD+I with L di/dt) has every pole inside the unit
     circle with the lockstep timing (no delay) and the real-time one (one
     period), and keeps at least the 1 kHz design's margins: every gain ×5 or 8
-    more periods of delay.  The 1 ms gains at 4 ms do not (×1.6, 2 periods)."""
+    more periods of delay.  The 1 ms gains at 4 ms do not (×1.6, 2 periods).
+    """
     from hexapod_control.control import default_gains, loop_poles
     g = default_gains(model, period)
     w = 2 * math.pi * 25.0 * min(1.0, 0.001 / period)
@@ -311,7 +314,8 @@ def test_loop_poles_match_the_continuous_loop_at_a_short_period(model):
     10 µs): with the inductance term the commanded current is imposed, and the
     back-emf of the strut rate acts through the electrical lag:
     (M s³ + Kd s² + Kp s + Ki)(R + L s) + K_t K_b (2πn/p)/K_a s² = 0.
-    Its four roots map to poles z = e^(sT)."""
+    Its four roots map to poles z = e^(sT).
+    """
     from hexapod_control.control import default_gains, loop_poles
     g = default_gains(model)
     T = 1e-5
@@ -351,7 +355,8 @@ def test_params_file_names_only_declared_parameters(node):
 def test_window_samples_percentiles_equal_numpy(n):
     """feedforward_node's latency report: numpy's linear-interpolation
     percentiles (without numpy), the count strictly over the period, and a new
-    window after each report."""
+    window after each report.
+    """
     from hexapod_control.timing import WindowSamples
     rng = np.random.default_rng(n)
     x = rng.integers(50_000, 3_000_000, n).tolist()
@@ -376,7 +381,8 @@ def test_window_samples_percentiles_equal_numpy(n):
 def test_periodic_report_waits_for_the_end_of_a_servo_cycle(ros_context):
     """While a node's servo cycles run, its periodic /diagnostics report goes
     out at the end of the next cycle (the idle part of the period), not at the
-    timer's instant; without cycles, at the timer's instant."""
+    timer's instant; without cycles, at the timer's instant.
+    """
     from hexapod_control.nodes.feedforward_node import FeedforwardNode
     node = FeedforwardNode(context=ros_context)
     try:

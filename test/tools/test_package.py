@@ -2,9 +2,9 @@
 import ast
 import filecmp
 import os
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -138,8 +138,8 @@ def _core_modules():
 @pytest.mark.parametrize('module', _core_modules())
 def test_core_module_does_not_import_rclpy(module):
     code = (f'import sys, importlib; importlib.import_module({module!r}); '
-            "bad = sorted(m for m in sys.modules if m == 'rclpy' or m.startswith('rclpy.')); "
-            "assert not bad, bad")
+            'bad = sorted(m for m in sys.modules if m == "rclpy" or m.startswith("rclpy.")); '
+            'assert not bad, bad')
     proc = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, f'{module}:\n{proc.stdout}{proc.stderr}'
@@ -174,7 +174,8 @@ UPWARD_ALLOWED = {}
 def _package_imports():
     """{module: {(imported module, private names taken, line)}} over the
     package's .py files (relative imports, also those inside functions);
-    ``kin._name`` attribute reads of an imported module count as private names."""
+    ``kin._name`` attribute reads of an imported module count as private names.
+    """
     pkg = ROOT / PKG
     out = {}
     for f in sorted(pkg.rglob('*.py')):
@@ -214,11 +215,12 @@ def _layer(mod: str) -> int:
 
 
 def test_imports_point_down_the_layers_without_circles_or_private_names():
-    """model → kinematics → dynamics/friction → drives/plant/control/motion →
+    """Layers model → kinematics → dynamics/friction → drives/plant/control/motion →
     the ROS boundary (contract, conversions) → nodes → tools: every import
     points down (or stays in its layer), none forms a circle, and no module
     takes another's private names (``_x``; a private *module* such as
-    ``_linalg`` is the place for shared helpers)."""
+    ``_linalg`` is the place for shared helpers).
+    """
     imports = _package_imports()
     problems = []
     graph = {m: set() for m in imports}
