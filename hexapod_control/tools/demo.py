@@ -624,8 +624,7 @@ def make_parser():
                    help='real time: SCHED_FIFO priority of the loop (plant, ik, feedforward and '
                         "the demo's interpolator; fk_node one less; default 0: normal "
                         'scheduling).  The recorder stays at normal priority: on a machine the '
-                        'loop nearly fills, it starves (here the FIFO writers then spun in the '
-                        'kernel: use it only with cores to spare)')
+                        'loop nearly fills, it starves: use it only with cores to spare)')
     p.add_argument('--friction', nargs='?', const='compensated', default=None,
                    choices=FRICTION_MODES, metavar='{compensated,uncompensated,off}',
                    help='simulate the joint friction in the plant (a much slower step) and '

@@ -6,11 +6,10 @@ transient of the feedback's integrator it brings, just before the part).
 
 Payload.  The plant's platform is 20 % heavier (and its inertia), its centre
 of mass 32 mm away from the controller's.  The lockstep run is
-deterministic: on the quarter circle it gives 0.17 µm RMS contour error with
-the feedforward against 2.11 µm with feedback only, a ratio of 12.3 (44 with
-the exact model; docs/demo.md has the table; run in the order feedforward,
-feedback_only; the other order changes the feedforward's start, not its
-circle).  The test asks for half of that ratio (6): a model 20 % off must
+deterministic: docs/demo.md's table has its contour errors with the
+feedforward and with feedback only, and their ratio (run in the order
+feedforward, feedback_only; the other order changes the feedforward's start,
+not its circle).  The test asks for about half of that ratio (6): a model 20 % off must
 still leave the feedforward far ahead, and the margin covers another
 platform's floating point, not the host's speed (lockstep does not depend on
 it).
