@@ -97,7 +97,8 @@ class PlantNode(HexapodNode):
                   '(82), one more forward-dynamics call) or motor (K_t i / K_a, free)',
                   choices=('actuator', 'motor'), read_only=True),
         ParamSpec('integrator', 'frozen', 'plant integrator: frozen (coefficients frozen per 4 ms '
-                  'window, exact steps, far cheaper than RK4; its error against RK4 is bounded in the tests) or rk4 '
+                  'window, exact steps, far cheaper than RK4; its error against RK4 is bounded in '
+                  'the tests) or rk4 '
                   '(plant.step, the reference; always used with friction); '
                   'frozen takes effort: actuator from its window model (no extra dynamics call)',
                   choices=('frozen', 'rk4'), read_only=True),
