@@ -33,6 +33,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from . import kinematics as kin
+from .plausibility import InputError   # defined in the core: core rules refuse inputs too
 
 __all__ = [
     'InputError', 'NON_FINITE', 'BAD_LENGTH', 'BAD_JOINT_NAMES', 'BAD_QUATERNION', 'BAD_FRAME',
@@ -74,15 +75,6 @@ STAMP_AGE = 10.0              # s
 # |‖q‖ − 1| above this is refused as "not a unit quaternion" (a float32
 # round trip or a hand-typed 4-decimal quaternion stays well inside).
 QUATERNION_TOLERANCE = 1e-3
-
-
-class InputError(ValueError):
-    """A message was refused: ``code`` (stable, for counting) and a message."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(f'{code}: {message}')
-        self.code = code
-        self.reason = message
 
 
 # ---------------------------------------------------------------- time ----

@@ -42,7 +42,10 @@ Shipped machine: pₒ within [−6.2, 6.2] × [−1.6, 7.5] × [−5.5, 6.5] m; 
 ≤ 565 kN; voltages ≤ 1500 V.
 
 numpy only; the check itself (raising the refusal) is
-``conversions.check_box``.
+``conversions.check_box``.  :class:`InputError`, the refusal of an input with
+a stable code, lives here, below every module that refuses inputs: the
+boundary (``conversions``, which re-exports it) and core rules such as
+``supervision``'s setpoint gate.
 """
 from __future__ import annotations
 
@@ -52,10 +55,19 @@ from typing import Mapping
 
 import numpy as np
 
-__all__ = ['PHYSICAL_MARGIN', 'ANGLE_BOUND', 'Box', 'InputBounds']
+__all__ = ['PHYSICAL_MARGIN', 'ANGLE_BOUND', 'InputError', 'Box', 'InputBounds']
 
 PHYSICAL_MARGIN = 10.0        # k: generous factor on the machine's physical speeds and forces
 ANGLE_BOUND = 2 * math.pi     # rad, |φ|, |θ|, |ψ|
+
+
+class InputError(ValueError):
+    """An input was refused: ``code`` (stable, for counting) and a message."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(f'{code}: {message}')
+        self.code = code
+        self.reason = message
 
 
 @dataclass(frozen=True)
