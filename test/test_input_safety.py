@@ -375,43 +375,43 @@ def test_a_numeric_failure_in_a_cycle_sends_the_hold_for_its_stamp(ff_node, mode
     equal to a normal cycle there — marks the stamp done and counts it; the
     next stamp is computed normally.  (Before: FloatingPointError after the
     stamp was marked done, no voltages, the lockstep loop stopped.)"""
-    from hexapod_control.nodes import feedforward_node as ffm
+    from hexapod_control import supervision as sv      # its cycle calls dyn.inverse_dynamics
     node = ff_node
     _lockstep(node, model, 1_000_000)
-    assert len(node.pub_v.sent) == 1 and node.done_stamp == 1_000_000
+    assert len(node.pub_v.sent) == 1 and node.ctl.sync.done == 1_000_000
     normal = np.frombuffer(node.pub_v.sent[-1][-48:], '<f8').copy()
-    real = ffm.dyn.inverse_dynamics
+    real = sv.dyn.inverse_dynamics
 
     def failing(model_, q, qd, qdd, **kw):
         if np.any(qd != 0):
             raise FloatingPointError('overflow encountered in multiply')
         return real(model_, q, qd, qdd, **kw)
-    monkeypatch.setattr(ffm.dyn, 'inverse_dynamics', failing)
+    monkeypatch.setattr(sv.dyn, 'inverse_dynamics', failing)
     qd = np.array([1e-3, 0, 0, 0, 0, 0])
     _lockstep(node, model, 2_000_000, qd=qd)
-    assert len(node.pub_v.sent) == 2 and node.done_stamp == 2_000_000
+    assert len(node.pub_v.sent) == 2 and node.ctl.sync.done == 2_000_000
     held = np.frombuffer(node.pub_v.sent[-1][-48:], '<f8')
     np.testing.assert_allclose(held, normal, rtol=1e-9)              # the hold at rest
-    assert node.numeric_failures == 1
+    assert node.ctl.numeric_failures == 1
     assert node.diag.rejections['rejected.cycle.NUMERIC_FAILURE'] == 1
     # the same stamp again (a re-published feedback): nothing more is sent
     _lockstep(node, model, 2_000_000, sp=False)
     assert len(node.pub_v.sent) == 2
-    monkeypatch.setattr(ffm.dyn, 'inverse_dynamics', real)
+    monkeypatch.setattr(sv.dyn, 'inverse_dynamics', real)
     _lockstep(node, model, 3_000_000, qd=qd)
-    assert len(node.pub_v.sent) == 3 and node.numeric_failures == 1
+    assert len(node.pub_v.sent) == 3 and node.ctl.numeric_failures == 1
 
 
 def test_the_hold_failing_too_ends_in_zero_voltage(ff_node, model, monkeypatch):
-    from hexapod_control.nodes import feedforward_node as ffm
+    from hexapod_control import supervision as sv      # its cycle calls dyn.inverse_dynamics
     node = ff_node
     _lockstep(node, model, 1_000_000)
 
     def broken(*a, **k):
         raise np.linalg.LinAlgError('singular matrix')
-    monkeypatch.setattr(ffm.dyn, 'inverse_dynamics', broken)
+    monkeypatch.setattr(sv.dyn, 'inverse_dynamics', broken)
     _lockstep(node, model, 2_000_000)
-    assert len(node.pub_v.sent) == 2 and node.done_stamp == 2_000_000
+    assert len(node.pub_v.sent) == 2 and node.ctl.sync.done == 2_000_000
     assert not np.any(np.frombuffer(node.pub_v.sent[-1][-48:], '<f8'))
 
 
@@ -435,7 +435,7 @@ def test_hostile_setpoints_leave_the_lockstep_cycle_untouched(ff_node, model):
         assert e.value.code == code
     assert len(node.pub_v.sent) == 1 and node.sp_guard.last == 1_000_000
     node.on_setpoint(w.encode(t, model.home_pose, z, z))
-    assert len(node.pub_v.sent) == 2 and node.done_stamp == t and node.numeric_failures == 0
+    assert len(node.pub_v.sent) == 2 and node.ctl.sync.done == t and node.ctl.numeric_failures == 0
 
 
 def test_a_following_error_hold_holds_where_the_struts_stand_after_a_watchdog_stop(ff_node, model):
@@ -452,16 +452,16 @@ def test_a_following_error_hold_holds_where_the_struts_stand_after_a_watchdog_st
     node.on_feedback(cdr.JointStateWriter(NAMES).encode(3_000_000, l_home, z, z))
     # 2 periods after the last setpoint: within the step bound, beyond the limit
     node.on_setpoint(cdr.TrajectoryWriter(POSE, 'world').encode(3_000_000, far, z, z))
-    assert node.fault_code == 'FOLLOWING_ERROR_HOLD'
-    np.testing.assert_array_equal(node.hold_sp[3], l_home)
+    assert node.ctl.supervisor.fault == 'FOLLOWING_ERROR_HOLD'
+    np.testing.assert_array_equal(node.ctl.supervisor.hold, l_home)
     # feedback comes back from struts that stand 1 mm elsewhere, without a watchdog stop: kept
     l_moved = l_home + 1e-3
     node.on_feedback(cdr.JointStateWriter(NAMES).encode(4_000_000, l_moved, z, z))
-    np.testing.assert_array_equal(node.hold_sp[3], l_home)
+    np.testing.assert_array_equal(node.ctl.supervisor.hold, l_home)
     # after a watchdog stop: the hold moves to where they stand
     node.watchdog.tripped = True                  # (on_watchdog_timer, after feedback_timeout)
     node.on_feedback(cdr.JointStateWriter(NAMES).encode(5_000_000, l_moved, z, z))
-    np.testing.assert_array_equal(node.hold_sp[3], l_moved)
-    assert node.fault_code == 'FOLLOWING_ERROR_HOLD' and not node.watchdog.tripped
+    np.testing.assert_array_equal(node.ctl.supervisor.hold, l_moved)
+    assert node.ctl.supervisor.fault == 'FOLLOWING_ERROR_HOLD' and not node.watchdog.tripped
     node.on_setpoint(cdr.TrajectoryWriter(POSE, 'world').encode(5_000_000, far, z, z))
-    np.testing.assert_array_equal(node.hold_sp[3], l_moved)     # the cycle regulates to it
+    np.testing.assert_array_equal(node.ctl.supervisor.hold, l_moved)     # the cycle regulates to it

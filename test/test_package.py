@@ -158,7 +158,7 @@ LAYERS = (
     {'_linalg', 'timing', 'plausibility', 'brakes', 'cdr', 'model'},
     {'kinematics', 'toolpath', 'gcode'},
     {'friction', 'dynamics', 'trajectory'},
-    {'drives', 'plant', 'control', 'motion', 'drivecheck', 'executive'},
+    {'drives', 'plant', 'control', 'motion', 'drivecheck', 'executive', 'supervision'},
     {'contract', 'conversions'},
     {'nodes'},
     {'tools'},
