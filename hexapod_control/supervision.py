@@ -516,6 +516,23 @@ class FeedforwardController:
             self.servo.reset()
         return ok, msg
 
+    def status(self, reset_service: str) -> tuple[int, str]:
+        """The controller's state for diagnostics: ``(level, message)``, level
+        0 ok, 1 warn, 2 error (diagnostic_msgs' levels); a following-error
+        fault outranks the rest (``reset_service``: the reset's name)."""
+        wd = self.watchdog
+        level, msg = 0, 'running'
+        if not wd.fed:
+            level, msg = 1, 'waiting for strut_feedback'
+        elif wd.expired:
+            level, msg = 2, f'no strut_feedback for {wd.age():.3f} s: zero voltage'
+        elif self.gate.last is None:
+            level, msg = 1, 'waiting for setpoint/cartesian'
+        if self.supervisor.fault:
+            msg = self.supervisor.message(reset_service) + ('' if level < 2 else f'; {msg}')
+            level = 2
+        return level, msg
+
     def values(self) -> dict:
         """The counters and state for diagnostics (strut_error_m: l_set − l of
         the last accepted setpoint and feedback [m], once both came)."""

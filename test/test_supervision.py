@@ -430,3 +430,22 @@ def test_feedback_after_a_watchdog_stop_reseats_the_hold_lengths(model):
     assert ctl.servo.resets == resets + 1 and not wd.tripped
     c, _ = ctl.setpoint(T0 + 11 * P, model.home_pose, Z, Z, T0 + 11 * P)
     assert_array_equal(c.sp[3], l + 0.001)           # the cycle regulates to it
+
+
+def test_status_waits_for_both_inputs_and_a_fault_outranks_the_rest(model):
+    wd = Watchdog(60.0)
+    ctl = _controller(model, watchdog=wd)
+    assert ctl.status('/r') == (1, 'waiting for strut_feedback')
+    l, ld = _fb(model)
+    ctl.feedback(T0, l, ld)
+    assert ctl.status('/r') == (1, 'waiting for setpoint/cartesian')
+    ctl.setpoint(T0, model.home_pose, Z, Z, T0)
+    assert ctl.status('/r') == (0, 'running')
+    ctl.feedback(T0 + 9 * P, l, ld)
+    ctl.setpoint(T0 + 9 * P, _tripping(model), Z, Z, T0 + 9 * P)      # trips
+    level, msg = ctl.status('/r')
+    assert level == 2 and msg.startswith('following error: strut_')
+    assert msg.endswith('(std_srvs/Trigger)')
+    wd.last = time.monotonic() - 61.0
+    level, msg = ctl.status('/r')
+    assert level == 2 and 'FOLLOWING_ERROR_HOLD' in msg and msg.endswith('s: zero voltage')

@@ -268,7 +268,7 @@ class FeedforwardNode(HexapodNode):
 
     # --------------------------------------------------------- diagnostics --
     def diagnostic_status(self):
-        ctl, fault = self.ctl, self.ctl.supervisor.fault
+        ctl = self.ctl
         vals = {'sync': 'stamp' if self.stamp_sync else 'latest', **ctl.values(),
                 'feedback_age_s': self.watchdog.age(), 'drive_enable': self.drive_enabled,
                 'kp': self.p.kp, 'kd': self.p.kd, 'ki': self.p.ki,
@@ -278,17 +278,8 @@ class FeedforwardNode(HexapodNode):
             # over one control period: the plant may step once more on the old command
             vals.update(self.sp_to_v.report('setpoint_to_voltage',
                                             int(round(self.p.control_period * 1e9))))
-        level, msg = OK, 'running'
-        if not self.watchdog.fed:
-            level, msg = WARN, 'waiting for strut_feedback'
-        elif self.watchdog.expired:
-            level, msg = ERROR, (f'no strut_feedback for {self.watchdog.age():.3f} s: '
-                                 f'zero voltage')
-        elif ctl.gate.last is None:
-            level, msg = WARN, 'waiting for setpoint/cartesian'
-        if fault:
-            level, msg = ERROR, self.fault_message() + ('' if level < ERROR else f'; {msg}')
-        return level, msg, vals
+        level, msg = ctl.status(self.srv_reset.service_name)
+        return (OK, WARN, ERROR)[level], msg, vals
 
 
 def main(args=None):
