@@ -44,8 +44,8 @@ direction|), R times that for the voltage.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -119,6 +119,7 @@ class DriveReport:
         signed value there [A or V] and that limit [A or V] (a NaN value —
         singular pose — counts as the worst).
     """
+
     current: np.ndarray
     voltage: np.ndarray
     current_margin: np.ndarray
@@ -148,7 +149,8 @@ def drive_report(model, q, qd, qdd, qddd=None, friction=False, dt=None) -> Drive
 
     Parameters
     ----------
-    model : HexapodModel (its drive, motor and limits).
+    model : HexapodModel
+        The machine (its drive, motor and limits).
     q, qd, qdd : (N, 6) pose [X, Y, Z, φ, θ, ψ] in W [m, rad] (z-x-z Euler
         angles) and its first two time derivatives [m/s, rad/s; m/s², rad/s²].
     qddd : (N, 6) third derivative [m/s³, rad/s³] or None.  Given: di/dt is the
@@ -164,6 +166,7 @@ def drive_report(model, q, qd, qdd, qddd=None, friction=False, dt=None) -> Drive
     -------
     DriveReport.  Raises ValueError on shapes other than (N, 6), non-finite
     input or dt ≤ 0.
+
     """
     q, qd, qdd, qddd, dt = _inputs(q, qd, qdd, qddd, dt)
     friction = bool(friction)
@@ -196,6 +199,7 @@ class DriveTerms:
     resistance [Ω], inductance [H], current_limit [A], voltage_limit [V]:
         the motor's.
     """
+
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
@@ -217,20 +221,22 @@ class DriveTerms:
         return x[:, None] if x.ndim == 1 else x
 
     def current(self, k=1.0):
-        """i (N, 6) [A] without friction, the path traversed k times slower
-        (k scalar or (N,) ≥ 1: locally uniform)."""
+        """Current i (N, 6) [A] without friction, the path traversed k times slower
+        (k scalar or (N,) ≥ 1: locally uniform).
+        """
         x = self._x(k)
         return (self.A * x + self.B) * x + self.C
 
     def voltage(self, k=1.0):
-        """v (N, 6) [V] without friction at stretch k (as :meth:`current`)."""
+        """Voltage v (N, 6) [V] without friction at stretch k (as :meth:`current`)."""
         x = self._x(k)
         di = x * ((self.dA * x + self.dB) * x + self.dC)
         return self.resistance * self.current(k) + self.W * x + self.inductance * di
 
     def _exits(self, margin):
         """x* (N, 12) per sample for [current of struts 0-5, voltage of 0-5],
-        and the two tightened limits (N, 6) [A], [V]."""
+        and the two tightened limits (N, 6) [A], [V].
+        """
         margin = _margin(margin)
         R, L = self.resistance, self.inductance
         fb = self.friction_bound
@@ -247,10 +253,11 @@ class DriveTerms:
         return x, lim_i, lim_v
 
     def scaling(self, margin: float = 0.9):
-        """k (N,) ≥ 1: the smallest stretch after which |i| ≤ margin·current_limit
+        """Stretch k (N,) ≥ 1: the smallest stretch after which |i| ≤ margin·current_limit
         and |v| ≤ margin·voltage_limit (each tightened by the friction bound)
         hold at k and at every k' > k; inf where they fail at rest or a
-        coefficient is not finite (singular pose)."""
+        coefficient is not finite (singular pose).
+        """
         x = self._exits(margin)[0].min(axis=1)
         with np.errstate(divide='ignore'):
             return 1.0 / x
@@ -258,7 +265,8 @@ class DriveTerms:
     def binding(self, margin: float = 0.9):
         """(k, strut, limit): :meth:`scaling`'s k (N,), and per sample the strut
         (N,) int 0-5 and the limit (N,) str 'current' | 'voltage' that sets it;
-        where k = 1, the one using the largest fraction of its limit."""
+        where k = 1, the one using the largest fraction of its limit.
+        """
         x, lim_i, lim_v = self._exits(margin)
         n = x.shape[0]
         j = np.argmin(x, axis=1)
@@ -300,7 +308,8 @@ def _first_exit(p3, p2, p1, p0, lim):
     [0, 1] splits at the real roots of P' into at most three pieces on each of
     which P is monotone, so |P| peaks at their ends: the first end beyond the
     limit closes the piece that holds the exit, found there by a bracketing
-    secant (Illinois) search that keeps its feasible end."""
+    secant (Illinois) search that keeps its feasible end.
+    """
     x = np.ones_like(p0)
     finite = np.isfinite(p3) & np.isfinite(p2) & np.isfinite(p1) & np.isfinite(p0) & np.isfinite(lim)
     bad0 = ~(np.abs(p0) <= lim) | ~finite
@@ -332,7 +341,8 @@ def _exit_point(coef, lo, hi):
     """Root of the cubic g = coef (g(t) = ((c₃t + c₂)t + c₁)t + c₀, each (S,)),
     increasing on [lo, hi] with g(lo) ≤ 0 < g(hi), vectorised: Illinois regula
     falsi, every fourth step a bisection; returns the bracket's feasible end
-    (g ≤ 0) once the bracket is a few ulps wide."""
+    (g ≤ 0) once the bracket is a few ulps wide.
+    """
     out = lo.copy()
     act = np.arange(lo.size)
     glo, ghi = _poly(*coef, lo), _poly(*coef, hi)
@@ -419,12 +429,16 @@ def time_scaling(model, q, qd, qdd, friction=False, margin=0.9, qddd=None, dt=No
 
     Parameters
     ----------
-    model : HexapodModel.
+    model : HexapodModel
+        The machine (its drive, motor and limits).
     q, qd, qdd : (N, 6) pose [X, Y, Z, φ, θ, ψ] in W [m, rad] and its time
         derivatives along the planned timing.
-    friction : as :func:`drive_report` (bounded, see the module docstring).
-    margin : in (0, 1]: use at most margin × current_limit and × voltage_limit.
-    qddd, dt : the L di/dt term, as :func:`drive_terms` (neither: left out).
+    friction : bool
+        As :func:`drive_report` (bounded, see the module docstring).
+    margin : float
+        In (0, 1]: use at most margin × current_limit and × voltage_limit.
+    qddd, dt : (N, 6) or None, float or None
+        The L di/dt term, as :func:`drive_terms` (neither: left out).
 
     Returns
     -------
@@ -434,6 +448,7 @@ def time_scaling(model, q, qd, qdd, friction=False, margin=0.9, qddd=None, dt=No
     factor (1 where the given timing already holds).  inf where the limits fail
     at rest (gravity alone, or gravity plus the friction bound), or at a
     singular pose.
+
     """
     margin = _margin(margin)                                 # before the inverse dynamics
     return drive_terms(model, q, qd, qdd, friction=friction, qddd=qddd, dt=dt).scaling(margin)

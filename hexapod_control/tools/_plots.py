@@ -70,7 +70,8 @@ def path_figure(summary, out: Path) -> str:
 
 def feed_figure(summary, out: Path) -> str:
     """Commanded feed along the path and the strut limits' usage, per feed
-    profile, from the program's plan."""
+    profile, from the program's plan.
+    """
     plt = _plt()
     plans = summary['_plans']
     model = summary.get('_model')
@@ -98,7 +99,8 @@ def feed_figure(summary, out: Path) -> str:
 
 def line_labels(text: str) -> dict:
     """{text line (1-based, as the plan and motion_status count): label}: the
-    block's N word (``N30``) where it has one, else ``L<line>``."""
+    block's N word (``N30``) where it has one, else ``L<line>``.
+    """
     import re
     out = {}
     for k, ln in enumerate(text.splitlines(), 1):
@@ -116,7 +118,8 @@ def program_figure(path, samples, model, text: str, title: str, override: float 
     program ran at (F × override is drawn); reported: (s [m], feed [m/s])
     arrays of what ik_node reported on motion_status, or None; measured:
     (s [m], contour error [m], tracking error [m], s of the tracking samples
-    [m]) of a run, or None (the panel is left out).  Writes the PNG ``path``; returns its file name."""
+    [m]) of a run, or None (the panel is left out).  Writes the PNG ``path``; returns its file name.
+    """
     plt = _plt()
     info = samples.info
     s = np.asarray(info['s'], float) * 1e3
@@ -127,7 +130,7 @@ def program_figure(path, samples, model, text: str, title: str, override: float 
     a.plot(s, np.where(np.isfinite(F), F, np.nan), 'k--', lw=0.8,
            label=f'programmed F × override ({override:g}); G0: feed_max')
     a.plot(s, np.asarray(info['feed'], float) * 60e3, 'tab:blue', lw=1.2,
-           label='commanded feed (ik_node\'s plan)')
+           label="commanded feed (ik_node's plan)")
     if reported is not None and len(reported[0]):
         a.plot(np.asarray(reported[0]) * 1e3, np.asarray(reported[1]) * 60e3, '.', color='tab:orange',
                ms=3, label='feed on motion_status (the run)')
@@ -181,7 +184,8 @@ def _save(fig, out: Path, name: str, title: str) -> str:
 
 def _strut_panels(out: Path, name: str, title: str, ylabel: str, draw) -> str:
     """Six panels (2 x 3), one per strut, time on the circle along x;
-    ``draw(ax, i)`` plots strut i (0-based)."""
+    ``draw(ax, i)`` plots strut i (0-based).
+    """
     plt = _plt()
     fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
     for i, ax in enumerate(axes.flat):
@@ -216,7 +220,7 @@ def fig8(summary, out: Path) -> str:
             ax.plot(t0[:len(total)], total, 'k--', lw=0.8, label='sum (motor torque / K_a)')
     return _strut_panels(out, 'fig8_feedforward_terms.png',
                          f'Feedforward terms per strut along the circle, as published by '
-                         f'feedforward_node ({_LABEL[run]} run; cf. the paper\'s Fig. 8)',
+                         f"feedforward_node ({_LABEL[run]} run; cf. the paper's Fig. 8)",
                          'motor-side force [N]', draw)
 
 
@@ -233,7 +237,7 @@ def fig10(summary, out: Path) -> str:
                     label='feedforward_node joint_forces')
     return _strut_panels(out, 'fig10_friction.png',
                          'Actuator forces along the commanded circle with and without joint '
-                         'friction (inverse dynamics; cf. the paper\'s Fig. 10)',
+                         "friction (inverse dynamics; cf. the paper's Fig. 10)",
                          'actuator force f [N]', draw)
 
 
@@ -243,8 +247,8 @@ def voltages_currents(summary, out: Path) -> str:
     fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
     for run, v in s.items():
         for i in range(6):
-            kw = dict(color=_COLOR[run], lw=0.7, alpha=0.4 + 0.1 * i,
-                      label=_LABEL[run] if i == 0 else None)
+            kw = {'color': _COLOR[run], 'lw': 0.7, 'alpha': 0.4 + 0.1 * i,
+                  'label': _LABEL[run] if i == 0 else None}
             if len(v['V']):
                 axes[0].plot(v['tv'], v['V'][:, i], **kw)
             if len(v['I']):
@@ -262,7 +266,8 @@ def voltages_currents(summary, out: Path) -> str:
 
 def part_figure(summary, out: Path) -> str:
     """part_feed.png: the part program's feed along the path and its limits'
-    usage (the plan), what ik_node reported and the run's tool-tip errors."""
+    usage (the plan), what ik_node reported and the run's tool-tip errors.
+    """
     part = summary['_part']
     sp = part['samples']
     s_total = float(np.asarray(sp.info['s'], float)[-1])
@@ -304,7 +309,8 @@ def frames_figure(path, model, setup) -> str:
     and setup files: the machine at home seen from the side and from above —
     W (Y up), the G-code machine frame M (Z up) at its origin, the platform
     frame P, the G54 work frame (the paper's circle plane, tilted) and the
-    tip of tool 2.  Written to ``path`` (PNG); returns it."""
+    tip of tool 2.  Written to ``path`` (PNG); returns it.
+    """
     from .. import kinematics as kin
     from ..toolpath import W_R_M, rotation_abc
     plt = _plt()
@@ -334,7 +340,7 @@ def frames_figure(path, model, setup) -> str:
                 if abs(d[i]) + abs(d[j]) < 1e-9:
                     continue
                 ax.annotate('', xy=(o[i] + d[i], o[j] + d[j]), xytext=(o[i], o[j]),
-                            arrowprops=dict(arrowstyle='->', color=c, lw=1.6))
+                            arrowprops={'arrowstyle': '->', 'color': c, 'lw': 1.6})
                 ax.text(o[i] + 1.1 * d[i], o[j] + 1.1 * d[j], f'{lab}$_{{{name}}}$', color=c,
                         fontsize=9, ha='center', va='center')
         ax.plot([q[i], tip[i]], [q[j], tip[j]], color='tab:purple', lw=2)

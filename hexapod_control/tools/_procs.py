@@ -13,13 +13,13 @@ line of every child also goes there, prefixed ``[<name>] `` (bringup).
 from __future__ import annotations
 
 import atexit
+from dataclasses import dataclass, field
 import os
+from pathlib import Path
 import signal
 import subprocess
 import threading
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import List, Optional, Sequence
 
 __all__ = ['package_prefix', 'executable', 'Child', 'ProcessGroup', 'ChildDied']
@@ -33,7 +33,8 @@ class ChildDied(RuntimeError):
 
 def package_prefix() -> Path:
     """The install prefix of hexapod_control (ament index, as ``ros2 run`` finds it;
-    else ``<repo>/install/hexapod_control`` next to this source tree)."""
+    else ``<repo>/install/hexapod_control`` next to this source tree).
+    """
     try:
         from ament_index_python.packages import get_package_prefix
         return Path(get_package_prefix(PKG))

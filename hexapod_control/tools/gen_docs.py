@@ -4,7 +4,7 @@
 the nodes declare and read:
 
 * ``docs/parameters.md`` — every node's parameters (the ``ParamSpec``s of
-  ``nodes/common.py`` and of each node's ``PARAMS``, defaults resolved for the
+  ``nodes/params.py`` and of each node's ``PARAMS``, defaults resolved for the
   shipped machine file) and the value each shipped params file
   ``config/<node>.yaml`` sets;
 * ``docs/topics.md`` — every topic and service of ``msg_configs/topics.yaml``
@@ -13,7 +13,7 @@ the nodes declare and read:
   ``<!-- BEGIN generated: ... -->`` and ``<!-- END generated: ... -->`` lines.
 
 ``--check`` writes nothing and exits 1 (naming the stale files) when any of
-them differs from what would be generated; test/test_docs.py runs it.
+them differs from what would be generated; test/tools/test_docs.py runs it.
 Generated text depends on the sources only (no absolute paths, no host).
 """
 from __future__ import annotations
@@ -21,9 +21,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+from pathlib import Path
 import re
 import sys
-from pathlib import Path
 
 import yaml
 
@@ -45,9 +45,10 @@ def _node_class(module):
 
 def node_specs(model=None) -> dict:
     """{'common': [ParamSpec...], node: [ParamSpec...]}: the declared specs, callable
-    defaults resolved for ``model`` (default: the shipped machine file)."""
+    defaults resolved for ``model`` (default: the shipped machine file).
+    """
     from hexapod_control.model import load_model
-    from hexapod_control.nodes.common import COMMON_PARAMS, machine_file_spec
+    from hexapod_control.nodes.params import COMMON_PARAMS, machine_file_spec
     model = load_model() if model is None else model
     out = {'common': [machine_file_spec(), *COMMON_PARAMS]}
     for node in NODES:
@@ -201,9 +202,9 @@ def topics_md(contract=None) -> str:
     for s in c.services.values():
         out.append(f'| `{s.name}` | {s.type} | {_cell(_endpoints(s))} | {_cell(s.units)} |')
     out += ['', '## QoS profiles', '',
-            '`depth` is the writer\'s history; the nodes\' own real-time subscriptions use '
+            "`depth` is the writer's history; the nodes' own real-time subscriptions use "
             '`reader_depth` and `reader_reliability` where a profile has them (on sim time they '
-            'use the writer\'s values).  Why each profile is what it is: the comments of '
+            "use the writer's values).  Why each profile is what it is: the comments of "
             '`msg_configs/topics.yaml`.', '',
             '| profile | reliability | durability | history | depth | reader_depth | '
             'reader_reliability |',
@@ -217,7 +218,8 @@ def topics_md(contract=None) -> str:
 
 def splice(text: str, name: str, rows: list[str]) -> str:
     """``text`` with the block between the BEGIN/END markers of ``name`` replaced
-    by ``rows``; ValueError when the markers are missing."""
+    by ``rows``; ValueError when the markers are missing.
+    """
     begin = re.escape(_BEGIN.format(name, '').split(' (')[0])
     pat = re.compile(rf'^{begin} \(.*?\) -->\n.*?^{re.escape(_END.format(name))}$',
                      re.M | re.S)
@@ -243,7 +245,7 @@ def main(argv=None) -> int:
     ap.add_argument('--check', action='store_true',
                     help='write nothing; exit 1 if a generated file is not current')
     ap.add_argument('--figures', action='store_true',
-                    help='also draw docs/frames.png (the README\'s frames) from the machine and '
+                    help="also draw docs/frames.png (the README's frames) from the machine and "
                     'setup files')
     args = ap.parse_args(argv)
     if args.figures and not args.check:

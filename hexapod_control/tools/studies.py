@@ -84,9 +84,9 @@ def run_study(model, circle, t, mu=0.1, friction=True):
 
     q, qd, qdd = circle.sample(t)
     r = dyn.inverse_dynamics(model, q, qd, qdd, friction=False, terms=True)
-    out = dict(t=t, q=q, s=circle.profile.sample(t)[0], l=_lengths(model, q), ld=r.ld,
-               terms={k: r.terms[k] for k in TERMS}, motor_torque=r.motor_torques,
-               force=r.strut_forces, friction_note=None)
+    out = {'t': t, 'q': q, 's': circle.profile.sample(t)[0], 'l': _lengths(model, q), 'ld': r.ld,
+           'terms': {k: r.terms[k] for k in TERMS}, 'motor_torque': r.motor_torques,
+           'force': r.strut_forces, 'friction_note': None}
     out['total'] = sum(out['terms'].values())
     if not friction:
         out['friction_note'] = 'friction study not requested'
@@ -111,7 +111,8 @@ def _lengths(model, q):
 
 def summarize(data, K_a):
     """Peak |x| and range (max − min) of every term per strut [N], and the
-    friction difference; a JSON-ready dict."""
+    friction difference; a JSON-ready dict.
+    """
     rows = {}
     for k in TERMS + ('total',):
         x = data['terms'][k] if k in data['terms'] else data['total']
@@ -124,7 +125,8 @@ def summarize(data, K_a):
                          'at_time': data['t'][i].tolist(),
                          'max_abs_delta_all': float(np.max(np.abs(d))),
                          'unconverged_samples': int(np.sum(~data['friction_converged']))}
-    s['term_sum_minus_motor_torque_over_K_a'] = float(np.max(np.abs(data['total'] - data['motor_torque'] / K_a)))
+    residual = data['total'] - data['motor_torque'] / K_a
+    s['term_sum_minus_motor_torque_over_K_a'] = float(np.max(np.abs(residual)))
     return s
 
 
