@@ -120,7 +120,8 @@ class SetpointGate:
         l_last)``, and ``jump`` None or the reason of the hold (to report as
         ``SETPOINT_JUMP`` once the cycle ran).  Raises InputError (the stamp
         guard's codes, SETPOINT_JUMP, SETPOINT_OUT_OF_RANGE) with nothing
-        changed."""
+        changed.
+        """
         guard = self.guard
         # not backwards but outside the stamp window: refused before it is compared
         # with anything (a backwards one is refused below, as a jump or as backwards)
@@ -183,7 +184,8 @@ class StampSync:
 
     def due(self, t: int):
         """The setpoint to compute for the feedback of stamp ``t`` (dropping
-        every one up to ``t``), REPEATED when ``t`` is done, else None."""
+        every one up to ``t``), REPEATED when ``t`` is done, else None.
+        """
         if t == self.done:
             return REPEATED
         sp = self.setpoints.get(t)
@@ -218,7 +220,8 @@ class FollowingErrorSupervisor:
         """One cycle with the setpoint lengths ``l_set`` and the measured ``l``
         (6,) [m]: FOLLOW, TRIP (stage 1 from this cycle: ``hold`` = ``l``),
         HOLD (regulate to ``hold``) or STOP (zero voltage, from this cycle
-        on: ``fault`` becomes FOLLOWING_ERROR_STOP)."""
+        on: ``fault`` becomes FOLLOWING_ERROR_STOP).
+        """
         lim = self.limit
         if self.hold is None:
             e = np.abs(l_set - l)
@@ -245,7 +248,8 @@ class FollowingErrorSupervisor:
     def reseat(self, l) -> bool:
         """A latched hold holds ``l`` (6,) [m] from now on (the feedback is
         back after a watchdog stop: where the struts stand now, not lengths
-        from feedback that was going stale).  False when not holding."""
+        from feedback that was going stale).  False when not holding.
+        """
         if self.hold is None:
             return False
         self.hold = l.copy()
@@ -253,7 +257,8 @@ class FollowingErrorSupervisor:
 
     def reset(self, l_set, l) -> tuple[bool, str]:
         """Clear the fault when the setpoint lengths ``l_set`` are within
-        ``limit`` of the measured ``l`` (6,) [m]: ``(ok, message)``."""
+        ``limit`` of the measured ``l`` (6,) [m]: ``(ok, message)``.
+        """
         if not self.fault:
             return True, 'no fault: nothing to reset'
         e = l_set - l
@@ -293,7 +298,8 @@ class Cycle:
     the terms of the solve ``terms`` (dict, or None when it did not split
     them) and whether they are due for publishing ``publish_terms``.
     ``failure`` / ``hold_failure``: '' or why the computation / its hold
-    failed numerically; ``fault_changed``: the following-error stage changed."""
+    failed numerically; ``fault_changed``: the following-error stage changed.
+    """
 
     __slots__ = ('stamp', 'v', 'sp', 'ld_set', 'f', 'terms', 'publish_terms', 'failure',
                  'hold_failure', 'fault_changed')
@@ -306,7 +312,7 @@ class Cycle:
 
 
 class FeedforwardController:
-    """feedforward_node's control, without ROS (see the module docstring).
+    """The control of feedforward_node, without ROS (see the module docstring).
 
     Composes a :class:`SetpointGate`, a ``control.JointServo`` (``servo``),
     a :class:`FollowingErrorSupervisor` and the feedback ``watchdog`` (a
@@ -353,14 +359,16 @@ class FeedforwardController:
 
     @property
     def drives_on(self) -> bool:
-        """drive_enable: off in a following-error stop or with the feedback
-        watchdog expired (the drives then hold on their brakes)."""
+        """The drive_enable decision: off in a following-error stop or with the feedback
+        watchdog expired (the drives then hold on their brakes).
+        """
         return not (self.supervisor.fault == FOLLOWING_ERROR_STOP or self.watchdog.expired)
 
     # -- inputs
     def setpoint(self, stamp: int, q, qd, qdd, now_ns: int):
         """A setpoint through the gate (raises its InputError), then the
-        cycle it makes: ``(cycle, jump)``, ``jump`` as :meth:`SetpointGate.take`."""
+        cycle it makes: ``(cycle, jump)``, ``jump`` as :meth:`SetpointGate.take`.
+        """
         sp, jump = self.gate.take(stamp, q, qd, qdd, now_ns)
         if self.sync is not None:
             self.sync.add(stamp, sp)
@@ -393,7 +401,8 @@ class FeedforwardController:
         fails numerically (a non-finite or overflowing intermediate, a
         singular solve), the hold of the last pose a cycle regulated to, at
         rest (stop category 2), or, if that fails too or there is none,
-        zero voltage."""
+        zero voltage.
+        """
         c = Cycle(stamp)
         fault = self.supervisor.fault
         try:
@@ -428,7 +437,8 @@ class FeedforwardController:
     def watchdog_stop(self):
         """The feedback watchdog expired: latch it (``watchdog.tripped``) and
         zero the output — the Cycle to send, or None when the last one was
-        zero already (the servo state is reset either way)."""
+        zero already (the servo state is reset either way).
+        """
         self.watchdog.tripped = True
         if not self.last_zero:
             return self.zero()
@@ -444,7 +454,8 @@ class FeedforwardController:
     def _compute(self, c: Cycle, sp) -> None:
         """Supervisor -> inverse dynamics -> servo law into ``c``; raises
         before anything of ``c`` is set (servo state kept) when a number is
-        not finite."""
+        not finite.
+        """
         stamp = c.stamp
         t_fb, l, ld = self.fb
         if not self.stamp_sync and t_fb != stamp:
@@ -488,7 +499,8 @@ class FeedforwardController:
 
     def published_terms(self, c: Cycle) -> dict:
         """The terms of cycle ``c`` as published: term -> (6,) [N] (zero when
-        disabled); split now if the cycle's solve did not."""
+        disabled); split now if the cycle's solve did not.
+        """
         terms = c.terms
         if terms is None:
             q, qd, qdd = c.sp[:3]
@@ -504,7 +516,8 @@ class FeedforwardController:
     def reset_fault(self) -> tuple[bool, str]:
         """Clear a following-error trip (:meth:`FollowingErrorSupervisor.reset`
         against the last accepted setpoint and the current feedback):
-        ``(ok, message)``; refused without a current feedback or setpoint."""
+        ``(ok, message)``; refused without a current feedback or setpoint.
+        """
         sup = self.supervisor
         if not sup.fault:
             return True, 'no fault: nothing to reset'
@@ -519,7 +532,8 @@ class FeedforwardController:
     def status(self, reset_service: str) -> tuple[int, str]:
         """The controller's state for diagnostics: ``(level, message)``, level
         0 ok, 1 warn, 2 error (diagnostic_msgs' levels); a following-error
-        fault outranks the rest (``reset_service``: the reset's name)."""
+        fault outranks the rest (``reset_service``: the reset's name).
+        """
         wd = self.watchdog
         level, msg = 0, 'running'
         if not wd.fed:
@@ -535,7 +549,8 @@ class FeedforwardController:
 
     def values(self) -> dict:
         """The counters and state for diagnostics (strut_error_m: l_set − l of
-        the last accepted setpoint and feedback [m], once both came)."""
+        the last accepted setpoint and feedback [m], once both came).
+        """
         sup = self.supervisor
         vals = {'cycles': self.cycles, 'zero_outputs': self.zero_outputs,
                 'clamped_cycles': self.clamped, 'friction': self.friction_on,

@@ -24,11 +24,11 @@ import math
 import time
 
 from .. import cdr
-from .. import conversions as cv
 from .. import control
+from .. import conversions as cv
+from .. import dynamics as dyn
 from .. import supervision as sv
 from ..control import DESIGN_PERIOD, default_gains
-from .. import dynamics as dyn
 from ..supervision import MAX_GAP_PERIODS, NUMERIC_FAILURE, SETPOINT_JUMP
 from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, ParamSpec, RawInput, Watchdog,
                      WindowSamples, WindowStats, friction_report, run)
@@ -171,7 +171,8 @@ class FeedforwardNode(HexapodNode):
     # ------------------------------------------------------------- outputs --
     def emit(self, c):
         """Report and publish what a cycle of the controller gave (a
-        supervision.Cycle, REPEATED: send what waits for the plant)."""
+        supervision.Cycle, REPEATED: send what waits for the plant).
+        """
         if c is sv.REPEATED:
             self.flush()
             return
@@ -204,12 +205,13 @@ class FeedforwardNode(HexapodNode):
         return self.ctl.supervisor.message(self.srv_reset.service_name)
 
     def on_reset_fault(self, request, response):
-        """reset_fault (std_srvs/Trigger): clear a following-error trip
+        """Answer reset_fault (std_srvs/Trigger): clear a following-error trip
         (FeedforwardController.reset_fault).  Then, or without a fault, while
         the drives may be enabled, it sends drive_enable true again: the
         operator's re-enable of drives that stopped on their own command
         watchdog (plant_node releases them only at a command that holds the
-        platform)."""
+        platform).
+        """
         fault = self.ctl.supervisor.fault
         response.success, response.message = self.ctl.reset_fault()
         if response.success:
@@ -227,7 +229,7 @@ class FeedforwardNode(HexapodNode):
         return response
 
     def update_drive_enable(self):
-        """drive_enable (FeedforwardController.drives_on), published on each change."""
+        """Publish drive_enable (FeedforwardController.drives_on) on each change."""
         on = self.ctl.drives_on
         if on != self.drive_enabled:
             from std_msgs.msg import Bool
@@ -239,7 +241,8 @@ class FeedforwardNode(HexapodNode):
     def send(self, v):
         """Publish the voltages v (6,) [V]; until the plant has subscribed once,
         hold the newest back (never lost to discovery); after that, no
-        matched-count query on the hot path."""
+        matched-count query on the hot path.
+        """
         msg = self.w_v.encode(v)
         if not self.v_matched:
             if self.pub_v.get_subscription_count() == 0:

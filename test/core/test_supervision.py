@@ -1,11 +1,12 @@
 """feedforward_node's rules without a process (supervision.py): the setpoint
 gate, stamp synchronisation, latest-mode extrapolation, the term selection,
-the following-error supervisor and its reset, called one step at a time."""
+the following-error supervisor and its reset, called one step at a time.
+"""
 import time
 
 import numpy as np
-import pytest
 from numpy.testing import assert_allclose, assert_array_equal
+import pytest
 
 from hexapod_control import control
 from hexapod_control import conversions as cv
