@@ -162,7 +162,7 @@ LAYERS = (
     {'_linalg', 'timing', 'process', 'plausibility', 'brakes', 'cdr', 'model'},
     {'kinematics', 'loader', 'toolpath', 'gcode'},
     {'friction', 'dynamics', 'trajectory'},
-    {'drives', 'plant', 'simulated', 'control', 'motion', 'drivecheck', 'executive'},
+    {'drives', 'plant', 'simulated', 'control', 'motion', 'drivecheck', 'executive', 'supervision'},
     {'contract', 'conversions'},
     {'nodes'},
     {'tools'},
