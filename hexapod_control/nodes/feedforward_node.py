@@ -23,15 +23,15 @@ from __future__ import annotations
 import math
 import time
 
+from .common import (ERROR, friction_report, HexapodNode, OK, ParamSpec, RawInput, run,
+                     STAMP_PARAMS, WARN, Watchdog, WindowSamples, WindowStats)
 from .. import cdr
 from .. import control
 from .. import conversions as cv
 from .. import dynamics as dyn
 from .. import supervision as sv
-from ..control import DESIGN_PERIOD, default_gains
+from ..control import default_gains, DESIGN_PERIOD
 from ..supervision import MAX_GAP_PERIODS, NUMERIC_FAILURE, SETPOINT_JUMP
-from .common import (ERROR, OK, STAMP_PARAMS, WARN, HexapodNode, ParamSpec, RawInput, Watchdog,
-                     WindowSamples, WindowStats, friction_report, run)
 
 NODE_NAME = 'feedforward_node'
 
@@ -49,7 +49,7 @@ class FeedforwardNode(HexapodNode):
         *(ParamSpec(f'enable_{t}', t != 'friction', f'include the {t.replace("_", " ")} term in '
                     'the feedforward' + (' (only when the machine file has friction.coefficient > '
                                          '0): compensate the friction the machine has, as '
-                                         'plant_node\'s friction (both: friction:=true of '
+                                         "plant_node's friction (both: friction:=true of "
                                          'sim.launch.py / bringup)' if t == 'friction' else ''))
           for t in dyn.TERM_KEYS),
         # the gains' defaults follow the drive model and control_period (declared above)

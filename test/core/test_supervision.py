@@ -271,7 +271,7 @@ def test_the_enabled_terms_make_the_feedforward_and_f(model, off):
 
 
 def test_with_every_term_on_the_solve_is_not_split_unless_terms_are_published(model):
-    ctl = _controller(model, enabled={t: True for t in dyn.TERM_KEYS}, terms_decimation=3)
+    ctl = _controller(model, enabled=dict.fromkeys(dyn.TERM_KEYS, True), terms_decimation=3)
     assert ctl.all_enabled
     l, ld = _fb(model)
     splits = []
