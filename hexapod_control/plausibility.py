@@ -89,8 +89,8 @@ class Box:
 
     def violation(self, a) -> int | None:
         """Index of the first element of ``a`` (m,), m ≤ n, outside the box's
-        first m elements (NaN is outside), or None.  On Python floats: about
-        1 µs for six values.
+        first m elements (NaN is outside), or None.  On Python floats: no numpy
+        call for a handful of values.
         """
         vals = a.tolist() if isinstance(a, np.ndarray) else list(a)
         for k, (x, lo, hi) in enumerate(zip(vals, self.lo, self.hi)):
