@@ -288,8 +288,13 @@ class TestRos2Run:
     def test_ros2_topic_pub_target_is_reached(self, run_graph, probe, terminals):
         probe.sub('motion_status')
         probe.sub('pose_estimate')
+        topic = probe.contract.name('motion_status')
+        before = probe.node.count_subscribers(topic)
         status = terminals('ros2', 'topic', 'echo', '/motion_status')
-        status.wait_output(r'value: idle', timeout=90)      # subscribed (the last events kept)
+        # subscribed: the events from now on reach it (the kept ones only when it
+        # matched ik_node's writer before choosing its QoS, which a slow host may not)
+        probe.wait_for(lambda: probe.node.count_subscribers(topic) > before, 90,
+                       'ros2 topic echo subscribed to /motion_status')
         r = run('ros2', 'topic', 'pub', '--once', '-w', '1', '/pose_target',
                 'geometry_msgs/msg/PoseStamped', TARGET)
         assert r.returncode == 0, r.stderr
