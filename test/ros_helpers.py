@@ -312,3 +312,10 @@ def diagnostics_of(probe: Probe, node_name: str):
             if st.name.split('/')[-1] == node_name:
                 return st
     return None
+
+
+def diagnostic_values(probe: Probe, node_name: str):
+    """(the newest DiagnosticStatus of ``node_name``, its values as a dict), or (None, {})."""
+    from hexapod_control import conversions as cv
+    d = diagnostics_of(probe, node_name)
+    return (None, {}) if d is None else (d, cv.status_values(d))

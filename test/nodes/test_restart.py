@@ -51,7 +51,7 @@ import pytest
 from hexapod_control import conversions as cv
 from hexapod_control.loader import load_model
 from hexapod_control.tools import graph
-from ros_helpers import diagnostics_of, Launcher, Probe, require_install
+from ros_helpers import diagnostic_values, Launcher, Probe, require_install
 
 RATE = 250.0
 PERIOD = 1.0 / RATE
@@ -66,11 +66,6 @@ SPEED = 0.2                                             # m/s, ik_node's linear_
 # CAP_SYS_NICE), the nodes run normally and say so
 PRIORITY = {'plant_node': 20, 'ik_node': 20, 'feedforward_node': 20, 'fk_node': 19}
 TOLERANT = {exe: {'realtime_priority': prio} for exe, prio in PRIORITY.items()}
-
-
-def _values(probe, node):
-    d = diagnostics_of(probe, node)
-    return (None, {}) if d is None else (d, cv.status_values(d))
 
 
 class Machine:
@@ -101,7 +96,7 @@ class Machine:
     def logs(self):
         out = ''
         for n, p in self.procs.items():
-            d, v = _values(self.probe, n)
+            d, v = diagnostic_values(self.probe, n)
             out += f'\n--- {n}: {None if d is None else d.message}\n{v}\n{p.output()[-2500:]}'
         out += '\n--- motion_status: ' + '\n'.join(
             f'{t:.3f} {m.message} {cv.status_values(m)}' for t, m in list(self.status)[-6:])
@@ -130,7 +125,7 @@ class Machine:
 
     def diag(self, node, pred, what, timeout=LONG):
         def ok():
-            d, v = _values(self.probe, node)
+            d, v = diagnostic_values(self.probe, node)
             return d if d is not None and pred(d, v) else None
         return self.wait(ok, what, timeout)
 
@@ -219,8 +214,8 @@ class Machine:
 
     def check_running(self, when):
         """_Stalled when the loop has stopped itself (a trip, the brakes)."""
-        d, v = _values(self.probe, 'feedforward_node')
-        p, w = _values(self.probe, 'plant_node')
+        d, v = diagnostic_values(self.probe, 'feedforward_node')
+        p, w = diagnostic_values(self.probe, 'plant_node')
         if v.get('fault') or w.get('brakes') != 'false':
             raise _Stalled(f'{when}: feedforward_node {v.get("fault") or "running"}, plant '
                            f'{w.get("stop") or "released"}, late plant cycles '
@@ -324,7 +319,7 @@ def _run_case(case, exe, m):
         # the loop does not need fk_node: the move ends at its goal
         m.wait(lambda: any(cv.status_values(x)['state'] == 'done' for _, x in m.status),
                'the move to end without fk_node')
-        d, v = _values(m.probe, 'plant_node')
+        d, v = diagnostic_values(m.probe, 'plant_node')
         assert v.get('brakes') == 'false', d.message
         brake_s = None
     else:
@@ -359,7 +354,7 @@ def _run_case(case, exe, m):
         q_first = np.array(first.points[0].positions)
         probe_pose = cv.pose_from_msg(m.true[-1][1], 'world', reference=home)
         m.probe.spin(1.0)                   # feedforward_node's verdict on it
-        d, v = _values(m.probe, 'feedforward_node')
+        d, v = diagnostic_values(m.probe, 'feedforward_node')
         jumps = int(v.get('rejected.setpoint_cartesian.SETPOINT_JUMP', 0))
         if case == 'ik_node':
             # the measured pose, at rest: no jump for feedforward_node to refuse
@@ -373,7 +368,7 @@ def _run_case(case, exe, m):
                    lambda d, v: int(v.get('rejected.setpoint_cartesian.SETPOINT_JUMP', 0)) > 0,
                    "feedforward_node counting the restarted ik_node's jump")
         # still on the brakes: they wait for the operator's re-enable
-        d, v = _values(m.probe, 'plant_node')
+        d, v = diagnostic_values(m.probe, 'plant_node')
         assert v.get('stop') == 'COMMAND_TIMEOUT', d.message
     elif exe == 'feedforward_node':
         m.wait(lambda: next((1 for t, _ in m.volts if t > t_restart), None),

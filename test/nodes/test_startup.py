@@ -32,10 +32,9 @@ import time
 import numpy as np
 import pytest
 
-from hexapod_control import conversions as cv
 from hexapod_control.loader import load_model
 from hexapod_control.tools import graph
-from ros_helpers import diagnostics_of, Launcher, Probe, require_install
+from ros_helpers import diagnostic_values, Launcher, Probe, require_install
 
 RATE = 250.0
 COUNT = int(os.environ.get('HEXAPOD_STARTUP_COUNT', '0'))
@@ -45,17 +44,12 @@ LONG = 60.0              # s, a deadline no healthy host reaches
 STILL = 20e-6            # m: the platform's largest motion while it holds
 
 
-def _values(probe, node):
-    d = diagnostics_of(probe, node)
-    return (None, {}) if d is None else (d, cv.status_values(d))
-
-
 def _ready(probe):
     """None until the four nodes report a machine that is ready and holding."""
-    _, plant = _values(probe, 'plant_node')
-    _, ff = _values(probe, 'feedforward_node')
-    _, ik = _values(probe, 'ik_node')
-    _, fk = _values(probe, 'fk_node')
+    _, plant = diagnostic_values(probe, 'plant_node')
+    _, ff = diagnostic_values(probe, 'feedforward_node')
+    _, ik = diagnostic_values(probe, 'ik_node')
+    _, fk = diagnostic_values(probe, 'fk_node')
     if not (plant and ff and ik and fk):
         return None
     ok = (plant.get('brakes') == 'false' and plant.get('stop', '') == ''
@@ -91,8 +85,8 @@ def _one_start_up(model, specs, order, delays, logs):
         t_ready = time.monotonic()
         probe.spin(1.0)
         # never tripped, before or after ready: the counts are cumulative
-        _, ff = _values(probe, 'feedforward_node')
-        _, plant = _values(probe, 'plant_node')
+        _, ff = diagnostic_values(probe, 'feedforward_node')
+        _, plant = diagnostic_values(probe, 'plant_node')
         assert ff.get('fault', '') == '' and ff.get('drive_enable') == 'true', _logs(probe, procs)
         assert int(ff.get('rejected.setpoint_cartesian.SETPOINT_JUMP', 0)) == 0, ff
         assert plant.get('brakes') == 'false' and plant.get('stop', '') == '', _logs(probe, procs)
@@ -116,7 +110,7 @@ def _one_start_up(model, specs, order, delays, logs):
 def _logs(probe, procs):
     out = ''
     for n, p in procs.items():
-        d, v = _values(probe, n)
+        d, v = diagnostic_values(probe, n)
         out += f'\n--- {n}: {None if d is None else d.message}\n{v}\n{p.output()[-2000:]}'
     return out
 
