@@ -19,7 +19,8 @@
     noise_seed: 0
     command_timeout: 0.1           # s, realtime: stop after this without a command
     on_command_timeout: brake      # brake (drive watchdog, latched) | coast (zero voltage)
-    hold_until_commanded: true     # realtime: braked (still) until the first command
+    hold_until_commanded: true     # realtime: braked (still) until the first commands
+    brake_release_delay: 0.5       # s, realtime: brakes release after this long of steady commands
     republish_period: 0.25         # s, lockstep: re-publish feedback and /clock while waiting
     marker_period: 0.1             # s, MarkerArray period (0: off)
     diagnostics_period: 0.5        # s

@@ -38,8 +38,19 @@ only when both hold:
 So a stray ``true`` never drops the platform: while the controller has the
 drives stopped it sends zero voltage, which takes no weight, and the brakes
 stay; and without commands nothing is released at all.
+
+With a ``release_delay`` (real time), one such command is not enough: the
+brakes release once commands that take the weight have arrived steadily for
+``release_delay`` s — no two of them more than ``max_gap`` s apart; a longer
+gap, or a command that takes no weight, starts the count again.  A drive
+that released at the first command of a stream still being set up (a
+controller just started, a link just restored) would meet the stream's
+first hiccup on its watchdog; one that waits for a steady stream stays on
+its brakes through it.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -85,14 +96,22 @@ class DriveBrakes:
     ``hold_at_start``: engaged (STARTUP) until the first command that takes
     the weight;
     ``brake_on_timeout``: :meth:`command_timeout` engages COMMAND_TIMEOUT
-    (False: the owner coasts, as a drive without brakes).
+    (False: the owner coasts, as a drive without brakes);
+    ``release_delay`` [s], ``max_gap`` [s]: a release needs a steady run of
+    commands that take the weight this long, none more than ``max_gap``
+    apart (0: the first such command releases).
     """
 
-    def __init__(self, hold_at_start: bool = True, brake_on_timeout: bool = True):
+    def __init__(self, hold_at_start: bool = True, brake_on_timeout: bool = True,
+                 release_delay: float = 0.0, max_gap: float = math.inf):
         self.reason = STARTUP if hold_at_start else ''
         self.brake_on_timeout = brake_on_timeout
+        self.release_delay = float(release_delay)
+        self.max_gap = float(max_gap)
         self.enabled_since_stop = False
         self.stops = 0                      # latched stops engaged so far
+        self._steady_since = None           # [s] first command of the current steady run
+        self._last = None                   # [s] the run's newest command
 
     @property
     def engaged(self) -> bool:
@@ -107,6 +126,7 @@ class DriveBrakes:
         was = self.engaged
         self.reason = reason
         self.enabled_since_stop = False
+        self._steady_since = None
         self.stops += 1
         return None if was else 'engaged'
 
@@ -131,12 +151,34 @@ class DriveBrakes:
         """Whether a command may release now if it takes the weight (cheap to ask per command)."""
         return self.reason == STARTUP or (self.latched and self.enabled_since_stop)
 
-    def command(self, takes: bool = False):
-        """A valid command arrived; ``takes``: :func:`takes_weight` of it
+    def release_rule(self) -> str:
+        """What releases the brakes, in words (for logs and diagnostics)."""
+        if self.release_delay > 0.0:
+            return (f"commands that take the platform's weight for {self.release_delay:g} s, "
+                    f'none more than {self.max_gap:g} s apart')
+        return "the first command that takes the platform's weight"
+
+    def steady_for(self, t: float) -> float:
+        """How long [s] the current steady run of weight-taking commands has
+        lasted at time t [s] (0 when there is none).
+        """
+        return 0.0 if self._steady_since is None else t - self._steady_since
+
+    def command(self, takes: bool = False, t: float | None = None):
+        """A valid command arrived at time t [s] (any steady clock; needed
+        only with a ``release_delay``); ``takes``: :func:`takes_weight` of it
         (only needed when :meth:`wants_weight_check`).
         """
-        if self.wants_weight_check() and takes:
-            self.reason = ''
-            self.enabled_since_stop = False
-            return 'released'
-        return None
+        if not (self.wants_weight_check() and takes):
+            self._steady_since = None
+            return None
+        if self.release_delay > 0.0 and t is not None:
+            if self._steady_since is None or t - self._last > self.max_gap:
+                self._steady_since = t
+            self._last = t
+            if t - self._steady_since < self.release_delay:
+                return None
+        self.reason = ''
+        self.enabled_since_stop = False
+        self._steady_since = None
+        return 'released'

@@ -101,7 +101,8 @@ class SimulatedMachine:
     file has any: ``model.friction.enabled``); encoder: :class:`Encoder`
     (default ideal); effort: what :meth:`feedback` reports as force —
     ``actuator`` (the screw on the nut (82)) or ``motor`` (K_t i / K_a);
-    hold_at_start, brake_on_timeout: of the :class:`brakes.DriveBrakes`;
+    hold_at_start, brake_on_timeout, release_delay, max_gap: of the
+    :class:`brakes.DriveBrakes`;
     coasting: at start, no command yet (the drive holds zero voltage).
 
     State: :attr:`state` (``plant.PlantState``), :attr:`v` the held command
@@ -113,7 +114,8 @@ class SimulatedMachine:
     def __init__(self, model, q0, dt: float, n_substeps: int = 1, integrator: str = 'frozen',
                  friction: bool = False, encoder: Encoder | None = None,
                  effort: str = 'actuator', hold_at_start: bool = True,
-                 brake_on_timeout: bool = True, coasting: bool = False):
+                 brake_on_timeout: bool = True, coasting: bool = False,
+                 release_delay: float = 0.0, max_gap: float = math.inf):
         if integrator not in INTEGRATORS:
             raise ValueError(f'integrator must be one of {INTEGRATORS} (got {integrator!r})')
         if effort not in EFFORTS:
@@ -129,7 +131,8 @@ class SimulatedMachine:
         self.effort = effort
         self._motor_force = model.motor.torque_constant * (1.0 / model.drive.K_a)
         self.brakes = br.DriveBrakes(hold_at_start=hold_at_start,
-                                     brake_on_timeout=brake_on_timeout)
+                                     brake_on_timeout=brake_on_timeout,
+                                     release_delay=release_delay, max_gap=max_gap)
         self.v = np.zeros(6)
         self.coasting = bool(coasting)
         self.fresh = False              # a command arrived since the last real-time tick
@@ -153,11 +156,13 @@ class SimulatedMachine:
         return self.brakes.engaged
 
     # ------------------------------------------------------------ the drives --
-    def command(self, v) -> Command:
-        """A valid voltage command v (6,) [V] (finite): clamped to the rail, held
-        as :attr:`v`; it releases the brakes when they may release and it takes
-        the platform's weight (``brakes.takes_weight``), the machine then at rest
-        where it stands with the holding currents.
+    def command(self, v, t: float | None = None) -> Command:
+        """A valid voltage command v (6,) [V] (finite), arrived at t [s] (a
+        steady clock; for the brakes' ``release_delay``): clamped to the rail,
+        held as :attr:`v`; it releases the brakes when they may release and it
+        takes the platform's weight (``brakes.takes_weight``) — with a
+        ``release_delay``, once such commands came steadily that long — the
+        machine then at rest where it stands with the holding currents.
         """
         lim = self.model.motor.voltage_limit
         clamped = bool(np.any(np.abs(v) > lim))
@@ -173,7 +178,7 @@ class SimulatedMachine:
         if b.engaged:
             takes = br.takes_weight(self.model, self.state.i, v)[0] if b.wants_weight_check() else False
             reason = b.reason
-            if b.command(takes) == 'released':
+            if b.command(takes, t) == 'released':
                 self.set_rest(self.state.q)
                 released = reason
         return Command(v, clamped, released)
@@ -181,7 +186,8 @@ class SimulatedMachine:
     def drive_enable(self, on: bool) -> str | None:
         """The controller's drive_enable: false engages the brakes (latched
         ``DRIVE_DISABLED``; returns 'engaged' when they were off), true marks the
-        re-enable (they release at the next command that takes the weight).
+        re-enable (they release at the next command that takes the weight, or
+        the next steady run of them with a ``release_delay``).
         """
         event = self.brakes.drive_enable(bool(on))
         if event == 'engaged':

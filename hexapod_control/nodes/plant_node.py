@@ -21,10 +21,13 @@ Modes (``mode``):
   on time; a late tick steps the ones it missed on the held voltage, as a
   drive holds its last command, up to ``command_timeout``:
   ``hexapod_control.timing.PeriodClock``); feedback is stamped with that
-  simulated time, which keeps the node clock's pace.  Until the first valid
-  command that takes the platform's weight the machine stands on its brakes,
-  as a real one does at power-up (``hold_until_commanded``; otherwise it
-  would sag under gravity while the graph comes up).  Watchdog: no valid
+  simulated time, which keeps the node clock's pace.  Until valid commands
+  that take the platform's weight have come steadily for
+  ``brake_release_delay`` s the machine stands on its brakes, as a real one
+  does at power-up (``hold_until_commanded``; otherwise it would sag under
+  gravity while the graph comes up).  A drive that released at the first
+  command would meet the first hiccup of a stream still being set up on its
+  watchdog.  Watchdog: no valid
   command for ``command_timeout`` s → the drive's watchdog stop
   (``on_command_timeout: brake``, the default): the holding brakes engage
   where the struts are, latched, ERROR ``COMMAND_TIMEOUT_STOP`` on
@@ -42,8 +45,9 @@ Holding brakes: ``drive_enable`` false (feedforward_node stopped the drives:
 a following-error stop, or no feedback) engages them — the struts stop where
 they are, at rest, and stay (in lockstep, time still advances per command).
 A latched stop releases only after a ``drive_enable`` true that came after
-it, at the first fresh command that takes the platform's weight (a stray
-true, or the zero voltage of a stopped controller, releases nothing),
+it, once fresh commands that take the platform's weight came steadily for
+``brake_release_delay`` s (real time; lockstep: the first one) — a stray
+true, or the zero voltage of a stopped controller, releases nothing —
 starting from the currents that hold it where it stands.  The rule and its
 stop categories: ``hexapod_control.brakes``.
 
@@ -122,6 +126,10 @@ class PlantNode(HexapodNode):
                   "hold it) until the first valid motor_voltages command that takes the platform's "
                   'weight; false: it coasts at zero voltage from the start (and sags under gravity '
                   'while the graph comes up)', read_only=True),
+        ParamSpec('brake_release_delay', 0.5, 'realtime: the brakes (a start-up hold or a latched '
+                  "stop) release once commands that take the platform's weight have come steadily "
+                  'this long, none more than command_timeout / 2 apart (0: at the first such '
+                  'command); lockstep: at the first', 's', range=(0.0, 10.0), read_only=True),
         ParamSpec('republish_period', 0.25, 'lockstep: publish the current feedback and /clock '
                   'again after this long without a command (wall clock)', 's', range=(0.01, 60.0)),
         ParamSpec('marker_period', 0.1, 'period of the MarkerArray (wall clock; 0: off)', 's',
@@ -147,7 +155,10 @@ class PlantNode(HexapodNode):
             p.integrator, p.friction, sim.Encoder(p.encoder_resolution, p.encoder_noise,
                                                   p.velocity_noise, p.noise_seed),
             p.effort, hold_at_start=p.hold_until_commanded and not self.lockstep,
-            brake_on_timeout=p.on_command_timeout == 'brake', coasting=not self.lockstep)
+            brake_on_timeout=p.on_command_timeout == 'brake', coasting=not self.lockstep,
+            release_delay=0.0 if self.lockstep else p.brake_release_delay,
+            max_gap=0.5 * p.command_timeout)
+        self.release_text = m.brakes.release_rule()
         self.friction_text = friction_report(self.model, m.friction, 'friction', 'simulated')
         self.t_ns = 0 if self.lockstep else self.get_clock().now().nanoseconds
         self.watchdog = Watchdog(p.command_timeout, armed=True)
@@ -194,17 +205,16 @@ class PlantNode(HexapodNode):
     def on_voltages(self, raw):
         _, (v,) = self.in_v(raw)
         m = self.machine
-        cmd = m.command(v)
+        cmd = m.command(v, time.monotonic())
         if cmd.clamped:
             self.log.warn('clamp', f'motor_voltages beyond the ±{self.model.motor.voltage_limit} V '
                                    f'rail: clamped ({np.round(v, 3).tolist()})')
         self.watchdog.feed()
         if cmd.released == br.STARTUP:
-            self.get_logger().info('start-up brakes released: the first command that '
-                                   "takes the platform's weight")
+            self.get_logger().info(f'start-up brakes released: {self.release_text}')
         elif cmd.released:
-            self.log.warn('brakes', f'{cmd.released} cleared: drive_enable true and a command '
-                                    'that takes the weight; brakes released')
+            self.log.warn('brakes', f'{cmd.released} cleared: drive_enable true and '
+                                    f'{self.release_text}; brakes released')
             self.diag.soon()
         if self.lockstep:
             if not m.braked:
@@ -216,7 +226,7 @@ class PlantNode(HexapodNode):
     def on_drive_enable(self, msg):
         """drive_enable (the controller's): false engages the holding brakes —
         the struts stop where they are, at rest; true re-enables: the brakes
-        release at the next command that takes the platform's weight (the
+        release after a steady run of commands that take the platform's weight (the
         drives take over from the holding currents; see hexapod_control.brakes).
         """
         on = bool(msg.data)
@@ -227,8 +237,7 @@ class PlantNode(HexapodNode):
             self.diag.soon()
         elif on and brakes.latched:
             self.log.warn('brakes.enable', f'drive_enable true during {brakes.reason}: '
-                                           'the brakes release at the next command that takes '
-                                           "the platform's weight")
+                                           f'the brakes release after {self.release_text}')
             self.diag.soon()
 
     def on_timer(self):
@@ -307,6 +316,8 @@ class PlantNode(HexapodNode):
                 'friction': m.friction, 'integrator': m.integrator,
                 'brakes': m.braked, 'stop': brakes.reason,
                 'on_command_timeout': self.p.on_command_timeout}
+        if m.braked and brakes.release_delay > 0.0:
+            vals['steady_commands_s'] = brakes.steady_for(time.monotonic())
         if brakes.reason in br.STOP_CATEGORY:
             vals['stop_category'] = br.STOP_CATEGORY[brakes.reason]
             vals['enabled_since_stop'] = brakes.enabled_since_stop
@@ -325,10 +336,10 @@ class PlantNode(HexapodNode):
             # more of delay in the loop
             vals['steps_on_previous_command'] = m.repeated
             if brakes.reason == br.STARTUP:
-                level, msg = OK, 'holding (brakes) until the first motor_voltages that take the weight'
+                level, msg = OK, f'holding (brakes) until {self.release_text}'
             elif m.coasting:
                 level, msg = WARN, f'no motor_voltages for {age:.3f} s: coasting at zero voltage'
-        releasing = ('; re-enabled: releasing at the first command that takes the weight'
+        releasing = (f'; re-enabled: releasing after {self.release_text}'
                      if brakes.enabled_since_stop else '')
         if brakes.reason == br.DRIVE_DISABLED:               # the controller's stop, either mode
             level, msg = WARN, ('drive_enable false: standing on the holding brakes (the '

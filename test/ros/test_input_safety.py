@@ -12,6 +12,7 @@ from hexapod_control import cdr
 from hexapod_control import conversions as cv
 from hexapod_control import kinematics as kin
 from hexapod_control import plant
+from hexapod_control import simulated as sim
 from hexapod_control.plausibility import Box, InputBounds
 
 NAMES = [f'strut_{i}' for i in range(1, 7)]
@@ -332,6 +333,64 @@ def test_drive_brakes_latch_until_reenabled_and_a_command_takes_the_weight():
     c = br.DriveBrakes(hold_at_start=False, brake_on_timeout=False)
     assert not c.engaged and c.command_timeout() is None and not c.engaged
     assert br.STOP_CATEGORY == {br.DRIVE_DISABLED: 0, br.COMMAND_TIMEOUT: 1}
+
+
+def _feed(b, t0, t1, dt, takes=True):
+    """Commands every dt from t0 up to t1 [s]: the event of each."""
+    out = []
+    n = int(round((t1 - t0) / dt))
+    for k in range(n + 1):
+        out.append((t0 + k * dt, b.command(takes, t0 + k * dt)))
+    return out
+
+
+def test_with_a_release_delay_only_a_steady_stream_releases():
+    """release_delay 0.5 s, max_gap 0.05 s: a command every 10 ms releases at
+    0.5 s after the first of the run, not before; a gap longer than max_gap,
+    or a command that takes no weight, starts the run again.
+    """
+    b = br.DriveBrakes(hold_at_start=True, release_delay=0.5, max_gap=0.05)
+    ev = _feed(b, 0.0, 0.3, 0.01)                           # 0.3 s: still braked
+    assert all(e is None for _, e in ev) and b.reason == br.STARTUP
+    assert b.steady_for(0.3) == pytest.approx(0.3)
+    ev = _feed(b, 0.36, 0.9, 0.01)                          # a 60 ms gap: the run starts again
+    t_rel = [t for t, e in ev if e == 'released']
+    assert t_rel and t_rel[0] == pytest.approx(0.86, abs=0.011) and b.reason == ''
+    # a command that takes no weight breaks the run (a latched stop, re-enabled)
+    assert b.command_timeout() == 'engaged'
+    b.drive_enable(True)
+    _feed(b, 1.0, 1.4, 0.01)
+    assert b.command(False, 1.41) is None and b.steady_for(1.41) == 0.0
+    ev = _feed(b, 1.42, 2.0, 0.01)
+    assert [t for t, e in ev if e == 'released'][0] == pytest.approx(1.92, abs=0.011)
+    # no re-enable: a steady stream releases nothing
+    b.drive_enable(False)
+    assert all(e is None for _, e in _feed(b, 2.0, 3.0, 0.01)) and b.engaged
+    # a steady run that began before the re-enable does not count
+    b.drive_enable(True)
+    ev = _feed(b, 3.01, 3.6, 0.01)
+    assert [t for t, e in ev if e == 'released'][0] == pytest.approx(3.51, abs=0.011)
+    # no time given, or no delay: the first command that takes the weight releases
+    assert br.DriveBrakes(release_delay=0.5).command(True) == 'released'
+    assert br.DriveBrakes().command(True, 0.0) == 'released'
+    assert 'for 0.5 s' in b.release_rule() and 'first' in br.DriveBrakes().release_rule()
+
+
+def test_simulated_machine_passes_the_arrival_time_to_its_brakes(model):
+    m = sim.SimulatedMachine(model, model.home_pose, 1e-3, hold_at_start=True,
+                             release_delay=0.2, max_gap=0.06)
+    hold = m.state.i * model.motor.resistance
+    q0 = m.state.q.copy()
+    assert m.command(hold, 0.0).released == '' and m.braked
+    m.step(hold)
+    assert np.array_equal(m.state.q, q0)                     # braked: nothing moves
+    assert m.command(hold, 0.1).released == '' and m.braked
+    assert m.command(hold, 0.2).released == ''              # a 0.1 s gap: starts again
+    assert m.command(hold, 0.24).released == '' and m.braked
+    assert m.command(hold, 0.4).released == '' and m.braked  # 0.16 s gap
+    for k in range(1, 5):
+        assert m.command(hold, 0.4 + 0.05 * k).released == ('' if k < 4 else br.STARTUP)
+    assert not m.braked
 
 
 # --------------------------------------------- feedforward cycle in-process ----
