@@ -206,8 +206,11 @@ class Machine:
         """The graph up, ik_node started, the plant released by the first command."""
         self.wait(lambda: any(cv.status_values(m)['state'] == 'idle' for _, m in self.status),
                   'ik_node to start')
-        self.diag('plant_node', lambda d, v: v.get('brakes') == 'false' and
-                  int(v.get('commands', 0)) > 0, 'the plant released by the first command')
+        # released, or already stopped again (a stall of the host before the
+        # probe saw the release: check_running says so)
+        self.diag('plant_node', lambda d, v: (v.get('brakes') == 'false' and
+                                              int(v.get('commands', 0)) > 0) or
+                  v.get('stop') not in (None, '', 'STARTUP'), 'the plant released by the first command')
         self.wait(lambda: len(self.true) > 10, 'true poses')
         self.probe.spin(1.0)
         self.check_running('after the start-up')
