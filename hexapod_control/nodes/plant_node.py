@@ -212,6 +212,7 @@ class PlantNode(HexapodNode):
         self.watchdog.feed()
         if cmd.released == br.STARTUP:
             self.get_logger().info(f'start-up brakes released: {self.release_text}')
+            self.diag.soon()
         elif cmd.released:
             self.log.warn('brakes', f'{cmd.released} cleared: drive_enable true and '
                                     f'{self.release_text}; brakes released')

@@ -316,8 +316,9 @@ def test_plant_coasts_and_reports_without_commands(launcher, probe):
     assert len({tuple(m.position) for _, m in fb}) == 1
     assert cv.status_values(diagnostics_of(probe, 'plant_node'))['brakes'] == 'true'
     hold = _holding_voltages(probe, load_model()).tolist()
-    pump(probe, 0.5, lambda: pub.publish(cv.float_array_to_msg(hold)))
-    v = cv.status_values(diag_where(probe, 'plant_node', lambda v: v.get('coasting') == 'false',
+    # the brakes release after brake_release_delay (0.5 s) of such commands
+    pump(probe, 1.0, lambda: pub.publish(cv.float_array_to_msg(hold)))
+    v = cv.status_values(diag_where(probe, 'plant_node', lambda v: v.get('brakes') == 'false',
                                     what='commands taken'))
     # commands at ~100 Hz, steps at 1 kHz: ~9 steps in 10 on the previous step's command
     steps, repeated = int(v['steps']), int(v['steps_on_previous_command'])
@@ -356,15 +357,19 @@ def _plant_rig(launcher, probe, **params):
     return fb, pub_v, pub_en, moved
 
 
-def _send_until_taken(probe, send):
-    """Commands until the plant counts one (its reader may match ours later than we see it)."""
+def _send_until_taken(probe, send, released=False):
+    """Commands until the plant counts one (its reader may match ours later
+    than we see it); ``released``: until its start-up brakes released (after
+    brake_release_delay of steady commands that take the weight).
+    """
     end = time.monotonic() + 20
     while time.monotonic() < end:
         pump(probe, 0.1, send)
         d = diagnostics_of(probe, 'plant_node')
-        if d is not None and int(cv.status_values(d).get('commands', 0)) > 0:
+        v = {} if d is None else cv.status_values(d)
+        if int(v.get('commands', 0)) > 0 and (not released or v.get('brakes') == 'false'):
             return
-    raise TimeoutError('plant_node took no command')
+    raise TimeoutError('plant_node took no command' + (' that released it' if released else ''))
 
 
 def _holding_voltages(probe, model):
@@ -421,7 +426,7 @@ def test_plant_stands_on_its_brakes_while_the_drives_are_disabled(launcher, prob
     t0 = time.monotonic()
     _pump_until(probe, send, lambda: moved(t0) > 1e-4, 'the struts to run')   # released: it moves
     pub_en.publish(Bool(data=False))
-    _plant_values(probe, lambda v: v.get('brakes') == 'true', 'brakes engaged')
+    _plant_values(probe, lambda v: v.get('stop') == 'DRIVE_DISABLED', 'brakes engaged')
     t1 = time.monotonic()
     pump(probe, 0.5, send)
     assert moved(t1) == 0.0                              # braked: not a nanometre
@@ -449,7 +454,7 @@ def test_plant_brakes_on_command_timeout_latched_until_reenabled(launcher, probe
     hold = _holding_voltages(probe, model).tolist()
     volts = [hold]
     send = lambda: pub_v.publish(cv.float_array_to_msg(volts[0]))     # noqa: E731
-    _send_until_taken(probe, send)
+    _send_until_taken(probe, send, released=True)
     v = _plant_values(probe, lambda v: v.get('stop') == 'COMMAND_TIMEOUT',
                       'the watchdog stop')               # no more commands
     d = diagnostics_of(probe, 'plant_node')
