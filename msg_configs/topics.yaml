@@ -186,7 +186,7 @@ topics:
     type: std_msgs/msg/Bool
     qos: latched
     units: 'true: drives enabled, holding brakes released; false: drives disabled, brakes engaged'
-    description: 'Drive enable from feedforward_node: false while it has stopped the drives (following-error stop, no strut_feedback within feedback_timeout), when a machine must hold on its brakes instead of falling at zero voltage; true otherwise.  Published on every change, the last one kept for late joiners; reset_fault without a fault sends true again.  Only feedforward_node may publish it; plant_node releases its brakes only after a true that came after the stop and at a command that takes the platform weight (docs/safety.md).'
+    description: 'Drive enable from feedforward_node: false while it has stopped the drives (following-error stop, no strut_feedback within feedback_timeout), when a machine must hold on its brakes instead of falling at zero voltage; true otherwise.  Published on every change, the last one kept for late joiners; reset_fault without a fault sends true again.  Only feedforward_node may publish it; plant_node releases its brakes only after a true that came after the stop and on steady commands that take the platform weight (docs/safety.md).'
     publishers: [feedforward_node]
     subscribers: [plant_node, monitor]
 
