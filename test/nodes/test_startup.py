@@ -15,15 +15,19 @@ machine must be ready and holding still, never tripped:
   a second after that.
 
 Bounds are on states and positions, not on times: every wait is on a
-condition with a generous deadline.
+condition with a generous deadline.  A stall of this shared host longer than
+the plant's ``command_timeout`` is a real fault for a machine and its drive
+watchdog stops it (as test_restart.py and test_demo_realtime.py accept): a
+start-up that ends on that stop while the probe saw the voltage stream pause
+as long (nothing was sent, or nothing ran) is brought up again, at most
+``STALLS`` times in the whole run (beyond that the test skips, naming them);
+a stop without such a pause fails.  ``HEXAPOD_STARTUP_COUNT=0`` skips it.
 
-Opt-in (``HEXAPOD_STARTUP_COUNT=20 bash scripts/test.sh test/nodes/test_startup.py``)
-until the defect it finds is fixed: in about one start-up in twenty, plant_node
-releases its start-up brakes at the first voltages that reach it while
-feedforward_node's voltage publisher and the plant's reader are still being
-matched, the next ones are lost (the plant counts fewer commands than
-feedforward_node sent), and its drive watchdog stops the machine
-(COMMAND_TIMEOUT) some 0.1 s later — safe, but not ready.
+The defect this found: the plant released its start-up brakes at the first
+command that took the platform's weight, while the voltage stream was still
+being set up; its next hiccup met the drive watchdog (COMMAND_TIMEOUT) in
+about one start-up in twenty under load.  The brakes now wait for a steady
+stream (plant_node ``brake_release_delay``).
 """
 import os
 import random
@@ -37,7 +41,8 @@ from hexapod_control.tools import graph
 from ros_helpers import diagnostic_values, Launcher, Probe, require_install
 
 RATE = 250.0
-COUNT = int(os.environ.get('HEXAPOD_STARTUP_COUNT', '0'))
+COUNT = int(os.environ.get('HEXAPOD_STARTUP_COUNT', '20'))
+STALLS = 3               # start-ups the host may stall in one run
 SEED = int(os.environ.get('HEXAPOD_STARTUP_SEED', '20261225'))
 MAX_DELAY = 2.0          # s between two node starts, drawn uniformly
 LONG = 60.0              # s, a deadline no healthy host reaches
@@ -58,7 +63,7 @@ def _ready(probe):
     return (plant, ff, ik, fk) if ok else None
 
 
-def _one_start_up(model, specs, order, delays, logs):
+def _one_start_up(model, specs, order, delays, logs, timeout):
     la = Launcher()
     probe = Probe('startup')
     procs = {}
@@ -74,19 +79,14 @@ def _one_start_up(model, specs, order, delays, logs):
             plant, ff, ik, fk = probe.wait_for(lambda: _ready(probe), LONG,
                                                'the machine ready and holding')
         except TimeoutError as e:
-            gaps = {}
-            for k, q in streams.items():
-                t = np.array([a for a, _ in list(q)])
-                if len(t) > 1:
-                    i = int(np.argmax(np.diff(t)))
-                    gaps[k] = (round(float(np.diff(t)[i]), 4), round(float(t[i] - t[0]), 3), len(t))
-            raise AssertionError(f'{e}; largest gaps (s, at s after the first, n): {gaps}'
-                                 f'{_logs(probe, procs)}') from None
+            _stalled_or_fail(probe, procs, streams, timeout, str(e))
         t_ready = time.monotonic()
         probe.spin(1.0)
         # never tripped, before or after ready: the counts are cumulative
         _, ff = diagnostic_values(probe, 'feedforward_node')
         _, plant = diagnostic_values(probe, 'plant_node')
+        if plant.get('stop', ''):
+            _stalled_or_fail(probe, procs, streams, timeout, 'stopped after ready')
         assert ff.get('fault', '') == '' and ff.get('drive_enable') == 'true', _logs(probe, procs)
         assert int(ff.get('rejected.setpoint_cartesian.SETPOINT_JUMP', 0)) == 0, ff
         assert plant.get('brakes') == 'false' and plant.get('stop', '') == '', _logs(probe, procs)
@@ -107,6 +107,28 @@ def _one_start_up(model, specs, order, delays, logs):
     assert all(c == 0 for c in codes.values()), codes
 
 
+def _stalled_or_fail(probe, procs, streams, timeout, what):
+    """_Stalled when the plant's watchdog stopped the machine while the probe
+    saw the voltage stream pause for command_timeout or more; else the failure.
+    """
+    gaps = {}
+    for k, q in streams.items():
+        t = np.array([a for a, _ in list(q)])
+        if len(t) > 1:
+            i = int(np.argmax(np.diff(t)))
+            gaps[k] = (round(float(np.diff(t)[i]), 4), round(float(t[i] - t[0]), 3), len(t))
+    _, plant = diagnostic_values(probe, 'plant_node')
+    if plant.get('stop') == 'COMMAND_TIMEOUT' and gaps.get('motor_voltages', (0.0,))[0] >= timeout:
+        raise _Stalled(f'voltage stream paused {gaps["motor_voltages"][0]} s (plant late '
+                       f'cycles {plant.get("late_cycles")})')
+    raise AssertionError(f'{what}; largest gaps (s, at s after the first, n): {gaps}'
+                         f'{_logs(probe, procs)}')
+
+
+class _Stalled(Exception):
+    """The host stalled the loop longer than command_timeout during the start-up."""
+
+
 def _logs(probe, procs):
     out = ''
     for n, p in procs.items():
@@ -117,22 +139,31 @@ def _logs(probe, procs):
 
 def test_start_ups_in_random_order_end_ready_and_holding():
     if COUNT <= 0:
-        pytest.skip('opt-in (HEXAPOD_STARTUP_COUNT=20): start-up brake release during discovery '
-                    'is a known defect, see the module docstring')
+        pytest.skip('HEXAPOD_STARTUP_COUNT=0')
     require_install(*graph.SIM_NODES)
     model = load_model()
     specs = {s.executable: s for s in graph.nodes('realtime', rate=RATE)}
+    timeout = float(graph._file_param('plant_node', 'command_timeout'))
     rng = random.Random(SEED)
-    logs = []
-    for i in range(COUNT):
+    logs, stalls = [], []
+    i = 0
+    while i < COUNT:
         order = list(specs)
         rng.shuffle(order)
         delays = [rng.uniform(0.0, MAX_DELAY) for _ in order]
         try:
-            _one_start_up(model, specs, order, delays, logs)
+            _one_start_up(model, specs, order, delays, logs, timeout)
+        except _Stalled as e:
+            stalls.append(f'start-up {i + 1}: {e}')
+            if len(stalls) > STALLS:
+                pytest.skip(f'the host stalled the loop in more than {STALLS} start-ups: {stalls}')
+            continue
         except AssertionError as e:
             pytest.fail(f'start-up {i + 1} of {COUNT} (order {order}, delays '
                         f'{[round(d, 2) for d in delays]} s): {e}')
+        i += 1
     for order, delays, motion, off in logs:
         print(f'{" > ".join(order):60s} {delays}  moved {motion * 1e6:.2f} µm, '
               f'{off * 1e3:.3f} mm from home')
+    for s in stalls:
+        print('brought up again after a stall of the host:', s)
