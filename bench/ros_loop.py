@@ -41,7 +41,7 @@ priority) sends a target every second (±30 mm, back and forth) and records:
 Numbers, not a test: they depend on the machine and its load.  Defaults keep
 the loop lean: joint friction off in the feedforward (``--friction`` turns
 it on, ~0.2 ms per cycle) and in the plant, plant effort = K_t i / K_a, the
-per-term topics every 10th cycle, no markers; the plant integrator is the
+per-term topics every 10th cycle (the shipped default), no markers; the plant integrator is the
 node's default ``frozen`` (``--integrator rk4``: the RK4 reference, ~0.5 ms
 per step).
 """
@@ -98,7 +98,7 @@ def node_args(rate: float, friction: bool, integrator: str = 'frozen', priority:
         'ik_node': common + sched('ik_node'),
         'fk_node': ['diagnostics_period:=0.25'] + sched('fk_node'),
         'feedforward_node': common + sched('feedforward_node') + [
-            'sync:=latest', f'enable_friction:={str(friction).lower()}', 'terms_decimation:=10'],
+            'sync:=latest', f'enable_friction:={str(friction).lower()}'],
     }
 
 
@@ -219,10 +219,25 @@ def counters(diag: dict) -> dict:
     return out
 
 
+def parse_variant(text: str):
+    """'label:node.param:=value,node.param:=value' -> (label, {node: [param:=value]})."""
+    label, _, rest = text.partition(':')
+    extra = {}
+    for item in filter(None, rest.split(',')):
+        node, _, assign = item.partition('.')
+        if node not in NODES or ':=' not in assign:
+            raise argparse.ArgumentTypeError(f'{item!r}: expected node.param:=value, node in {NODES}')
+        extra.setdefault(node, []).append(assign)
+    return label, extra
+
+
 def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
-             integrator: str = 'frozen', priority: int = 0, pin: bool = False) -> dict:
-    procs = {n: start(n, a, logdir) for n, a in
-             node_args(rate, friction, integrator, priority, pin).items()}
+             integrator: str = 'frozen', priority: int = 0, pin: bool = False,
+             extra: dict | None = None) -> dict:
+    args = node_args(rate, friction, integrator, priority, pin)
+    for n, more in (extra or {}).items():
+        args[n] = args[n] + more            # later -p wins
+    procs = {n: start(n, a, logdir) for n, a in args.items()}
     mon = Monitor(model)
     try:
         mon.wait(lambda: mon.pub_target.get_subscription_count() > 0, 30, 'ik_node subscription')
@@ -293,7 +308,14 @@ def main(argv=None) -> int:
     ap.add_argument('--pin', action=argparse.BooleanOptionalAction, default=(os.cpu_count() or 1) >= 2,
                     help='cpu_affinity per node (PIN: plant+fk on CPU 0, ik+feedforward on CPU 1); '
                          'default on with 2 or more CPUs')
+    ap.add_argument('--variant', type=parse_variant, action='append', default=[],
+                    metavar='LABEL:NODE.PARAM:=VALUE,...',
+                    help='a configuration to compare (repeatable): every rate runs each variant '
+                         'in turn, --repeat times, in one run (the host load then falls on all); '
+                         "e.g. --variant 'terms 1:feedforward_node.terms_decimation:=1'")
+    ap.add_argument('--repeat', type=int, default=1, help='rounds over the variants')
     args = ap.parse_args(argv)
+    variants = args.variant or [('', {})]
     for n in NODES:
         if not (LIB / n).is_file():
             print(f'{LIB / n} missing: run scripts/setup.sh (make setup) first', file=sys.stderr)
@@ -311,11 +333,14 @@ def main(argv=None) -> int:
             print(f'monitor: {refused}', file=sys.stderr)
     rows = []
     for rate in args.rates:
-        logdir = tmp / f'{int(rate)}Hz'
-        logdir.mkdir(parents=True)
-        r = run_rate(rate, args.duration, args.friction, logdir, model, args.integrator,
-                     args.priority, args.pin)
-        rows.append(r)
+        for k in range(args.repeat):
+            for i, (label, extra) in enumerate(variants):
+                logdir = tmp / f'{int(rate)}Hz-{k}-{i}'
+                logdir.mkdir(parents=True)
+                r = run_rate(rate, args.duration, args.friction, logdir, model, args.integrator,
+                             args.priority, args.pin, extra)
+                r['label'] = label
+                rows.append(r)
     print(f'\nROS closed loop, real time, {args.duration:g} s per rate, {os.cpu_count()} cores, '
           f'friction in feedforward: {"on" if args.friction else "off"}, plant integrator: '
           f'{args.integrator}, SCHED_FIFO priority: {args.priority or "off"}, '
@@ -328,12 +353,18 @@ def main(argv=None) -> int:
     for r in rows:
         c = r['cpu']
         dead = [n for n, a in r['alive'].items() if not a]
+        if r['label']:
+            print(f'{r["label"]}:')
         print(f'{r["rate"]:7.0f} {r["fb_rate"]:9.1f} {r["sp_rate"]:8.1f} {r["v_rate"]:8.1f} '
               f'{r["late_plant"]:10.2f}% {r["late_ik"]:7.2f}%  '
               f'{r["sent_med"]:6.3f} ms, {r["sent_over"]:5.2f}%  {r["lat_med"]:6.3f} / '
               f'{r["lat_p99"]:5.3f} ms    {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
               f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f} / {c["monitor"]:5.1f}'
               + (f'   DIED: {dead}' if dead else ''))
+        us = {n: 1e4 * c[n] / r['rate'] for n in NODES}       # % of a core -> µs of CPU per cycle
+        print(' ' * 8 + f'CPU per cycle: {sum(us.values()):.0f} µs summed over the four nodes, '
+              f'{us["ik_node"] + us["fk_node"] + us["feedforward_node"]:.0f} µs the controller '
+              '(ik + fk + feedforward)')
         t = r['ff_timing']
         print(' ' * 8 + f'feedforward, last 0.25 s report: setpoint stamp -> its callback '
               f'{t["setpoint_age_mean_ms"]:.3f} ms mean / {t["setpoint_age_max_ms"]:.3f} max; '
