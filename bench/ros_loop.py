@@ -361,8 +361,9 @@ def main(argv=None) -> int:
               f'{r["lat_p99"]:5.3f} ms    {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
               f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f} / {c["monitor"]:5.1f}'
               + (f'   DIED: {dead}' if dead else ''))
-        us = {n: 1e4 * c[n] / r['rate'] for n in NODES}       # % of a core -> µs of CPU per cycle
-        print(' ' * 8 + f'CPU per cycle: {sum(us.values()):.0f} µs summed over the four nodes, '
+        # % of a core -> µs of CPU per cycle the loop achieved (plant steps)
+        us = {n: 1e4 * c[n] / max(r['fb_rate'], 1.0) for n in NODES}
+        print(' ' * 8 + f'CPU per achieved cycle: {sum(us.values()):.0f} µs summed over the four nodes, '
               f'{us["ik_node"] + us["fk_node"] + us["feedforward_node"]:.0f} µs the controller '
               '(ik + fk + feedforward)')
         t = r['ff_timing']
