@@ -25,7 +25,7 @@
     following_error_limit: 0.005   # m, |l_set - l| of any strut -> latched hold (0: off)
     max_setpoint_step: 0.005       # m per control period of stamp difference (<= 10 periods)
     max_setpoint_rotation: 0.02    # rad per control period of stamp difference
-    terms_decimation: 1            # publish the per-term topics every N-th cycle
+    terms_decimation: 10           # per-term topics every N-th cycle (for plots; 1: every cycle)
     diagnostics_period: 0.5        # s
     log_throttle: 2.0              # s
     realtime_priority: 0           # SCHED_FIFO priority (1-99), 0: normal scheduling

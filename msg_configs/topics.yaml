@@ -168,7 +168,7 @@ topics:
     joints: struts
     terms: [rigid_inertial, actuator_inertial, coriolis, damping, gravity, friction]
     units: 'effort = the term as a motor-side force [N] (motor torque / K_a); all six terms sum to the motor torque / K_a'
-    description: 'Per-term breakdown of the feedforward (the paper Fig. 8); disabled terms publish 0.'
+    description: 'Per-term breakdown of the feedforward (the paper Fig. 8), for people, plots and recorders: published every terms_decimation-th cycle (feedforward_node parameter, shipped 10; 1 for every cycle); disabled terms publish 0.'
     publishers: [feedforward_node]
     subscribers: [monitor, record]
 

@@ -80,7 +80,8 @@ class FeedforwardNode(HexapodNode):
         ParamSpec('max_setpoint_rotation', 0.02, 'step bound: largest change of an Euler angle '
                   'per control period of stamp difference (as max_setpoint_step)', 'rad',
                   range=(0.0, math.pi)),
-        ParamSpec('terms_decimation', 1, 'publish the per-term topics every N-th cycle', '',
+        ParamSpec('terms_decimation', 10, 'publish the per-term topics every N-th cycle (they are '
+                  'for people, plots and recorders; 1: every cycle)', '',
                   range=(1, 100000)),
         *STAMP_PARAMS,
     )

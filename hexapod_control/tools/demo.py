@@ -848,9 +848,9 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
         fk_prio = {'realtime_priority': args.priority - 1} if not sim and args.priority > 1 else {}
         procs.start('fk_node', _node_args('fk_node', sim, {**fk_prio, **(node_cfg.get('fk_node')
                                                                          or {})}, ns))
-        # real time: the per-term topics every 10th cycle (six messages a cycle
-        # less for the nodes and the recorder on a loaded machine)
-        ff_rt = {} if sim else {'terms_decimation': 10}
+        # lockstep: every cycle's terms for Fig. 8 (real time keeps the shipped
+        # every 10th: six messages a cycle less for the nodes and the recorder)
+        ff_rt = {'terms_decimation': 1} if sim else {}
         procs.start('feedforward_node', _node_args('feedforward_node', sim, {
             'enable_friction': friction == 'compensated', **servo, **ff_rt,
             **(node_cfg.get('feedforward_node') or {})}, ns))

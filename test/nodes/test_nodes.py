@@ -115,6 +115,8 @@ def loop(request):
             # its friction path checked too (against inverse_dynamics with friction);
             # the shipped params leave it off, as the plant's
             params['enable_friction'] = True
+            # and every cycle's terms (the shipped params publish every 10th)
+            params['terms_decimation'] = 1
         procs[n] = la.start(n, params_files=[SHARE / 'config' / f'{n}.yaml'], params=params)
     probe = Probe('test_nodes')
     request.addfinalizer(probe.close)
@@ -172,6 +174,7 @@ def test_shipped_params_files_are_loaded(loop):
             expected['mode'] = 'lockstep'                 # the -p override wins over the file
         if n == 'feedforward_node':
             expected['enable_friction'] = True
+            expected['terms_decimation'] = 1
         got = loop.operator.get_parameters(n, *expected)
         for k, v in expected.items():
             assert got[k] == pytest.approx(v), (n, k, got[k], v)
