@@ -361,11 +361,14 @@ def main(argv=None) -> int:
               f'{r["lat_p99"]:5.3f} ms    {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
               f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f} / {c["monitor"]:5.1f}'
               + (f'   DIED: {dead}' if dead else ''))
-        # % of a core -> µs of CPU per cycle the loop achieved (plant steps)
-        us = {n: 1e4 * c[n] / max(r['fb_rate'], 1.0) for n in NODES}
-        print(' ' * 8 + f'CPU per achieved cycle: {sum(us.values()):.0f} µs summed over the four nodes, '
+        # % of a core -> µs of CPU per control period (the nodes' timers tick at
+        # the rate whether the plant steps or stands on its brakes)
+        us = {n: 1e4 * c[n] / r['rate'] for n in NODES}
+        stopped = (f'; the loop STOPPED (the plant stepped {r["fb_rate"] / r["rate"]:.0%} of the '
+                   'periods: brakes)' if r['fb_rate'] < 0.9 * r['rate'] else '')
+        print(' ' * 8 + f'CPU per period: {sum(us.values()):.0f} µs summed over the four nodes, '
               f'{us["ik_node"] + us["fk_node"] + us["feedforward_node"]:.0f} µs the controller '
-              '(ik + fk + feedforward)')
+              '(ik + fk + feedforward)' + stopped)
         t = r['ff_timing']
         print(' ' * 8 + f'feedforward, last 0.25 s report: setpoint stamp -> its callback '
               f'{t["setpoint_age_mean_ms"]:.3f} ms mean / {t["setpoint_age_max_ms"]:.3f} max; '
