@@ -2,7 +2,7 @@
 #   make setup   create .venv and build the colcon install tree (idempotent)
 #   make demo    run the demo (pass options with ARGS="...")
 #   make test    run the test suite (this is what CI runs)
-#   make bench   run the benchmarks (bench/run.py: the core; bench/ros_loop.py: the ROS loop)
+#   make bench   run the benchmarks (bench/run.py: the core; ros_loop.py: the ROS loop; startup.py)
 #   make clean   remove build/, install/, log/ (keeps .venv); distclean also .venv and results/
 SHELL := /bin/bash
 .DEFAULT_GOAL := help
@@ -24,7 +24,7 @@ test: setup
 	@bash scripts/test.sh $(ARGS)
 
 bench: setup
-	@$(ENV) python bench/run.py $(ARGS) && python bench/ros_loop.py
+	@$(ENV) python bench/run.py $(ARGS) && python bench/ros_loop.py && python bench/startup.py
 
 clean:
 	rm -rf build install log .pytest_cache
