@@ -66,9 +66,12 @@ class NodeProcess:
     """One installed executable started as ``ros2 run`` would start it."""
 
     def __init__(self, exe: str, params: dict | None = None, params_files=(), remaps=None,
-                 ros_args=(), name: str | None = None, env: dict | None = None, argv=()):
+                 ros_args=(), name: str | None = None, env: dict | None = None, argv=(),
+                 prefix=()):
         self.exe = exe
-        args = [str(LIB / exe), *argv, '--ros-args']          # argv: a tool's own arguments
+        # prefix: a command that runs the node elsewhere and execs it (``ip netns
+        # exec <ns>``: another host, hexapod_control.tools.hosts), the pid its own
+        args = [*prefix, str(LIB / exe), *argv, '--ros-args']  # argv: a tool's own arguments
         if name:
             args += ['-r', f'__node:={name}']
         for f in params_files:

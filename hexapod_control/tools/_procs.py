@@ -85,13 +85,16 @@ class ProcessGroup:
         atexit.register(self.stop_all)
 
     def start(self, exe: str, ros_args: Sequence[str] = (), args: Sequence[str] = (),
-              name: Optional[str] = None) -> Child:
+              name: Optional[str] = None, wrapper: Sequence[str] = ()) -> Child:
+        """Start ``exe``; ``wrapper``: a command that runs it and execs it (``ip
+        netns exec NS``: on another host, tools/hosts.py), so the pid stays its own.
+        """
         path = executable(exe, self.prefix)
         if not path.is_file():
             raise FileNotFoundError(f'{path} is not installed (run scripts/setup.sh, or '
                                     f'colcon build the package)')
         name = name or exe
-        argv = [str(path), *args] + (['--ros-args', *ros_args] if ros_args else [])
+        argv = [*wrapper, str(path), *args] + (['--ros-args', *ros_args] if ros_args else [])
         log_path = self.log_dir / f'{name}.log'
         log = open(log_path, 'wb')
         out = log if self.echo is None else subprocess.PIPE

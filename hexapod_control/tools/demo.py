@@ -644,6 +644,10 @@ def make_parser():
                    help="machine file of the simulated plant (default: the controller's): "
                         'the model is never exact')
     p.add_argument('--namespace', default=None, help='ROS namespace of the demo graph')
+    p.add_argument('--exec-prefix', action='append', default=[], metavar='NODE=COMMAND',
+                   help='start NODE (plant_node, ik_node, fk_node, feedforward_node, record) '
+                        "through COMMAND, which must exec it, e.g. 'plant_node=ip netns exec "
+                        "drives' (another host; repeatable)")
     p.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
     p.add_argument('--no-setup', action='store_true', help='never run scripts/setup.sh')
     p.add_argument('--quiet', '-q', action='store_true', help='no progress line')
@@ -664,6 +668,12 @@ def main(argv=None) -> int:
         print('demo: --rate must be 1000 Hz divided by a whole number (1000, 500, 250, ...)',
               file=sys.stderr)
         return _ros.EXIT_USAGE
+    try:
+        wrappers = exec_prefixes(args.exec_prefix)
+    except ValueError as e:
+        print(f'demo: {e}', file=sys.stderr)
+        return _ros.EXIT_USAGE
+    args.wrappers = wrappers
     if not (0 < fraction <= 1.0):
         print('demo: --circle-fraction must be in (0, 1]', file=sys.stderr)
         return _ros.EXIT_USAGE
@@ -700,6 +710,25 @@ def main(argv=None) -> int:
     except DemoError as e:
         print(f'\n[demo] FAILED: {e}', file=sys.stderr)
         return 1
+
+
+PREFIXABLE = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node', 'record')
+
+
+def exec_prefixes(values) -> dict:
+    """``['plant_node=ip netns exec drives', ...]`` -> {node: [command words]};
+    ValueError for an unknown node or an empty command.
+    """
+    import shlex
+    out = {}
+    for v in values or ():
+        node, sep, cmd = v.partition('=')
+        words = shlex.split(cmd)
+        if not sep or node not in PREFIXABLE or not words:
+            raise ValueError(f'--exec-prefix wants NODE=COMMAND with NODE one of '
+                             f'{", ".join(PREFIXABLE)}, not {v!r}')
+        out[node] = words
+    return out
 
 
 def friction_mode(setting, option=None) -> str:
@@ -830,12 +859,15 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
     wall0 = time.monotonic()
     seq = None
     try:
+        def start(exe, ros_args, **kw):        # --exec-prefix: on another host
+            return procs.start(exe, ros_args, wrapper=getattr(args, 'wrappers', {}).get(exe, ()),
+                               **kw)
         servo = {'control_period': period}     # plant, ik and feedforward
         if not sim and args.priority > 0:       # the servo loop's processes at SCHED_FIFO
             servo['realtime_priority'] = args.priority
         true_machine = {'machine_file': str(Path(args.true_machine).resolve())} \
             if args.true_machine else {}
-        procs.start('plant_node', _node_args('plant_node', False, {
+        start('plant_node', _node_args('plant_node', False, {
             'mode': 'lockstep' if sim else 'realtime', 'friction': friction != 'off', **servo,
             **true_machine, **(node_cfg.get('plant_node') or {})}, ns))
         # lockstep: ik_node ticks on the demo's relay of /clock (the gate)
@@ -843,15 +875,15 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
         # where ik_node starts: lockstep, at home, where the plant starts and the
         # offline plan begins (deterministic); real time, at the machine's pose
         ik_start = {'start_from': 'start_pose' if sim else 'estimate'}
-        procs.start('ik_node', _node_args('ik_node', sim, {**servo, **ik_start, **ik_cfg}, ns,
-                                          ik_remaps))
+        start('ik_node', _node_args('ik_node', sim, {**servo, **ik_start, **ik_cfg}, ns,
+                                    ik_remaps))
         fk_prio = {'realtime_priority': args.priority - 1} if not sim and args.priority > 1 else {}
-        procs.start('fk_node', _node_args('fk_node', sim, {**fk_prio, **(node_cfg.get('fk_node')
-                                                                         or {})}, ns))
+        start('fk_node', _node_args('fk_node', sim, {**fk_prio, **(node_cfg.get('fk_node')
+                                                                   or {})}, ns))
         # real time: the per-term topics every 10th cycle (six messages a cycle
         # less for the nodes and the recorder on a loaded machine)
         ff_rt = {} if sim else {'terms_decimation': 10}
-        procs.start('feedforward_node', _node_args('feedforward_node', sim, {
+        start('feedforward_node', _node_args('feedforward_node', sim, {
             'enable_friction': friction == 'compensated', **servo, **ff_rt,
             **(node_cfg.get('feedforward_node') or {})}, ns))
         ready_path = out / 'logs' / 'record.ready'
@@ -860,8 +892,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
                     # every topic with a publisher in this mode (no /clock in real time)
                     *[k for k in contract.topics
                       if k not in ('pose_target', 'feed_override') and (sim or k != 'clock')]]
-        procs.start('record', ['-p', f'use_sim_time:={_fmt_param(sim)}'] +
-                    (['-r', f'__ns:={ns}'] if ns else []), args=rec_args)
+        start('record', ['-p', f'use_sim_time:={_fmt_param(sim)}'] +
+              (['-r', f'__ns:={ns}'] if ns else []), args=rec_args)
         demo_argv = [full[0], '--ros-args'] + (['-r', f'__ns:={ns}'] if ns else [])
         holder = {}
 
