@@ -3,6 +3,7 @@
 
     source scripts/env.sh && python bench/ros_loop.py                # 500 Hz and 1 kHz, 10 s each
     python bench/ros_loop.py --rates 250 500 --duration 5 --friction
+    python bench/ros_loop.py --hosts one two --priority 0   # also across two hosts (root)
 
 The four installed executables run as separate processes exactly as
 ``ros2 run`` starts them (plant_node in ``realtime`` mode, every node with
@@ -37,6 +38,15 @@ priority) sends a target every second (±30 mm, back and forth) and records:
   of one core, and the monitor's own.  The monitor subscribes to one
   servo-rate topic only (raw; it reads the header stamp), so that measuring
   adds one delivery per cycle, not one per stream.
+
+``--hosts two``: plant_node on one host, ik_node, fk_node and
+feedforward_node on another (hexapod_control.tools.hosts: network
+namespaces joined by a veth link, DDS over UDPv4 only, SUBNET discovery;
+needs root), the monitor in the root namespace on a leg to each.  The
+feedback and the voltages then cross the link (UDP, no shared memory): a
+voltage that misses its plant step shows as a plant step on the previous
+command; ``sp->forces at probe`` is one UDP delivery from the controller's
+host.  ``--hosts one two`` runs both, one after the other, per rate.
 
 Numbers, not a test: they depend on the machine and its load.  Defaults keep
 the loop lean: joint friction off in the feedforward (``--friction`` turns
@@ -108,10 +118,12 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')   # utime + stime
 
 
-def start(exe: str, args: list, logdir: Path):
+def start(exe: str, args: list, logdir: Path, prefix=(), env=None):
+    """``prefix``: a command that execs the node on another host (ip netns exec)."""
     log = open(logdir / f'{exe}.log', 'wb')
-    cmd = [str(LIB / exe), '--ros-args'] + [a for p in args for a in ('-p', p)]
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True), log
+    cmd = [*prefix, str(LIB / exe), '--ros-args'] + [a for p in args for a in ('-p', p)]
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                            env=env), log
 
 
 def stop(proc, log):
@@ -220,10 +232,21 @@ def counters(diag: dict) -> dict:
 
 
 def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
-             integrator: str = 'frozen', priority: int = 0, pin: bool = False) -> dict:
-    procs = {n: start(n, a, logdir) for n, a in
-             node_args(rate, friction, integrator, priority, pin).items()}
-    mon = Monitor(model)
+             integrator: str = 'frozen', priority: int = 0, pin: bool = False,
+             hosts=None) -> dict:
+    """One run at ``rate``; ``hosts`` (tools.hosts.Hosts): across two hosts."""
+    saved = dict(os.environ)
+    if hosts is not None:
+        from hexapod_control.tools.hosts import ENV
+        os.environ.update(ENV)          # the nodes and the monitor: SUBNET, UDPv4 only
+    try:
+        procs = {n: start(n, a, logdir, () if hosts is None else
+                          hosts.prefix('drives' if n == 'plant_node' else 'controller'))
+                 for n, a in node_args(rate, friction, integrator, priority, pin).items()}
+        mon = Monitor(model)
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
     try:
         mon.wait(lambda: mon.pub_target.get_subscription_count() > 0, 30, 'ik_node subscription')
         mon.wait(lambda: mon.n_v > 50, 30, 'feedforward flowing')
@@ -235,6 +258,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         cpu0 = {n: cpu_seconds(p.pid) for n, (p, _) in procs.items()}
         cpu0['monitor'] = time.process_time()
         t0 = time.monotonic()
+        load0 = os.getloadavg()[0]
         mon.recording = True
         mon.send_target()
         mon.spin(duration)
@@ -245,6 +269,10 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         mon.spin(0.3)                                           # one more report of each node
         c1 = counters(mon.diag)
         alive = {n: p.poll() is None for n, (p, _) in procs.items()}
+        # a stop in the window (a trip, the brakes) makes its rates and latencies moot
+        stops = [x for x in (mon.diag.get('feedforward_node', (0, {}))[1].get('fault'),
+                             mon.diag.get('plant_node', (0, {}))[1].get('stop')) if x]
+        load = (load0, os.getloadavg()[0])
         sent = [(float(r['setpoint_to_voltage_p50_ms']), int(r['setpoint_to_voltage_n']),
                  int(r['setpoint_to_voltage_over_period']), float(r['setpoint_to_voltage_max_ms']))
                 for r in mon.ff_reports if 'setpoint_to_voltage_n' in r]
@@ -267,7 +295,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         stale[n] = 100.0 * ds / dn if dn > 0 else float('nan')
     lat = np.asarray(mon.v_lat, dtype=float) * 1e-6
     return {
-        'rate': rate, 'wall': wall,
+        'rate': rate, 'wall': wall, 'hosts': 'one' if hosts is None else 'two',
         'fb_rate': hz['plant_node'], 'sp_rate': hz['ik_node'], 'v_rate': hz['feedforward_node'],
         'late_plant': late['plant_node'], 'late_ik': late['ik_node'],
         'sent_med': float(np.median([x[0] for x in sent])) if sent else float('nan'),
@@ -276,7 +304,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         'sent_max': max(x[3] for x in sent) if sent else float('nan'),
         'lat_med': float(np.median(lat)) if lat.size else float('nan'),
         'lat_p99': float(np.percentile(lat, 99)) if lat.size else float('nan'),
-        'cpu': cpu, 'alive': alive, 'gc': gcs, 'ff_timing': ff_timing,
+        'cpu': cpu, 'alive': alive, 'stops': stops, 'load': load, 'gc': gcs, 'ff_timing': ff_timing,
         'repeated': stale['plant_node'],
     }
 
@@ -293,6 +321,9 @@ def main(argv=None) -> int:
     ap.add_argument('--pin', action=argparse.BooleanOptionalAction, default=(os.cpu_count() or 1) >= 2,
                     help='cpu_affinity per node (PIN: plant+fk on CPU 0, ik+feedforward on CPU 1); '
                          'default on with 2 or more CPUs')
+    ap.add_argument('--hosts', nargs='+', choices=('one', 'two'), default=['one'],
+                    help='one: every node on this host; two: plant_node and the controller on '
+                         'two hosts (network namespaces, needs root); both: one after the other')
     args = ap.parse_args(argv)
     for n in NODES:
         if not (LIB / n).is_file():
@@ -309,18 +340,32 @@ def main(argv=None) -> int:
         refused = set_realtime_priority(args.priority + PRIORITY_OFFSET['monitor'])   # the probe
         if refused:
             print(f'monitor: {refused}', file=sys.stderr)
+    hosts = None
+    if 'two' in args.hosts:
+        # before the monitor's first participant: Fast DDS scans the interfaces once
+        from hexapod_control.tools.hosts import Hosts, unavailable
+        why = unavailable()
+        if why:
+            print(f'--hosts two: {why}', file=sys.stderr)
+            return 1
+        hosts = Hosts('b').up()
     rows = []
-    for rate in args.rates:
-        logdir = tmp / f'{int(rate)}Hz'
-        logdir.mkdir(parents=True)
-        r = run_rate(rate, args.duration, args.friction, logdir, model, args.integrator,
-                     args.priority, args.pin)
-        rows.append(r)
+    try:
+        for rate in args.rates:
+            for where in args.hosts:
+                logdir = tmp / f'{int(rate)}Hz-{where}'
+                logdir.mkdir(parents=True)
+                r = run_rate(rate, args.duration, args.friction, logdir, model, args.integrator,
+                             args.priority, args.pin, hosts if where == 'two' else None)
+                rows.append(r)
+    finally:
+        if hosts is not None:
+            hosts.close()
     print(f'\nROS closed loop, real time, {args.duration:g} s per rate, {os.cpu_count()} cores, '
           f'friction in feedforward: {"on" if args.friction else "off"}, plant integrator: '
           f'{args.integrator}, SCHED_FIFO priority: {args.priority or "off"}, '
           f'CPUs: {"pinned " + str(PIN) if args.pin else "any"} (logs: {tmp})')
-    hdr = (f'{"rate":>7s} {"plant Hz":>9s} {"ik Hz":>8s} {"ff Hz":>8s} {"late plant":>11s} '
+    hdr = (f'{"hosts":>5s} {"rate":>7s} {"plant Hz":>9s} {"ik Hz":>8s} {"ff Hz":>8s} {"late plant":>11s} '
            f'{"late ik":>8s}  {"sp->V sent med, >T":>18s}  {"sp->forces at probe":>19s}   '
            f'CPU % of a core (plant / ik / fk / ff / monitor)')
     print(hdr)
@@ -328,12 +373,14 @@ def main(argv=None) -> int:
     for r in rows:
         c = r['cpu']
         dead = [n for n, a in r['alive'].items() if not a]
-        print(f'{r["rate"]:7.0f} {r["fb_rate"]:9.1f} {r["sp_rate"]:8.1f} {r["v_rate"]:8.1f} '
+        print(f'{r["hosts"]:>5s} {r["rate"]:7.0f} {r["fb_rate"]:9.1f} {r["sp_rate"]:8.1f} {r["v_rate"]:8.1f} '
               f'{r["late_plant"]:10.2f}% {r["late_ik"]:7.2f}%  '
               f'{r["sent_med"]:6.3f} ms, {r["sent_over"]:5.2f}%  {r["lat_med"]:6.3f} / '
               f'{r["lat_p99"]:5.3f} ms    {c["plant_node"]:5.1f} / {c["ik_node"]:5.1f} / '
               f'{c["fk_node"]:5.1f} / {c["feedforward_node"]:5.1f} / {c["monitor"]:5.1f}'
               + (f'   DIED: {dead}' if dead else ''))
+        print(' ' * 8 + f'load average {r["load"][0]:.1f} -> {r["load"][1]:.1f}; stopped in the '
+              f'window: {", ".join(r["stops"]) or "no"}')
         t = r['ff_timing']
         print(' ' * 8 + f'feedforward, last 0.25 s report: setpoint stamp -> its callback '
               f'{t["setpoint_age_mean_ms"]:.3f} ms mean / {t["setpoint_age_max_ms"]:.3f} max; '

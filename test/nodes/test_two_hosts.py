@@ -87,18 +87,13 @@ HOSTS, WHY = _make_hosts()
 
 @pytest.fixture(scope='module')
 def two_hosts():
-    """The two hosts (removed at the end, also on failure), the probe's
-    environment for a two-host graph (SUBNET discovery, UDPv4 only).
-    """
+    """The two hosts (removed at the end, also on failure)."""
     if HOSTS is None:
         pytest.skip(f'no network namespaces here: {WHY}')
-    with pytest.MonkeyPatch.context() as mp:
-        for k, v in hostlib.ENV.items():
-            mp.setenv(k, v)
-        try:
-            yield HOSTS
-        finally:
-            HOSTS.close()
+    try:
+        yield HOSTS
+    finally:
+        HOSTS.close()
 
 
 # ---------------------------------------------------------------- lockstep --
@@ -107,7 +102,8 @@ FRACTION = 0.05        # of the circle: the arc's contour errors, two demo runs 
 
 
 def _demo(out, prefix_args=()):
-    env = {**os.environ, **hostlib.ENV, 'MPLCONFIGDIR': str(out / 'mpl')}
+    # one host: the environment of scripts/test.sh (LOCALHOST, shared memory); two: hosts.ENV
+    env = {**os.environ, **(hostlib.ENV if prefix_args else {}), 'MPLCONFIGDIR': str(out / 'mpl')}
     r = subprocess.run([sys.executable, '-m', 'hexapod_control.tools.demo', '--circle-fraction',
                         str(FRACTION), '--runs', 'feedforward', '--no-plots', '--no-setup', '-q',
                         '--out', str(out), *prefix_args],
@@ -159,9 +155,11 @@ class Machine(restart.Machine):
 
 
 @pytest.mark.parametrize('down', DURATIONS)
-def test_partition(down, two_hosts):
+def test_partition(down, two_hosts, monkeypatch):
     """The link between controller and drives down for ``down`` s mid-move."""
     require_install(*graph.SIM_NODES)
+    for k, v in hostlib.ENV.items():          # the probe's: SUBNET discovery, UDPv4 only
+        monkeypatch.setenv(k, v)
     why = []
     h = two_hosts
     for _ in range(ATTEMPTS):
