@@ -27,10 +27,11 @@ down).
 
 What the processes need (``env()``): ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``
 (discovery beyond loopback) and ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``: Fast
-DDS's shared-memory transport would otherwise carry the messages between
-processes of one machine (``/dev/shm`` is shared between network
-namespaces) past the link, and a partition would cut nothing.  Every process
-of the graph and the observer uses the same environment.
+DDS's shared-memory transport works between any processes of one machine
+(``/dev/shm`` is shared between network namespaces) and would carry their
+messages past the link wherever Fast DDS takes two participants for one
+host; with UDPv4 only a partition cuts for sure, whatever Fast DDS decides.
+Every process of the graph and the observer uses the same environment.
 
 An observer must make the hosts before its process creates its first DDS
 participant: Fast DDS scans the network interfaces once per process, and a
