@@ -4,7 +4,8 @@
 --ros-args ...`` exactly as ``ros2 run hexapod_control <exe>`` would, in the
 environment of scripts/env.sh (scripts/test.sh exported it: unique
 ROS_DOMAIN_ID, LOCALHOST discovery, ROS_LOG_DIR in a temp dir), with its
-output in a log file.  ``stop()`` sends SIGINT, then SIGTERM and SIGKILL
+output in a log file (``prefix``: a command that execs it elsewhere, e.g. on
+another host, ``ip netns exec NS``: test_two_hosts.py).  ``stop()`` sends SIGINT, then SIGTERM and SIGKILL
 after timeouts.  The ``launcher`` fixtures stop every process they started
 in a finalizer, also when the test fails (conftest.py).
 
