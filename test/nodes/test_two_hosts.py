@@ -96,6 +96,22 @@ def two_hosts():
         HOSTS.close()
 
 
+def test_without_root_the_reason_is_one_line(monkeypatch):
+    """What a user's fresh clone sees without root: a one-line reason, nothing made."""
+    monkeypatch.setattr(os, 'geteuid', lambda: 1000)
+    why = hostlib.unavailable()
+    assert why and '\n' not in why and 'root' in why
+
+
+def test_exec_prefix_names_a_node_and_a_command():
+    from hexapod_control.tools.demo import exec_prefixes
+    assert exec_prefixes(['plant_node=ip netns exec hx1d', 'record=nice -n 5']) == {
+        'plant_node': ['ip', 'netns', 'exec', 'hx1d'], 'record': ['nice', '-n', '5']}
+    for bad in ('plant_node', 'plant_node=', 'nobody=ip netns exec x'):
+        with pytest.raises(ValueError):
+            exec_prefixes([bad])
+
+
 # ---------------------------------------------------------------- lockstep --
 
 FRACTION = 0.05        # of the circle: the arc's contour errors, two demo runs in ~75 s
