@@ -4,7 +4,8 @@
 --ros-args ...`` exactly as ``ros2 run hexapod_control <exe>`` would, in the
 environment of scripts/env.sh (scripts/test.sh exported it: unique
 ROS_DOMAIN_ID, LOCALHOST discovery, ROS_LOG_DIR in a temp dir), with its
-output in a log file.  ``stop()`` sends SIGINT, then SIGTERM and SIGKILL
+output in a log file (``prefix``: a command that execs it elsewhere, e.g. on
+another host, ``ip netns exec NS``: test_two_hosts.py).  ``stop()`` sends SIGINT, then SIGTERM and SIGKILL
 after timeouts.  The ``launcher`` fixtures stop every process they started
 in a finalizer, also when the test fails (conftest.py).
 
@@ -66,9 +67,12 @@ class NodeProcess:
     """One installed executable started as ``ros2 run`` would start it."""
 
     def __init__(self, exe: str, params: dict | None = None, params_files=(), remaps=None,
-                 ros_args=(), name: str | None = None, env: dict | None = None, argv=()):
+                 ros_args=(), name: str | None = None, env: dict | None = None, argv=(),
+                 prefix=()):
         self.exe = exe
-        args = [str(LIB / exe), *argv, '--ros-args']          # argv: a tool's own arguments
+        # prefix: a command that runs the node elsewhere and execs it (``ip netns
+        # exec <ns>``: another host, hexapod_control.tools.hosts), the pid its own
+        args = [*prefix, str(LIB / exe), *argv, '--ros-args']  # argv: a tool's own arguments
         if name:
             args += ['-r', f'__node:={name}']
         for f in params_files:
