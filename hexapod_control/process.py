@@ -6,18 +6,22 @@ Pure Python (signal, os, gc): no rclpy, so it is unit-tested without a ROS
 context.  :class:`StopSignals` replaces rclpy's signal handlers in every node
 and tool; :func:`set_cpu_affinity` and :func:`set_realtime_priority` act on
 every thread of the process; :class:`GcPauses` counts the collections of the
-loop.
+loop; :class:`ExitDeadline` bounds how long a stopping process may take to
+exit.
 """
 from __future__ import annotations
 
+import faulthandler
 import gc
 import os
 import signal
+import sys
+import threading
 import time
 from typing import Any, Callable
 
-__all__ = ['StopSignals', 'GcPauses', 'parse_cpu_list', 'check_cpu_list', 'set_cpu_affinity',
-           'set_realtime_priority']
+__all__ = ['StopSignals', 'ExitDeadline', 'GcPauses', 'parse_cpu_list', 'check_cpu_list',
+           'set_cpu_affinity', 'set_realtime_priority']
 
 
 def parse_cpu_list(text: str) -> set[int]:
@@ -174,3 +178,46 @@ class StopSignals:
         for s, h in self._previous.items():
             signal.signal(s, signal.SIG_IGN if self.requested else h)
         self._previous.clear()
+
+
+class ExitDeadline:
+    """A stopping process exits within ``seconds`` whatever its cleanup does.
+
+    ``arm()`` once the process has decided to stop (its work done, its state
+    final): if it has not exited ``seconds`` later — a middleware call in its
+    cleanup or in the interpreter's finalization that never returns — a
+    daemon thread writes ``message`` (one line, to stderr) and ends the
+    process with ``os._exit(status)``.  Should that thread never run (a hang
+    that holds the interpreter lock), faulthandler's own thread dumps every
+    thread's stack to stderr ``grace`` s later and exits with status 1: the
+    stack says where it hung.  Nothing is cancelled: a process that exits in
+    time takes both with it.
+    """
+
+    def __init__(self, seconds: float, status: int = 0, message: str = '', grace: float = 2.0):
+        self.seconds = float(seconds)
+        self.status = int(status)
+        self.message = message
+        self.grace = float(grace)
+        self.armed = False
+
+    def arm(self) -> 'ExitDeadline':
+        if self.armed:
+            return self
+        self.armed = True
+        try:
+            faulthandler.dump_traceback_later(self.seconds + self.grace, exit=True,
+                                              file=sys.__stderr__)
+        except (RuntimeError, ValueError, AttributeError, OSError):
+            pass                        # no usable stderr: the thread below still acts
+        threading.Thread(target=self._expire, name='exit-deadline', daemon=True).start()
+        return self
+
+    def _expire(self) -> None:
+        time.sleep(self.seconds)
+        if self.message:
+            try:
+                os.write(2, (self.message.rstrip('\n') + '\n').encode())
+            except OSError:
+                pass
+        os._exit(self.status)

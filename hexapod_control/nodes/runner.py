@@ -19,12 +19,13 @@ from rclpy.node import Node
 
 from .params import ParameterError
 from ..contract import ContractError
-from ..process import StopSignals
+from ..process import ExitDeadline, StopSignals
 
-__all__ = ['run', 'MAX_EXECUTOR_ERRORS', 'EXECUTOR_ERROR_WINDOW']
+__all__ = ['run', 'MAX_EXECUTOR_ERRORS', 'EXECUTOR_ERROR_WINDOW', 'EXIT_DEADLINE']
 
 MAX_EXECUTOR_ERRORS = 100     # executor failures within EXECUTOR_ERROR_WINDOW that end a node
 EXECUTOR_ERROR_WINDOW = 10.0  # s
+EXIT_DEADLINE = 4.0           # s from the end of the loop to the end of the process
 
 
 def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
@@ -43,7 +44,9 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
     callback's exception is caught at the callback (HexapodNode's guards);
     one that escapes to the executor is counted as INTERNAL_ERROR of
     ``executor`` and the node goes on, unless more than MAX_EXECUTOR_ERRORS
-    come within EXECUTOR_ERROR_WINDOW s (a FATAL line, status 1).
+    come within EXECUTOR_ERROR_WINDOW s (a FATAL line, status 1).  From the
+    end of the loop the process has EXIT_DEADLINE s to end (``ExitDeadline``:
+    a cleanup call that never returns costs a WARN line, not a hang).
     """
     from collections import deque
 
@@ -126,6 +129,13 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
             node.get_logger().info(f'stopping ({stop.name})')
     finally:
         stop.on_stop = None
+        if node is not None:
+            # the node's work is done and its state final: whatever the cleanup
+            # below or the interpreter's exit does, the process ends in time
+            # (before ros2 launch escalates to SIGTERM and SIGKILL)
+            ExitDeadline(EXIT_DEADLINE, status, (
+                f'[WARN] [{time.time():.9f}] [{node.get_name()}]: the middleware did not finish '
+                f'its cleanup within {EXIT_DEADLINE:g} s; exiting now')).arm()
         if executor is not None:
             if node is not None:
                 executor.remove_node(node)
