@@ -257,8 +257,7 @@ def run_rate(rate: float, duration: float, friction: bool, logdir: Path, model,
         from hexapod_control.tools.hosts import ENV
         os.environ.update(ENV)          # the nodes and the monitor: SUBNET, UDPv4 only
     try:
-        procs = {n: start(n, a, logdir, () if hosts is None else
-                          hosts.prefix('drives' if n == 'plant_node' else 'controller'))
+        procs = {n: start(n, a, logdir, () if hosts is None else hosts.node_prefix(n))
                  for n, a in args.items()}
         mon = Monitor(model)
     finally:

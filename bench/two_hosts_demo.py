@@ -32,7 +32,6 @@ sys.path.insert(0, str(ROOT))
 
 from hexapod_control.tools import hosts as hostlib  # noqa: E402
 
-NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
 KEYS = ('contour_error_um', 'tracking_error_um', 'orientation_error_arcsec')
 
 
@@ -62,11 +61,7 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix='hexapod_two_hosts_'))
     with hostlib.Hosts('m') as h:
         one, t_one = run_demo(tmp / 'one', args.circle_fraction, args.runs)
-        prefix = []
-        for exe in NODES:
-            prefix += ['--exec-prefix',
-                       f'{exe}={" ".join(h.prefix("drives" if exe == "plant_node" else "controller"))}']
-        two, t_two = run_demo(tmp / 'two', args.circle_fraction, args.runs, prefix)
+        two, t_two = run_demo(tmp / 'two', args.circle_fraction, args.runs, h.demo_args())
     print(f'lockstep demo, circle fraction {args.circle_fraction:g}, {os.cpu_count()} cores '
           f'(results: {tmp}); one host {t_one:.0f} s, two hosts {t_two:.0f} s')
     same = True

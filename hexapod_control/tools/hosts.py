@@ -25,7 +25,7 @@ both ends: ``tc netem`` is not needed), ``restore()`` up again (and puts
 the multicast route back: the kernel drops the routes of a device that goes
 down).
 
-What the processes need (``env()``): ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``
+What the processes need (``ENV``): ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``
 (discovery beyond loopback) and ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``: Fast
 DDS's shared-memory transport works between any processes of one machine
 (``/dev/shm`` is shared between network namespaces) and would carry their
@@ -39,9 +39,11 @@ participant created later in the same process does not use the new legs.
 
 ``prefix(host)`` is the command prefix that starts a process on a host
 (``ip netns exec <ns>``: it execs the command, so the pid and the signals
-are the process's own).  Names are unique per process (``hx<pid>...``);
-``close()`` deletes the namespaces (the veths with them) and is idempotent
-(call it from a finalizer).  ``unavailable()`` says why this machine cannot
+are the process's own); ``node_prefix(exe)`` the one of a node's host
+(HOST_OF), ``demo_args()`` the demo's options that put each node there.
+Names are unique per process (``hx<pid>...``); ``close()`` deletes the
+namespaces (the veths with them) and is idempotent (call it from a
+finalizer).  ``unavailable()`` says why this machine cannot
 (not root, no ``ip``, ``ip netns add`` refused) or None.
 """
 from __future__ import annotations
@@ -53,10 +55,13 @@ import shutil
 import subprocess
 from typing import Dict, List, Optional
 
-__all__ = ['HOSTS', 'Hosts', 'HostsError', 'unavailable', 'ENV']
+__all__ = ['HOSTS', 'HOST_OF', 'Hosts', 'HostsError', 'unavailable', 'ENV']
 
 #: the two hosts: the controller (ik, fk, feedforward) and the drives (plant_node)
 HOSTS = ('controller', 'drives')
+#: where each node of the graph runs
+HOST_OF = {'plant_node': 'drives', 'ik_node': 'controller', 'fk_node': 'controller',
+           'feedforward_node': 'controller'}
 #: the environment of every process of a two-host graph (see the module docstring)
 ENV = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
 _counter = itertools.count()
@@ -188,10 +193,16 @@ class Hosts:
         """The command prefix that runs a program on ``host`` ('controller' or 'drives')."""
         return ['ip', 'netns', 'exec', self.ns[host]]
 
-    @staticmethod
-    def env() -> Dict[str, str]:
-        """The environment every process of the two-host graph needs (ENV)."""
-        return dict(ENV)
+    def node_prefix(self, exe: str) -> List[str]:
+        """The command prefix that runs node ``exe`` on its host (HOST_OF)."""
+        return self.prefix(HOST_OF[exe])
+
+    def demo_args(self) -> List[str]:
+        """The demo's ``--exec-prefix`` options that put every node on its host."""
+        out = []
+        for exe in HOST_OF:
+            out += ['--exec-prefix', f'{exe}={" ".join(self.node_prefix(exe))}']
+        return out
 
     def cut(self) -> None:
         """The link down at both ends: controller and drives no longer hear each other."""

@@ -5,6 +5,7 @@ its status and what it wrote.  The deadlines are short and the hangs long,
 and the stack dump's grace (the fallback) long where the thread must win,
 so that a slow host only delays the ending, never changes it.
 """
+from pathlib import Path
 import subprocess
 import sys
 import textwrap
@@ -12,12 +13,13 @@ import textwrap
 import pytest
 
 HANG = 60.0          # s: how long the child would otherwise hang
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _child(body: str, timeout: float = 50.0):
     code = textwrap.dedent(f"""
         import sys, time
-        sys.path.insert(0, {str(__import__('pathlib').Path(__file__).resolve().parents[2])!r})
+        sys.path.insert(0, {str(ROOT)!r})
         from hexapod_control.process import ExitDeadline
     """) + textwrap.dedent(body)
     return subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,

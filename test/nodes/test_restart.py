@@ -215,6 +215,27 @@ class Machine:
         self.probe.spin(1.0)
         self.check_running('after the start-up')
 
+    def operator_procedure(self, q_est, home):
+        """docs/safety.md's procedure: the setpoint to the machine (a target at
+        its pose estimate q_est), ``feedforward/reset_fault``; the brakes
+        released and the controller following again; then home (6,) reached.
+        """
+        self.stop_recording()
+        self.target(q_est, 'pose_estimate')
+        r = self.reset_fault()
+        assert r.success, r.message
+        self.diag('plant_node', lambda d, v: v.get('brakes') == 'false', 'the brakes released')
+        self.diag('feedforward_node', lambda d, v: v.get('fault') == '' and cv.status_level(d) == 0,
+                  'feedforward_node following again')
+        self.target(home, 'home')
+        self.wait(lambda: np.max(np.abs(self.position() - home[:3])) < 1e-4, 'the platform at home')
+
+    def check_alive(self):
+        """Every node still runs and printed no traceback."""
+        for n, p in self.procs.items():
+            assert p.alive(), f'{n} died{self.logs()}'
+            assert 'Traceback' not in p.output(), f'{n}{self.logs()}'
+
     def check_running(self, when):
         """_Stalled when the loop has stopped itself (a trip, the brakes)."""
         d, v = diagnostic_values(self.probe, 'feedforward_node')
@@ -408,21 +429,9 @@ def _run_case(case, exe, m):
         assert drift < 5e-4, (drift, rest, new[0], new[-1])
 
     # ---- the operator's procedure (docs/safety.md): setpoint to the machine, reset
-    q_est = m.estimate_after(time.monotonic())
-    m.stop_recording()
-    m.target(q_est, 'pose_estimate')
-    r = m.reset_fault()
-    assert r.success, r.message
-    m.diag('plant_node', lambda d, v: v.get('brakes') == 'false', 'the brakes released')
-    m.diag('feedforward_node', lambda d, v: v.get('fault') == '' and cv.status_level(d) == 0,
-           'feedforward_node following again')
-    m.target(home, 'home')
-    m.wait(lambda: np.max(np.abs(m.position() - home[:3])) < 1e-4, 'the platform at home')
+    m.operator_procedure(m.estimate_after(time.monotonic()), home)
     t_done = time.monotonic()
-    for n, p in m.procs.items():
-        assert p.alive(), f'{n} died{m.logs()}'
-        out = p.output()
-        assert 'Traceback' not in out, f'{n}{m.logs()}'
+    m.check_alive()
     fig = {'v_kill_m_s': round(v_kill, 4), 'brakes_after_s': None if brake_s is None else
            round(brake_s, 3), 'motion_after_kill_mm': round(1e3 * motion, 3),
            'motion_before_restart_mm': round(1e3 * motion_kill, 3),

@@ -135,11 +135,7 @@ def test_lockstep_demo_across_two_hosts_gives_the_one_host_summary(two_hosts, tm
     require_install(*graph.SIM_NODES)
     h = two_hosts
     one = _demo(tmp_path / 'one')
-    prefix = []
-    for exe in graph.SIM_NODES:
-        host = 'drives' if exe == 'plant_node' else 'controller'
-        prefix += ['--exec-prefix', f'{exe}={" ".join(h.prefix(host))}']
-    two = _demo(tmp_path / 'two', prefix)
+    two = _demo(tmp_path / 'two', h.demo_args())
     a, b = one['runs']['feedforward'], two['runs']['feedforward']
     keys = [k for k in a if 'contour' in k or 'error' in k]
     assert keys, sorted(a)
@@ -164,9 +160,8 @@ class Machine(restart.Machine):
         return f'\n--- hosts: {self.hosts.describe()}; the probe sees {seen}{super().logs()}'
 
     def start(self, exe, extra=()):
-        host = 'drives' if exe == 'plant_node' else 'controller'
         self.procs[exe] = self.la.start(exe, ros_args=[*self.specs[exe].ros_args(), *extra],
-                                        prefix=self.hosts.prefix(host), env=hostlib.ENV)
+                                        prefix=self.hosts.node_prefix(exe), env=hostlib.ENV)
         return self.procs[exe]
 
 
@@ -320,20 +315,10 @@ def _run_partition(down, m):
                               x.pose.orientation.w])
     _finite(m.sp, lambda x: [*x.points[0].positions, *x.points[0].velocities])
     _finite(m.volts, lambda x: list(x.data))
-    m.stop_recording()
-    m.target(q_est, 'pose_estimate')
-    r = m.reset_fault()
-    assert r.success, r.message
-    m.diag('plant_node', lambda d, v: v.get('brakes') == 'false', 'the brakes released')
-    m.diag('feedforward_node', lambda d, v: v.get('fault') == '' and cv.status_level(d) == 0,
-           'feedforward_node following again')
-    m.target(home, 'home')
-    m.wait(lambda: np.max(np.abs(m.position() - home[:3])) < 1e-4, 'the platform at home')
+    m.operator_procedure(q_est, home)
     t_done = time.monotonic()
     _finite(m.true, lambda x: [x.pose.position.x, x.pose.position.y, x.pose.position.z])
-    for n, p in m.procs.items():
-        assert p.alive(), f'{n} died{m.logs()}'
-        assert 'Traceback' not in p.output(), f'{n}{m.logs()}'
+    m.check_alive()
     fig = {'down_s': down, 'v_cut_m_s': round(v_cut_speed, 4), 'brakes_after_s': brake_s,
            'motion_after_cut_mm': round(1e3 * motion_cut, 3), 'bound_mm': round(1e3 * bound, 1),
            'controller_watchdog': seen['watchdog'], 'faults_during_cut': seen['faults'],
