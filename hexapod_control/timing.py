@@ -138,16 +138,23 @@ class ClockGuard:
 class Watchdog:
     """Time since the last ``feed()`` on the steady clock: ``expired`` once
     ``timeout`` [s] passed without one (never expired before the first feed
-    unless ``armed``).
+    unless ``armed``).  ``longest_gap`` [s]: the longest interval between two
+    feeds so far (0 before the second; the arming instant is not a feed), what
+    the fed side actually went without, whatever the sender did.
     """
 
     def __init__(self, timeout: float, armed: bool = False):
         self.timeout = timeout
         self.last = time.monotonic() if armed else None
         self.tripped = False      # latched by the owner when it acted on expiry
+        self.longest_gap = 0.0
+        self._fed_at = None
 
     def feed(self) -> None:
-        self.last = time.monotonic()
+        now = time.monotonic()
+        if self._fed_at is not None:
+            self.longest_gap = max(self.longest_gap, now - self._fed_at)
+        self._fed_at = self.last = now
         self.tripped = False
 
     @property

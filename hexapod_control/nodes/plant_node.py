@@ -310,7 +310,8 @@ class PlantNode(HexapodNode):
         s, brakes, age = m.state, m.brakes, self.watchdog.age()
         vals = {'mode': self.p.mode, 'time_s': self.t_ns * 1e-9, 'steps': m.steps,
                 'commands': m.commands, 'clamped_commands': m.clamped,
-                'command_age_s': age, 'coasting': m.coasting,
+                'command_age_s': age, 'command_gap_max_s': self.watchdog.longest_gap,
+                'coasting': m.coasting,
                 'step_time_mean_ms': 1e3 * self.step_time_sum / max(1, m.steps),
                 'step_time_max_ms': 1e3 * self.step_time_max,
                 'pose': np.round(s.q, 9).tolist(), 'currents_A': np.round(s.i, 6).tolist(),

@@ -1,10 +1,12 @@
 """timing.PeriodClock: the real-time plant's simulated time keeps the wall
-clock's pace whatever the timer's lateness (the rule plant_node steps by).
+clock's pace whatever the timer's lateness (the rule plant_node steps by);
+timing.Watchdog's longest gap between feeds.
 """
 import numpy as np
 import pytest
 
-from hexapod_control.timing import ClockGuard, PeriodClock
+from hexapod_control import timing
+from hexapod_control.timing import ClockGuard, PeriodClock, Watchdog
 
 P = 4_000_000
 S = 1_000_000_000
@@ -108,3 +110,21 @@ def test_alternating_bogus_ticks_never_form_a_timeline():
         assert dt is not None
         total += dt
     assert g.adopted == 0 and total == t - 10 * S
+
+
+def test_watchdog_longest_gap_is_between_feeds_only(monkeypatch):
+    """The arming instant is not a feed: the wait for the first command does
+    not count; the longest interval between two feeds does, and stays.
+    """
+    now = [100.0]
+    monkeypatch.setattr(timing.time, 'monotonic', lambda: now[0])
+    wd = Watchdog(0.1, armed=True)
+    now[0] = 105.0
+    wd.feed()
+    assert wd.longest_gap == 0.0
+    for dt in (0.004, 0.004, 0.13, 0.004):
+        now[0] += dt
+        wd.feed()
+    assert wd.longest_gap == pytest.approx(0.13)
+    now[0] += 0.2
+    assert wd.expired and wd.longest_gap == pytest.approx(0.13)

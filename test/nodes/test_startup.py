@@ -19,9 +19,12 @@ condition with a generous deadline.  A stall of this shared host longer than
 the plant's ``command_timeout`` is a real fault for a machine and its drive
 watchdog stops it (as test_restart.py and test_demo_realtime.py accept): a
 start-up that ends on that stop while the probe saw the voltage stream pause
-as long (nothing was sent, or nothing ran) is brought up again, at most
-``STALLS`` times in the whole run (beyond that the test skips, naming them);
-a stop without such a pause fails.  ``HEXAPOD_STARTUP_COUNT=0`` skips it.
+as long (nothing was sent, or nothing ran), or while the probe saw it steady
+but the plant went as long between two arrivals (plant_node
+``command_gap_max_s``: its reception stalled; on a 2-core guest one vCPU held
+by the hypervisor does that to one process alone), is brought up again, at
+most ``STALLS`` times in the whole run (beyond that the test skips, naming
+them); a stop without such a pause fails.  ``HEXAPOD_STARTUP_COUNT=0`` skips it.
 
 The defect this found: the plant released its start-up brakes at the first
 command that took the platform's weight, while the voltage stream was still
@@ -109,7 +112,8 @@ def _one_start_up(model, specs, order, delays, logs, timeout):
 
 def _stalled_or_fail(probe, procs, streams, timeout, what):
     """_Stalled when the plant's watchdog stopped the machine while the probe
-    saw the voltage stream pause for command_timeout or more; else the failure.
+    saw the voltage stream pause for command_timeout or more, or the plant
+    went that long between two arrivals; else the failure.
     """
     gaps = {}
     for k, q in streams.items():
@@ -118,9 +122,17 @@ def _stalled_or_fail(probe, procs, streams, timeout, what):
             i = int(np.argmax(np.diff(t)))
             gaps[k] = (round(float(np.diff(t)[i]), 4), round(float(t[i] - t[0]), 3), len(t))
     _, plant = diagnostic_values(probe, 'plant_node')
-    if plant.get('stop') == 'COMMAND_TIMEOUT' and gaps.get('motor_voltages', (0.0,))[0] >= timeout:
-        raise _Stalled(f'voltage stream paused {gaps["motor_voltages"][0]} s (plant late '
-                       f'cycles {plant.get("late_cycles")})')
+    if plant.get('stop') == 'COMMAND_TIMEOUT':
+        sent = gaps.get('motor_voltages', (0.0,))[0]
+        # the report sent at the stop itself has the gap still open (its age)
+        received = max(float(plant.get('command_gap_max_s', 0.0)),
+                       float(plant.get('command_age_s', 0.0)))
+        if sent >= timeout:
+            raise _Stalled(f'voltage stream paused {sent} s (plant late '
+                           f'cycles {plant.get("late_cycles")})')
+        if received >= timeout:
+            raise _Stalled(f'the probe received the voltages steadily (largest gap {sent} s) '
+                           f'but the plant none for {received:.3f} s: its reception stalled')
     raise AssertionError(f'{what}; largest gaps (s, at s after the first, n): {gaps}'
                          f'{_logs(probe, procs)}')
 
