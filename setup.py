@@ -54,6 +54,7 @@ setup(
             'fk_node = hexapod_control.nodes.fk_node:main',
             'feedforward_node = hexapod_control.nodes.feedforward_node:main',
             'plant_node = hexapod_control.nodes.plant_node:main',
+            'composed = hexapod_control.tools.composed:main',
             'target = hexapod_control.tools.target:main',
             'run_program = hexapod_control.tools.run_program:main',
             'monitor = hexapod_control.tools.monitor:main',

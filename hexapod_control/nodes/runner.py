@@ -21,7 +21,7 @@ from .params import ParameterError
 from ..contract import ContractError
 from ..process import ExitDeadline, StopSignals
 
-__all__ = ['run', 'MAX_EXECUTOR_ERRORS', 'EXECUTOR_ERROR_WINDOW', 'EXIT_DEADLINE']
+__all__ = ['run', 'run_nodes', 'MAX_EXECUTOR_ERRORS', 'EXECUTOR_ERROR_WINDOW', 'EXIT_DEADLINE']
 
 MAX_EXECUTOR_ERRORS = 100     # executor failures within EXECUTOR_ERROR_WINDOW that end a node
 EXECUTOR_ERROR_WINDOW = 10.0  # s
@@ -48,6 +48,18 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
     end of the loop the process has EXIT_DEADLINE s to end (``ExitDeadline``:
     a cleanup call that never returns costs a WARN line, not a hang).
     """
+    name = getattr(node_factory, 'NODE_NAME', 'hexapod_control')
+    return run_nodes([node_factory], args, spin_timeout, name)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: Sequence[str] | None = None,
+              spin_timeout: float = 0.2, name: str = 'hexapod_control') -> int:
+    """:func:`run` for several nodes in one process (the ``composed``
+    executable): one context, one EventsExecutor, the nodes built in the order
+    given and destroyed in reverse; a signal stops them all between two
+    callbacks; an executor failure is reported by every node (they share it).
+    ``name``: the logger of a refusal to start.
+    """
     from collections import deque
 
     from rclpy.experimental import EventsExecutor
@@ -57,14 +69,15 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
     stop = StopSignals().install()
     rclpy.init(args=sys.argv if args is None else list(args),
                signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    nodes: list = []
     executor = None
     status = 0
     try:
         try:
-            node = node_factory()
+            for factory in factories:
+                nodes.append(factory())
         except (ParameterError, ContractError) as e:
-            rclpy.logging.get_logger(getattr(node_factory, 'NODE_NAME', 'hexapod_control')).fatal(
+            rclpy.logging.get_logger(getattr(factory, 'NODE_NAME', name)).fatal(
                 f'refusing to start: {e}')
             return 2
         except ExternalShutdownException:
@@ -74,17 +87,20 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
                 return 0
             raise
         executor = EventsExecutor()
-        executor.add_node(node)
-        if hasattr(node, 'apply_scheduling'):
-            node.apply_scheduling()
+        for node in nodes:
+            executor.add_node(node)
+        for node in nodes:
+            if hasattr(node, 'apply_scheduling'):
+                node.apply_scheduling()
         # everything built so far (modules, rclpy, the model, the node) lives as
         # long as the process: out of the collector's sight, a collection scans
         # only what the loop itself allocates (a full collection of the start-up
         # objects would be a pause of many servo periods)
         gc.collect()
         gc.freeze()
-        if hasattr(node, 'gc_pauses'):
-            node.gc_pauses.reset()          # count the loop's collections, not that one
+        for node in nodes:
+            if hasattr(node, 'gc_pauses'):
+                node.gc_pauses.reset()      # count the loop's collections, not that one
         done = Future()
 
         def complete():                     # a task: runs in the executor, between callbacks
@@ -92,12 +108,14 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
                 done.set_result(stop.signum)
 
         def on_stop():                      # in the signal handler: set a flag, queue the task
-            node.stopping = True
+            for node in nodes:
+                node.stopping = True
             executor.create_task(complete)
 
         stop.on_stop = on_stop
-        if stop.requested:                  # a signal while the node was being built
-            node.stopping = True
+        if stop.requested:                  # a signal while the nodes were being built
+            for node in nodes:
+                node.stopping = True
             complete()
         failures: deque = deque()
         while rclpy.ok() and not done.done():
@@ -117,30 +135,33 @@ def run(node_factory: Callable[[], Node], args: Sequence[str] | None = None,
                 failures.append(now)
                 while failures[0] < now - EXECUTOR_ERROR_WINDOW:
                     failures.popleft()
-                if hasattr(node, 'fault'):
-                    node.fault('executor', e)
+                for node in nodes:
+                    if hasattr(node, 'fault'):
+                        node.fault('executor', e)
                 if len(failures) > MAX_EXECUTOR_ERRORS:
-                    node.get_logger().fatal(
+                    nodes[0].get_logger().fatal(
                         f'giving up: {len(failures)} executor failures within '
                         f'{EXECUTOR_ERROR_WINDOW:g} s, the last {type(e).__name__}: {e}')
                     status = 1
                     break
         if stop.requested:
-            node.get_logger().info(f'stopping ({stop.name})')
+            for node in nodes:
+                node.get_logger().info(f'stopping ({stop.name})')
     finally:
         stop.on_stop = None
-        if node is not None:
-            # the node's work is done and its state final: whatever the cleanup
+        if nodes:
+            # the nodes' work is done and their state final: whatever the cleanup
             # below or the interpreter's exit does, the process ends in time
             # (before ros2 launch escalates to SIGTERM and SIGKILL)
+            who = ', '.join(n.get_name() for n in nodes)
             ExitDeadline(EXIT_DEADLINE, status, (
-                f'[WARN] [{time.time():.9f}] [{node.get_name()}]: the middleware did not finish '
+                f'[WARN] [{time.time():.9f}] [{who}]: the middleware did not finish '
                 f'its cleanup within {EXIT_DEADLINE:g} s; exiting now')).arm()
         if executor is not None:
-            if node is not None:
+            for node in reversed(nodes):
                 executor.remove_node(node)
             executor.shutdown()
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
         stop.restore()

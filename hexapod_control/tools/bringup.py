@@ -4,12 +4,14 @@
     bringup --mode lockstep                    # deterministic: the plant publishes /clock
     bringup --namespace /cell1 --rate 500 --friction true --machine-file my_machine.yaml
     bringup --controller                       # without plant_node (controller.launch.py's graph)
+    bringup --composed                         # the nodes in one process (the composed executable)
 
 Starts the graph of ``launch/sim.launch.py`` (hexapod_control.tools.graph:
 the same nodes, params files and per-mode parameters; ``--mode``,
 ``--namespace``, ``--machine-file``, ``--rate``, ``--friction`` are its
 launch arguments), one process per node — the installed executables, as
-``ros2 run hexapod_control <node>`` runs them.  ik_node starts at the
+``ros2 run hexapod_control <node>`` runs them — or, ``--composed``, all in
+one process (``ros2 run hexapod_control composed``).  ik_node starts at the
 machine's measured pose (real time, ``--controller``: it waits for fk_node's
 pose_estimate) or at its start_pose (the lockstep simulation).  Every line a node prints is
 shown prefixed with its name (``[plant_node] ...``) and kept in
@@ -40,12 +42,7 @@ def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog='bringup', description='Start the simulated machine (plant_node, ik_node, fk_node, '
         'feedforward_node), one process per node, as launch/sim.launch.py does; Ctrl-C stops all.')
-    for a in graph.ARGUMENTS:
-        kw = {'choices': list(a.choices)} if a.choices else {}
-        if a.name == 'friction':            # --friction alone means true, as in the demo
-            kw.update(nargs='?', const='true', type=str.lower)
-        p.add_argument(a.option, dest=a.name, default=a.default,
-                       help=f'{a.description} (default: {a.default or "empty"})', **kw)
+    graph.add_arguments(p, composed=True)
     p.add_argument('--controller', action='store_true',
                    help='without plant_node (the graph of controller.launch.py)')
     p.add_argument('--log-dir', default=None, help='where the node logs go (default: '
@@ -70,13 +67,16 @@ def main(argv=None) -> int:
     except graph.GraphError as e:
         print(f'bringup: {e}', file=sys.stderr)
         return 2
-    missing = [s.executable for s in specs if not executable(s.executable).is_file()]
+    composed = args.composed == 'true'
+    missing = [e for e in (['composed'] if composed else [s.executable for s in specs])
+               if not executable(e).is_file()]
     if missing:
         print(f'bringup: not installed: {", ".join(missing)} (run scripts/setup.sh, or colcon '
               'build and source install/setup.bash)', file=sys.stderr)
         return 1
     log_dir = _log_dir(args.log_dir)
     print(f'[bringup] {args.mode} graph: {", ".join(s.executable for s in specs)}'
+          f'{" composed in one process" if composed else ""}'
           f'{" in " + specs[0].namespace if specs[0].namespace else ""}; '
           f'{graph.friction_summary(specs)}; ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}; '
           f'logs in {log_dir}; Ctrl-C stops all', flush=True)
@@ -89,8 +89,13 @@ def main(argv=None) -> int:
     procs = ProcessGroup(log_dir, echo=sys.stdout)
     died = None
     try:
-        for s in specs:
-            procs.start(s.executable, s.ros_args())
+        if composed:
+            values = {a.name: getattr(args, a.name) for a in graph.ARGUMENTS}
+            procs.start('composed', [], args=graph.options(values)
+                        + (['--controller'] if args.controller else []))
+        else:
+            for s in specs:
+                procs.start(s.executable, s.ros_args())
         while stop['signal'] is None:
             try:
                 procs.check()

@@ -47,7 +47,7 @@ from ..model import share_file
 
 __all__ = ['PKG', 'SIM_NODES', 'CONTROLLER_NODES', 'MODES', 'Argument', 'ARGUMENTS', 'NodeSpec',
            'GraphError', 'format_param', 'parse_bool', 'nodes', 'params_file', 'friction_summary',
-           'launch_description']
+           'launch_description', 'COMPOSED', 'add_arguments', 'options']
 
 PKG = 'hexapod_control'
 SIM_NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
@@ -89,6 +89,37 @@ ARGUMENTS = (
              ('true', 'false')),
 )
 DEFAULTS = {a.name: a.default for a in ARGUMENTS}
+# how the graph runs, not what it is: sim.launch.py, controller.launch.py and
+# bringup take it; the ``composed`` executable is the composed graph itself
+COMPOSED = Argument('composed', 'false', 'the nodes in one process (the composed executable: '
+                    'one executor, the same topics, parameters and params files) instead of '
+                    'one process each', ('true', 'false'))
+
+
+def add_arguments(parser, composed: bool = False) -> None:
+    """The ARGUMENTS (and ``composed``: COMPOSED) as ``--name value`` options
+    of an argparse parser; ``--friction`` alone means true, ``--composed``
+    alone too.
+    """
+    for a in ARGUMENTS + ((COMPOSED,) if composed else ()):
+        kw = {'choices': list(a.choices)} if a.choices else {}
+        if a.name in ('friction', 'composed'):
+            kw.update(nargs='?', const='true', type=str.lower)
+        parser.add_argument(a.option, dest=a.name, default=a.default,
+                            help=f'{a.description} (default: {a.default or "empty"})', **kw)
+
+
+def options(values: Dict[str, str]) -> List[str]:
+    """ARGUMENTS values (name -> text, as launch arguments) as the options of
+    add_arguments' parser (``--mode lockstep --rate 500``; empty ones left out):
+    how sim.launch.py and bringup start the ``composed`` executable.
+    """
+    out: List[str] = []
+    for a in ARGUMENTS:
+        v = values.get(a.name, a.default)
+        if v != '':
+            out += [a.option, str(v)]
+    return out
 
 
 @dataclass(frozen=True)
@@ -230,7 +261,9 @@ def friction_summary(specs: List[NodeSpec]) -> str:
 
 def launch_description(plant: bool = True):
     """The LaunchDescription of sim.launch.py (``plant=True``) or
-    controller.launch.py: the ARGUMENTS as launch arguments, then the nodes.
+    controller.launch.py: the ARGUMENTS and ``composed`` as launch arguments,
+    then the nodes, one process each or (``composed:=true``) all in the
+    ``composed`` executable.
     """
     from launch import LaunchDescription
     from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction
@@ -241,11 +274,17 @@ def launch_description(plant: bool = True):
         values = {a.name: LaunchConfiguration(a.name).perform(context) for a in ARGUMENTS}
         try:
             specs = nodes(**values, plant=plant)
+            composed = parse_bool(LaunchConfiguration(COMPOSED.name).perform(context), 'composed')
         except GraphError as e:
             raise RuntimeError(f'hexapod_control: {e}') from None
         actions = [LogInfo(msg=f'hexapod_control {values["mode"]} graph: '
-                               f'{", ".join(s.executable for s in specs)}; '
+                               f'{", ".join(s.executable for s in specs)}'
+                               f'{" composed in one process" if composed else ""}; '
                                f'{friction_summary(specs)}')]
+        if composed:
+            actions.append(Node(package=PKG, executable='composed', output='screen',
+                                arguments=options(values) + ([] if plant else ['--controller'])))
+            return actions
         for s in specs:
             actions.append(Node(package=PKG, executable=s.executable, namespace=s.namespace or None,
                                 parameters=[s.params_file, dict(s.parameters)], output='screen'))
@@ -254,6 +293,6 @@ def launch_description(plant: bool = True):
     return LaunchDescription([
         *(DeclareLaunchArgument(a.name, default_value=a.default, description=a.description,
                                 **({'choices': list(a.choices)} if a.choices else {}))
-          for a in ARGUMENTS),
+          for a in ARGUMENTS + (COMPOSED,)),
         OpaqueFunction(function=setup),
     ])

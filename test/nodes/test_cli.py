@@ -417,6 +417,35 @@ def test_ros2_launch_sim_lockstep_in_a_namespace_reaches_a_target(terminals):
     _clean_stop_output(out, 4)
 
 
+def test_ros2_launch_sim_composed_reaches_a_target(terminals):
+    """composed:=true mode:=lockstep: the four nodes in one process (they
+    report as four nodes); a target published with ros2 topic pub is reached;
+    Ctrl-C: each node logs its stop, the one process exits 0.
+    """
+    need_ros2(launch=True)
+    sim = terminals('ros2', 'launch', 'hexapod_control', 'sim.launch.py', 'mode:=lockstep',
+                    'composed:=true', 'namespace:=/cmp')
+    for n in NODES:
+        sim.wait_output(rf'\[composed-1\] .*\[(\w+\.)?{n}\]: ready', timeout=120)
+    assert 'composed in one process' in sim.output()
+    wait_nodes(NODES, ns='/cmp')
+    status = terminals('ros2', 'topic', 'echo', '/cmp/motion_status')
+    status.wait_output(r'value: idle', timeout=90)
+    r = run('ros2', 'topic', 'pub', '--once', '-w', '1', '/cmp/pose_target',
+            'geometry_msgs/msg/PoseStamped', TARGET)
+    assert r.returncode == 0, r.stderr
+    status.wait_output(r'value: done', timeout=120)
+    status.ctrl_c()
+    until(('ros2', 'topic', 'echo', '/cmp/pose_estimate', '--once'), at_target,
+          'pose_estimate at the target', timeout=120)
+    rc = sim.ctrl_c()
+    out = sim.output()
+    assert rc == 0, out[-4000:]
+    for n in NODES:
+        assert re.search(rf'\[(\w+\.)?{n}\]: stopping \(SIGINT\)', out), out[-3000:]
+    _clean_stop_output(out, 1)
+
+
 # ----------------------------------------------------------------- bringup ----
 
 def test_bringup_then_target_and_monitor(terminals):

@@ -284,3 +284,41 @@ def test_ros2_run_nodes_stop_cleanly_on_ctrl_c():
                 failures.append(f'round {r} ros2 run {n}: exit {rc}; ' + '; '.join(bad)
                                 + '\n' + g.output()[-2000:])
     assert not failures, '\n\n'.join(failures)
+
+
+class _Composed(NodeProcess):
+    """The four nodes in one ``composed`` process, as each runs in the others
+    (the 1 kHz loop, the wide watchdogs); ``output()`` holds all their lines.
+    """
+
+    def __init__(self):
+        wide = {k: v for p in PARAMS.values() for k, v in p.items()}
+        super().__init__('composed', params=wide, argv=['--rate', '1000'])
+
+
+@pytest.mark.parametrize('kind', KINDS)
+def test_composed_nodes_stop_cleanly_at_1khz(kind):
+    """The ``composed`` executable: one signal (and a second one 20 ms later)
+    stops its four nodes; exit 0, each node logs ``stopping (<signal>)``, and
+    nothing but INFO lines from the signal on.
+    """
+    require_install('composed')
+    failures = []
+    for r in range(ROUNDS):
+        one = _Composed()
+        try:
+            quiet = _wait_active({'composed': one})
+            result = _stop_and_check({'composed': one.proc}, kind,
+                                     second=bool((r + KINDS.index(kind)) % 2))
+        finally:
+            one.stop()
+        rc, t = result['composed']
+        signame = 'SIGTERM' if kind == 'SIGTERM' else 'SIGINT'
+        out = one.output()
+        print(f'round {r} composed {kind}: exit {rc}' + (f'; quiet: {quiet}' if quiet else ''))
+        bad = stop_problems(out, t, signame)
+        bad += [f'no "[{n}]: stopping ({signame})"' for n in NODES
+                if not re.search(rf'\[{n}\]: stopping \({signame}\)', out)]
+        if rc != 0 or bad:
+            failures.append(f'round {r}: exit {rc}; ' + '; '.join(bad) + '\n' + out[-3000:])
+    assert not failures, '\n\n'.join(failures)

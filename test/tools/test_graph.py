@@ -11,7 +11,7 @@ import sys
 import pytest
 import yaml
 
-from hexapod_control.tools import bringup, graph
+from hexapod_control.tools import bringup, composed, graph
 
 ROOT = Path(__file__).resolve().parents[2]
 MACHINE = str(ROOT / 'config' / 'hexapod.yaml')
@@ -154,6 +154,7 @@ def test_bringup_options_are_the_launch_arguments():
     assert (a.mode, a.namespace, a.machine_file, a.rate, a.friction) == (
         'lockstep', '/c', MACHINE, '500', 'true')
     assert parser.parse_args(['--friction', 'False']).friction == 'false'
+    assert (a.composed, parser.parse_args(['--composed']).composed) == ('false', 'true')
     with pytest.raises(SystemExit):
         parser.parse_args(['--mode', 'turbo'])
 
@@ -182,12 +183,49 @@ def test_launch_files_start_the_graph_of_graph_py(name, plant):
     ld = _load_launch_file(name)
     declared = [e for e in ld.entities if isinstance(e, DeclareLaunchArgument)]
     assert [(d.name, d.default_value[0].perform(LaunchContext())) for d in declared] == [
-        (a.name, a.default) for a in graph.ARGUMENTS]
+        (a.name, a.default) for a in graph.ARGUMENTS + (graph.COMPOSED,)]
     context = LaunchContext()
     context.launch_configurations.update({'mode': 'lockstep', 'namespace': 'c1', 'machine_file': '',
-                                          'rate': '500', 'friction': 'true'})
+                                          'rate': '500', 'friction': 'true', 'composed': 'false'})
     opaque = next(e for e in ld.entities if isinstance(e, OpaqueFunction))
     nodes = [a for a in opaque.execute(context) if isinstance(a, Node)]
     want = graph.nodes('lockstep', 'c1', '', '500', 'true', plant=plant)
     assert [n.node_executable for n in nodes] == [s.executable for s in want]
     assert all(n.node_package == 'hexapod_control' for n in nodes)
+
+
+@pytest.mark.parametrize('name, plant', [('sim.launch.py', True), ('controller.launch.py', False)])
+def test_launch_composed_starts_one_composed_process_with_the_same_arguments(name, plant):
+    """composed:=true: one process, the composed executable, given the launch
+    arguments as its options; those parse back to the same values and graph.
+    """
+    from launch import LaunchContext
+    from launch.actions import OpaqueFunction
+    from launch_ros.actions import Node
+    ld = _load_launch_file(name)
+    values = {'mode': 'lockstep', 'namespace': 'c1', 'machine_file': MACHINE, 'rate': '500',
+              'friction': 'true'}
+    context = LaunchContext()
+    context.launch_configurations.update({**values, 'composed': 'true'})
+    opaque = next(e for e in ld.entities if isinstance(e, OpaqueFunction))
+    nodes = [a for a in opaque.execute(context) if isinstance(a, Node)]
+    assert [n.node_executable for n in nodes] == ['composed']
+    words = [''.join(sub.perform(context) for sub in part) for part in nodes[0].cmd[1:]]
+    opts = graph.options(values) + ([] if plant else ['--controller'])
+    assert words[:len(opts)] == opts, words
+    a = composed.make_parser().parse_args(opts)
+    assert {k: getattr(a, k) for k in values} == values and a.controller is (not plant)
+
+
+def test_composed_refuses_a_bad_option_or_graph(capsys):
+    assert composed.main(['composed', '--rate', '300']) == 2
+    assert 'divided by a whole number' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        composed.main(['composed', '--mode', 'turbo'])
+    assert e.value.code == 2
+
+
+def test_options_leave_out_empty_values_and_keep_the_order_of_arguments():
+    assert graph.options(dict(graph.DEFAULTS)) == ['--mode', 'realtime', '--friction', 'false']
+    assert graph.options({'rate': '250', 'mode': 'lockstep'}) == [
+        '--mode', 'lockstep', '--rate', '250', '--friction', 'false']

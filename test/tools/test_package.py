@@ -19,7 +19,7 @@ REQUIRED_EXEC_DEPENDS = {
 }
 EXPECTED_SCRIPTS = {
     'ik_node', 'fk_node', 'feedforward_node', 'plant_node',
-    'target', 'monitor', 'record', 'demo', 'studies', 'run_program', 'bringup',
+    'target', 'monitor', 'record', 'demo', 'studies', 'run_program', 'bringup', 'composed',
 }
 # Top-level modules that may legitimately import ROS (message conversions,
 # the ROS interface contract); nodes/ and tools/ are subpackages, not globbed.
