@@ -24,7 +24,7 @@ test: setup
 	@bash scripts/test.sh $(ARGS)
 
 bench: setup
-	@$(ENV) python bench/run.py $(ARGS) && python bench/ros_loop.py && python bench/startup.py
+	@$(ENV) python bench/run.py $(ARGS) && python bench/ros_loop.py && python bench/composed.py && python bench/startup.py
 
 clean:
 	rm -rf build install log .pytest_cache
