@@ -22,7 +22,9 @@ no ``ip``, ``ip netns add`` refused).
   - the drives (plant side): no voltages for ``command_timeout`` (0.1 s):
     their watchdog stops the struts on the brakes (COMMAND_TIMEOUT_STOP,
     category 1, latched), in every case: the platform runs on at most about
-    v · (command_timeout + 2 periods) after the cut;
+    v · (command_timeout + 2 periods) after the cut (the report of that stop
+    is looked for among all since the cut: the controller's drive_enable
+    false after the link is back may replace the plant's reason);
   - the controller: no feedback for ``feedback_timeout`` (0.5 s) — in the
     1 s and 5 s cases, not the 0.2 s one — its watchdog: zero voltage,
     integrator reset, ``drive_enable`` false, ERROR (category 0: the drives
@@ -260,8 +262,17 @@ def _run_partition(down, m):
     t_back_ns, t_back = time.time_ns(), time.monotonic()
     seen = _controller_during(m.probe, t_cut_ns, t_back_ns)
 
-    # ---- the drives: the watchdog's brakes (the probe saw them across its leg)
-    d = m.diag('plant_node', lambda d, v: v.get('stop') == 'COMMAND_TIMEOUT', 'the brakes')
+    # ---- the drives: the watchdog's brakes (the probe saw them across its leg), in
+    # any plant report since the cut: the controller's drive_enable false, once the
+    # link is back, may already have replaced the latched reason (DRIVE_DISABLED)
+    def watchdog_stop():
+        for t, arr in list(m.probe.sub('diagnostics')):
+            for st in arr.status if t >= t_cut else ():
+                if (st.name.split('/')[-1] == 'plant_node'
+                        and cv.status_values(st).get('stop') == 'COMMAND_TIMEOUT'):
+                    return st
+        return None
+    d = m.wait(watchdog_stop, 'the brakes')
     assert cv.status_level(d) == 2 and 'COMMAND_TIMEOUT_STOP' in d.message, d.message
     assert cv.status_values(d)['stop_category'] == '1'
     m.caught_up(t_back_ns)
