@@ -136,22 +136,24 @@ class ClockGuard:
 
 
 class Watchdog:
-    """Time since the last ``feed()`` on the steady clock: ``expired`` once
+    """Time since the last ``feed()`` on ``clock`` [s] (default the steady
+    clock; a simulation's clock stops with the simulation): ``expired`` once
     ``timeout`` [s] passed without one (never expired before the first feed
     unless ``armed``).  ``longest_gap`` [s]: the longest interval between two
     feeds so far (0 before the second; the arming instant is not a feed), what
     the fed side actually went without, whatever the sender did.
     """
 
-    def __init__(self, timeout: float, armed: bool = False):
+    def __init__(self, timeout: float, armed: bool = False, clock=None):
         self.timeout = timeout
-        self.last = time.monotonic() if armed else None
+        self.clock = clock or time.monotonic
+        self.last = self.clock() if armed else None
         self.tripped = False      # latched by the owner when it acted on expiry
         self.longest_gap = 0.0
         self._fed_at = None
 
     def feed(self) -> None:
-        now = time.monotonic()
+        now = self.clock()
         if self._fed_at is not None:
             self.longest_gap = max(self.longest_gap, now - self._fed_at)
         self._fed_at = self.last = now
@@ -162,7 +164,7 @@ class Watchdog:
         return self.last is not None
 
     def age(self) -> float:
-        return math.inf if self.last is None else time.monotonic() - self.last
+        return math.inf if self.last is None else self.clock() - self.last
 
     @property
     def expired(self) -> bool:

@@ -68,7 +68,8 @@ class FeedforwardNode(HexapodNode):
         ParamSpec('inductance_compensation', True, 'add L di/dt, di/dt = change of the commanded '
                   'current over one control period'),
         ParamSpec('feedback_timeout', 0.5, 'watchdog: no strut_feedback for this long -> zero '
-                  'voltage and an ERROR on /diagnostics (wall clock)', 's', range=(0.001, 60.0)),
+                  'voltage and an ERROR on /diagnostics (node clock: on use_sim_time the simulated time, '
+                  'which stops with the feedback)', 's', range=(0.001, 60.0)),
         ParamSpec('following_error_limit', 0.005, 'following-error trip: largest strut length error '
                   'abs(l_set - l); beyond it the node holds the struts at their measured lengths, and '
                   'zeroes the voltage if they leave those by as much again (latched until the '
@@ -97,7 +98,10 @@ class FeedforwardNode(HexapodNode):
         self.stamp_sync = p.sync == 'stamp' or (p.sync == 'auto' and self.sim_time)
         self.sp_guard = self.stamp_guard()
         self.fb_guard = self.stamp_guard()
-        self.watchdog = Watchdog(p.feedback_timeout)
+        # on simulated time the loop's clock stops with its feedback: a stall of
+        # the host is no gap there (a wall-clock watchdog would change the result)
+        self.watchdog = Watchdog(p.feedback_timeout, clock=(
+            (lambda: self.get_clock().now().nanoseconds * 1e-9) if self.sim_time else None))
         self.ctl = sv.FeedforwardController(
             model, sv.SetpointGate(model, self.sp_guard, p.control_period, p.max_setpoint_step,
                                    p.max_setpoint_rotation, None if self.sim_time else self.sp_age),

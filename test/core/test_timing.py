@@ -128,3 +128,17 @@ def test_watchdog_longest_gap_is_between_feeds_only(monkeypatch):
     assert wd.longest_gap == pytest.approx(0.13)
     now[0] += 0.2
     assert wd.expired and wd.longest_gap == pytest.approx(0.13)
+
+
+def test_watchdog_on_a_stopped_clock_never_expires():
+    """On a simulation's clock (stopped while nothing is fed) no wall time
+    passes for the watchdog: it expires only when that clock moves on.
+    """
+    sim = [5.0]
+    wd = Watchdog(0.5, clock=lambda: sim[0])
+    wd.feed()
+    assert not wd.expired and wd.age() == 0.0
+    sim[0] += 0.4
+    assert not wd.expired
+    sim[0] += 0.2
+    assert wd.expired and wd.age() == pytest.approx(0.6)
