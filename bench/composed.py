@@ -3,6 +3,7 @@
 
     source scripts/env.sh && python bench/composed.py               # 10 s per case
     python bench/composed.py --duration 20 --rates 1000 500
+    python bench/composed.py --env sync:RMW_FASTRTPS_PUBLICATION_MODE=SYNCHRONOUS
 
 The graph of ``bringup`` (hexapod_control.tools.graph: the shipped params
 files) started two ways, one after the other in the same run: the four
@@ -44,7 +45,7 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')   # utime + stime
 
 
-def start(variant: str, mode: str, rate: int, log_dir: Path):
+def start(variant: str, mode: str, rate: int, log_dir: Path, env: dict):
     from hexapod_control.tools import graph
     if variant == 'composed':
         cmds = [('composed', [str(LIB / 'composed'), '--mode', mode, '--rate', str(rate)])]
@@ -55,7 +56,8 @@ def start(variant: str, mode: str, rate: int, log_dir: Path):
     for name, argv in cmds:
         log = open(log_dir / f'{variant}-{mode}-{rate}-{name}.log', 'wb')
         procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
-                                      stdin=subprocess.DEVNULL, start_new_session=True))
+                                      stdin=subprocess.DEVNULL, start_new_session=True,
+                                      env={**os.environ, **env}))
     return procs
 
 
@@ -111,13 +113,14 @@ class Watch:
 
 
 def measure(watch: Watch, variant: str, mode: str, rate: int, duration: float,
-            log_dir: Path) -> str:
-    procs = start(variant, mode, rate, log_dir)
+            log_dir: Path, env: dict, label: str) -> str:
+    procs = start(variant, mode, rate, log_dir, env)
+    variant = f'{variant} {label}'.strip()
     try:
         watch.sim, watch.plant = None, {}
         watch.spin(8.0)                         # start-up, the brakes released
         if any(p.poll() is not None for p in procs):
-            return f'{variant:>9}: a process ended at start-up (logs: {log_dir})'
+            return f'{variant:>22}: a process ended at start-up (logs: {log_dir})'
         p0, s0, c0, w0 = watch.fresh_plant(), watch.sim, sum(map(cpu_seconds, (
             p.pid for p in procs))), time.monotonic()
         watch.spin(duration)
@@ -129,16 +132,16 @@ def measure(watch: Watch, variant: str, mode: str, rate: int, duration: float,
     cpu = c1 - c0
     if mode == 'lockstep':
         if s0 is None or s1 is None:
-            return f'{variant:>9}: no /clock'
+            return f'{variant:>22}: no /clock'
         ticks = (s1 - s0) * rate
-        return (f'{variant:>9}  {(s1 - s0) / wall:8.3f}x real time  {ticks / wall:7.0f} ticks/s  '
+        return (f'{variant:>22}  {(s1 - s0) / wall:8.3f}x real time  {ticks / wall:7.0f} ticks/s  '
                 f'{1e6 * cpu / max(ticks, 1):7.0f} µs CPU per tick  ({100 * cpu / wall:.0f} % of a core)')
     steps = int(p1.get('steps', 0)) - int(p0.get('steps', 0))
     late = int(p1.get('late_cycles', 0)) - int(p0.get('late_cycles', 0))
     stopped = p1.get('stop', '')
     if steps <= 0:
-        return f'{variant:>9}: no plant step in the window (stopped: {stopped or "?"})'
-    return (f'{variant:>9}  {steps / wall:8.0f} steps/s  {100 * late / max(steps, 1):6.2f} % late  '
+        return f'{variant:>22}: no plant step in the window (stopped: {stopped or "?"})'
+    return (f'{variant:>22}  {steps / wall:8.0f} steps/s  {100 * late / max(steps, 1):6.2f} % late  '
             f'{1e6 * cpu / max(steps, 1):7.0f} µs CPU per cycle  ({100 * cpu / wall:.0f} % of a core)'
             + (f'  STOPPED: {stopped}' if stopped else ''))
 
@@ -149,7 +152,17 @@ def main(argv=None) -> int:
     ap.add_argument('--rates', type=int, nargs='+', default=[1000, 500],
                     help='real-time servo rates [Hz] (default 1000 500)')
     ap.add_argument('--no-lockstep', action='store_true', help='real time only')
+    ap.add_argument('--env', action='append', default=[], metavar='LABEL:NAME=VALUE[,NAME=VALUE]',
+                    help='also run both variants with these environment variables (e.g. '
+                         "'sync:RMW_FASTRTPS_PUBLICATION_MODE=SYNCHRONOUS'); repeatable")
     args = ap.parse_args(argv)
+    envs = [('', {})]
+    for text in args.env:
+        label, _, pairs = text.partition(':')
+        try:
+            envs.append((label, dict(kv.split('=', 1) for kv in pairs.split(','))))
+        except ValueError:
+            ap.error(f'--env {text!r}: LABEL:NAME=VALUE[,NAME=VALUE]')
     for exe in ('composed', 'plant_node'):
         if not (LIB / exe).is_file():
             print(f'bench/composed.py: {LIB / exe} missing: run scripts/setup.sh', file=sys.stderr)
@@ -169,9 +182,10 @@ def main(argv=None) -> int:
             cases.append(('lockstep', 1000))
         for mode, rate in cases:
             print(f'\n{mode} {rate} Hz', flush=True)
-            for variant in ('four', 'composed'):
-                print('  ' + measure(watch, variant, mode, rate, args.duration, log_dir),
-                      flush=True)
+            for label, env in envs:
+                for variant in ('four', 'composed'):
+                    print('  ' + measure(watch, variant, mode, rate, args.duration, log_dir,
+                                         env, label), flush=True)
     finally:
         watch.node.destroy_node()
         rclpy.try_shutdown()

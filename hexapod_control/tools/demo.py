@@ -580,7 +580,7 @@ class Sequencer:
 
 def _ensure_installed(no_setup: bool) -> None:
     from ._procs import executable
-    exes = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node', 'record')
+    exes = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node', 'record', 'composed')
     missing = [e for e in exes if not executable(e).is_file()]
     if not missing:
         return
@@ -648,6 +648,9 @@ def make_parser():
                    help='start NODE (plant_node, ik_node, fk_node, feedforward_node, record) '
                         "through COMMAND, which must exec it, e.g. 'plant_node=ip netns exec "
                         "drives' (another host; repeatable)")
+    p.add_argument('--composed', action='store_true',
+                   help='the four nodes in one process (the composed executable), each with the '
+                        'arguments it has as its own process')
     p.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
     p.add_argument('--no-setup', action='store_true', help='never run scripts/setup.sh')
     p.add_argument('--quiet', '-q', action='store_true', help='no progress line')
@@ -674,6 +677,10 @@ def main(argv=None) -> int:
         print(f'demo: {e}', file=sys.stderr)
         return _ros.EXIT_USAGE
     args.wrappers = wrappers
+    if args.composed and set(wrappers) - {'record'}:
+        print('demo: --composed runs the four nodes in one process: --exec-prefix only for record',
+              file=sys.stderr)
+        return _ros.EXIT_USAGE
     if not (0 < fraction <= 1.0):
         print('demo: --circle-fraction must be in (0, 1]', file=sys.stderr)
         return _ros.EXIT_USAGE
@@ -859,7 +866,14 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
     wall0 = time.monotonic()
     seq = None
     try:
+        composed = []                          # --composed: the nodes' arguments, one process
+
         def start(exe, ros_args, **kw):        # --exec-prefix: on another host
+            if getattr(args, 'composed', False) and exe != 'record':
+                composed.extend(['--node', exe, '--ros-args', *ros_args, '--'])
+                if exe == 'feedforward_node':  # the last of the four
+                    procs.start('composed', [], args=composed)
+                return None
             return procs.start(exe, ros_args, wrapper=getattr(args, 'wrappers', {}).get(exe, ()),
                                **kw)
         servo = {'control_period': period}     # plant, ik and feedforward
@@ -919,7 +933,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
             # moment with the loop still held (nothing is published meanwhile)
             t.spin_for(0.5)
             print(f'[demo] graph up in {time.monotonic() - wall0:.1f} s: plant_node, ik_node, '
-                  f'fk_node, feedforward_node, record', flush=True)
+                  f'fk_node, feedforward_node{" (one process)" if composed else ""}, record',
+                  flush=True)
             dn.release()                                    # the loop starts
             recovered = 0 if sim else seq.recover_following_error()
             dwell = float(settings.get('dwell', 0.1))

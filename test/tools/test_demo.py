@@ -159,3 +159,42 @@ def test_mcap_reads_back_with_rosbags(demo):
     assert counts['/setpoint/cartesian'] >= commands
     assert counts['/program'] == 3                                # one per run
     assert counts['/motion_status'] > 0 and counts['/diagnostics'] > 0
+
+
+# rows of the printed summary that are not the loop's: the wall clock, and
+# fk_node's estimate error, outside the loop (nothing feeds back from it) and
+# taken over the recorded estimates (seen to differ between two runs of the
+# same graph in the third run's max: 0.0291 against 0.0316 µm)
+NOT_THE_LOOP = ('loop rate', 'FK estimate error')
+
+
+def _table(stdout: str) -> list:
+    """The printed summary, from 'Summary:' on, without NOT_THE_LOOP's rows."""
+    lines = stdout.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith('Summary:'))
+    return [line for line in lines[start:] if line.strip() and not line.startswith('[demo]')
+            and not any(k in line for k in NOT_THE_LOOP)]
+
+
+def test_composed_nodes_give_the_same_summary_to_the_digit(demo, tmp_path):
+    """``demo --composed`` (the four nodes in one process, each with the
+    arguments it has as its own process): the lockstep loop is deterministic
+    whatever runs its nodes, so every printed figure of the loop in the three
+    runs is the same, and the loop's errors in summary.json are equal bit for
+    bit (NOT_THE_LOOP: the rows that are not the loop's).
+    """
+    require_install('composed')
+    out, summary, stdout = demo
+    r = subprocess.run([str(LIB / 'demo'), '--quick', '--composed', '--no-plots', '--out',
+                        str(tmp_path), '--no-setup'],
+                       capture_output=True, text=True, timeout=900, env=dict(os.environ))
+    fail_unless_demo_ok(tmp_path, r)
+    assert 'feedforward_node (one process)' in r.stdout, r.stdout[-2000:]
+    assert _table(r.stdout) == _table(stdout)
+    other = json.loads((tmp_path / 'summary.json').read_text())
+    for run, a in summary['runs'].items():
+        b = other['runs'][run]
+        keys = [k for k in a if 'error' in k and not k.startswith('fk_')]
+        assert keys, sorted(a)
+        for k in keys:
+            assert a[k] == b[k], (run, k, a[k], b[k])

@@ -229,3 +229,16 @@ def test_options_leave_out_empty_values_and_keep_the_order_of_arguments():
     assert graph.options(dict(graph.DEFAULTS)) == ['--mode', 'realtime', '--friction', 'false']
     assert graph.options({'rate': '250', 'mode': 'lockstep'}) == [
         '--mode', 'lockstep', '--rate', '250', '--friction', 'false']
+
+
+def test_composed_node_sections_give_each_node_its_own_arguments():
+    words = ['--node', 'plant_node', '--ros-args', '-p', 'mode:=lockstep', '--',
+             '--node', 'ik_node', '--ros-args', '-r', '/clock:=demo/clock', '--']
+    assert composed.split_nodes(words) == [('plant_node', ['-p', 'mode:=lockstep']),
+                                           ('ik_node', ['-r', '/clock:=demo/clock'])]
+    for bad, match in ((['--node', 'nobody'], 'expected --node'),
+                       (['-p', 'x:=1'], 'expected --node'),
+                       (['--node', 'fk_node', '--node', 'fk_node'], 'twice')):
+        with pytest.raises(ValueError, match=match):
+            composed.split_nodes(bad)
+    assert composed.main(['composed', '--node', 'nobody']) == 2
