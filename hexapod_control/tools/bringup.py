@@ -62,8 +62,7 @@ def main(argv=None) -> int:
     args = make_parser().parse_args(argv)
     from ._procs import ChildDied, ProcessGroup, executable
     try:
-        specs = graph.nodes(args.mode, args.namespace, args.machine_file, args.rate,
-                            args.friction, plant=not args.controller)
+        specs = graph.nodes(**graph.values_of(args), plant=not args.controller)
     except graph.GraphError as e:
         print(f'bringup: {e}', file=sys.stderr)
         return 2
@@ -90,8 +89,7 @@ def main(argv=None) -> int:
     died = None
     try:
         if composed:
-            values = {a.name: getattr(args, a.name) for a in graph.ARGUMENTS}
-            procs.start('composed', [], args=graph.options(values)
+            procs.start('composed', [], args=graph.options(graph.values_of(args))
                         + (['--controller'] if args.controller else []))
         else:
             for s in specs:

@@ -98,8 +98,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
             own, ros = own[:i], own[i:]
         opts = make_parser().parse_args(own)         # exits 2 on a bad option
         try:
-            specs = graph.nodes(opts.mode, opts.namespace, opts.machine_file, opts.rate,
-                                opts.friction, plant=not opts.controller)
+            specs = graph.nodes(**graph.values_of(opts), plant=not opts.controller)
         except graph.GraphError as e:
             print(f'composed: {e}', file=sys.stderr)
             return 2

@@ -871,8 +871,6 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
         def start(exe, ros_args, **kw):        # --exec-prefix: on another host
             if getattr(args, 'composed', False) and exe != 'record':
                 composed.extend(['--node', exe, '--ros-args', *ros_args, '--'])
-                if exe == 'feedforward_node':  # the last of the four
-                    procs.start('composed', [], args=composed)
                 return None
             return procs.start(exe, ros_args, wrapper=getattr(args, 'wrappers', {}).get(exe, ()),
                                **kw)
@@ -900,6 +898,8 @@ def _run(args, full, settings, fraction, runs, friction, out: Path, part=None) -
         start('feedforward_node', _node_args('feedforward_node', sim, {
             'enable_friction': friction == 'compensated', **servo, **ff_rt,
             **(node_cfg.get('feedforward_node') or {})}, ns))
+        if composed:
+            procs.start('composed', [], args=composed)
         ready_path = out / 'logs' / 'record.ready'
         rec_args = ['-o', str(mcap_path), '--stats', str(stats_path), '--all', '-q',
                     '--ready-file', str(ready_path), '--require',

@@ -47,7 +47,7 @@ from ..model import share_file
 
 __all__ = ['PKG', 'SIM_NODES', 'CONTROLLER_NODES', 'MODES', 'Argument', 'ARGUMENTS', 'NodeSpec',
            'GraphError', 'format_param', 'parse_bool', 'nodes', 'params_file', 'friction_summary',
-           'launch_description', 'COMPOSED', 'add_arguments', 'options']
+           'launch_description', 'COMPOSED', 'add_arguments', 'options', 'values_of']
 
 PKG = 'hexapod_control'
 SIM_NODES = ('plant_node', 'ik_node', 'fk_node', 'feedforward_node')
@@ -107,6 +107,13 @@ def add_arguments(parser, composed: bool = False) -> None:
             kw.update(nargs='?', const='true', type=str.lower)
         parser.add_argument(a.option, dest=a.name, default=a.default,
                             help=f'{a.description} (default: {a.default or "empty"})', **kw)
+
+
+def values_of(parsed) -> Dict[str, str]:
+    """The ARGUMENTS values of an add_arguments parser's result (name -> text):
+    ``nodes(**values_of(args))``, ``options(values_of(args))``.
+    """
+    return {a.name: getattr(parsed, a.name) for a in ARGUMENTS}
 
 
 def options(values: Dict[str, str]) -> List[str]:

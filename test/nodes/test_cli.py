@@ -400,21 +400,29 @@ def test_ros2_launch_sim_lockstep_in_a_namespace_reaches_a_target(terminals):
         sim.wait_output(rf'\[(\w+\.)?{n}\]: ready', timeout=120)
     assert re.search(r'\[cell1.plant_node\]: ready: lockstep', sim.output())
     assert re.search(r'\[cell1.ik_node\]: ready: .*ticks from /clock', sim.output())
-    wait_nodes(NODES, ns='/cell1')
-    status = terminals('ros2', 'topic', 'echo', '/cell1/motion_status')
+    out = _target_reached_then_ctrl_c(sim, terminals, '/cell1')
+    _clean_stop_output(out, 4)
+
+
+def _target_reached_then_ctrl_c(sim, terminals, ns: str) -> str:
+    """The lockstep graph of ``sim`` (a launch terminal) in namespace ``ns``:
+    a target published with ros2 topic pub is reached (motion_status done,
+    pose_estimate at it); Ctrl-C to ``sim`` gives exit 0; returns its output.
+    """
+    wait_nodes(NODES, ns=ns)
+    status = terminals('ros2', 'topic', 'echo', f'{ns}/motion_status')
     status.wait_output(r'value: idle', timeout=90)          # subscribed (the last events kept)
-    r = run('ros2', 'topic', 'pub', '--once', '-w', '1', '/cell1/pose_target',
+    r = run('ros2', 'topic', 'pub', '--once', '-w', '1', f'{ns}/pose_target',
             'geometry_msgs/msg/PoseStamped', TARGET)
     assert r.returncode == 0, r.stderr
     status.wait_output(r'value: done', timeout=120)
     status.ctrl_c()
-
-    until(('ros2', 'topic', 'echo', '/cell1/pose_estimate', '--once'), at_target,
+    until(('ros2', 'topic', 'echo', f'{ns}/pose_estimate', '--once'), at_target,
           'pose_estimate at the target', timeout=120)
     rc = sim.ctrl_c()
     out = sim.output()
     assert rc == 0, out[-4000:]
-    _clean_stop_output(out, 4)
+    return out
 
 
 def test_ros2_launch_sim_composed_reaches_a_target(terminals):
@@ -428,19 +436,7 @@ def test_ros2_launch_sim_composed_reaches_a_target(terminals):
     for n in NODES:
         sim.wait_output(rf'\[composed-1\] .*\[(\w+\.)?{n}\]: ready', timeout=120)
     assert 'composed in one process' in sim.output()
-    wait_nodes(NODES, ns='/cmp')
-    status = terminals('ros2', 'topic', 'echo', '/cmp/motion_status')
-    status.wait_output(r'value: idle', timeout=90)
-    r = run('ros2', 'topic', 'pub', '--once', '-w', '1', '/cmp/pose_target',
-            'geometry_msgs/msg/PoseStamped', TARGET)
-    assert r.returncode == 0, r.stderr
-    status.wait_output(r'value: done', timeout=120)
-    status.ctrl_c()
-    until(('ros2', 'topic', 'echo', '/cmp/pose_estimate', '--once'), at_target,
-          'pose_estimate at the target', timeout=120)
-    rc = sim.ctrl_c()
-    out = sim.output()
-    assert rc == 0, out[-4000:]
+    out = _target_reached_then_ctrl_c(sim, terminals, '/cmp')
     for n in NODES:
         assert re.search(rf'\[(\w+\.)?{n}\]: stopping \(SIGINT\)', out), out[-3000:]
     _clean_stop_output(out, 1)

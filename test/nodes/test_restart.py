@@ -230,6 +230,23 @@ class Machine:
         self.target(home, 'home')
         self.wait(lambda: np.max(np.abs(self.position() - home[:3])) < 1e-4, 'the platform at home')
 
+    def to_middle_of_move(self, home):
+        """A target MOVE from ``home`` (6,); returns at the middle of the move by
+        the wall clock (the probe's view of the platform may lag: the move
+        starts at ik_node's next tick), _Stalled if the loop stopped meanwhile.
+        """
+        from hexapod_control.trajectory import LinearMove
+        goal = home + MOVE
+        pub = self.probe.wait_matched('pose_target', timeout=LONG)
+        duration = LinearMove(home, goal, SPEED, 1.0, 0.5, 2.0).duration
+        t_pub = time.monotonic()
+        pub.publish(cv.pose_stamped_to_msg(goal, time.time_ns(), 'world'))
+
+        def mid_move():
+            self.check_running('during the move')
+            return time.monotonic() - t_pub >= 0.5 * duration
+        self.wait(mid_move, 'the middle of the move', 30.0)
+
     def check_alive(self):
         """Every node still runs and printed no traceback."""
         for n, p in self.procs.items():
@@ -296,19 +313,7 @@ def _run_case(case, exe, m):
     home = model.home_pose
     timeout = float(graph._file_param('plant_node', 'command_timeout'))
     m.ready()
-    goal = home + MOVE
-    pub = m.probe.wait_matched('pose_target', timeout=LONG)
-    # the kill at the middle of the move by the wall clock (the probe's view of
-    # the platform may lag): the move starts at ik_node's next tick
-    from hexapod_control.trajectory import LinearMove
-    duration = LinearMove(home, goal, SPEED, 1.0, 0.5, 2.0).duration
-    t_pub = time.monotonic()
-    pub.publish(cv.pose_stamped_to_msg(goal, time.time_ns(), 'world'))
-
-    def mid_move():
-        m.check_running('during the move')
-        return time.monotonic() - t_pub >= 0.5 * duration
-    m.wait(mid_move, 'the middle of the move', 30.0)
+    m.to_middle_of_move(home)
 
     # ---- the kill
     victim = m.procs[exe]

@@ -237,18 +237,8 @@ def _run_partition(down, m):
     timeout = float(graph._file_param('plant_node', 'command_timeout'))
     fb_timeout = float(graph._file_param('feedforward_node', 'feedback_timeout'))
     m.ready()
-    goal = home + restart.MOVE
-    pub = m.probe.wait_matched('pose_target', timeout=LONG)
-    from hexapod_control.trajectory import LinearMove
-    duration = LinearMove(home, goal, SPEED, 1.0, 0.5, 2.0).duration
     m.record_all()
-    t_pub = time.monotonic()
-    pub.publish(cv.pose_stamped_to_msg(goal, time.time_ns(), 'world'))
-
-    def mid_move():
-        m.check_running('during the move')
-        return time.monotonic() - t_pub >= 0.5 * duration
-    m.wait(mid_move, 'the middle of the move', 30.0)
+    m.to_middle_of_move(home)
 
     # ---- the cut
     m.hosts.cut()
