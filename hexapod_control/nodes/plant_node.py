@@ -212,11 +212,11 @@ class PlantNode(HexapodNode):
         self.watchdog.feed()
         if cmd.released == br.STARTUP:
             self.get_logger().info(f'start-up brakes released: {self.release_text}')
-            self.diag.soon()
+            self.diag.publish()       # a brake transition: reported at once
         elif cmd.released:
             self.log.warn('brakes', f'{cmd.released} cleared: drive_enable true and '
                                     f'{self.release_text}; brakes released')
-            self.diag.soon()
+            self.diag.publish()       # a brake transition: reported at once
         if self.lockstep:
             if not m.braked:
                 self.advance(cmd.v)
@@ -235,7 +235,7 @@ class PlantNode(HexapodNode):
         if self.machine.drive_enable(on) == 'engaged':
             self.stop_message = 'drive_enable false: standing on the holding brakes'
             self.log.warn('brakes', 'drive_enable false: holding brakes engaged')
-            self.diag.soon()
+            self.diag.publish()       # a brake transition: reported at once
         elif on and brakes.latched:
             self.log.warn('brakes.enable', f'drive_enable true during {brakes.reason}: '
                                            f'the brakes release after {self.release_text}')
@@ -253,11 +253,11 @@ class PlantNode(HexapodNode):
                 f'{br.STOP_CATEGORY[br.COMMAND_TIMEOUT]}); latched until drive_enable true and '
                 f"a command that takes the platform's weight")
             self.log.warn('command_timeout', self.stop_message)      # (ERROR on /diagnostics)
-            self.diag.soon()
+            self.diag.publish()       # a brake transition: reported at once
         elif event == 'coasting':
             self.log.warn('coast', f'no motor_voltages for {self.watchdog.age():.3f} s: '
                                    'coasting at zero voltage')
-            self.diag.soon()
+            self.diag.publish()       # a brake transition: reported at once
         now = self.get_clock().now().nanoseconds
         if m.braked:
             self.sim_clock.resync(now)                            # braked: time only

@@ -128,6 +128,11 @@ class Diagnostics:
         self.soon()
 
     def soon(self) -> None:
+        """A report now unless one went out in the last 0.1 s (a flood of
+        rejections stays a few reports); a state change that must be seen even
+        when the next one follows within 0.1 s (a latched stop replaced by
+        another) calls :meth:`publish`.
+        """
         if time.monotonic() - self._last_pub_t > 0.1:
             self.publish()
 
