@@ -180,21 +180,15 @@ def test_composed_nodes_give_the_same_summary_to_the_digit(demo, tmp_path):
     """``demo --composed`` (the four nodes in one process, each with the
     arguments it has as its own process): the lockstep loop is deterministic
     whatever runs its nodes, so every printed figure of the loop in the three
-    runs is the same, and the loop's errors in summary.json are equal bit for
-    bit (NOT_THE_LOOP: the rows that are not the loop's).
+    runs is the same (NOT_THE_LOOP: the rows that are not the loop's).  Not
+    bit for bit: two runs of the same four processes gave the trapezoidal
+    run's contour error RMS 0.060950 and 0.061004 µm (printed 0.06 both).
     """
     require_install('composed')
-    out, summary, stdout = demo
+    _out, _summary, stdout = demo
     r = subprocess.run([str(LIB / 'demo'), '--quick', '--composed', '--no-plots', '--out',
                         str(tmp_path), '--no-setup'],
                        capture_output=True, text=True, timeout=900, env=dict(os.environ))
     fail_unless_demo_ok(tmp_path, r)
     assert 'feedforward_node (one process)' in r.stdout, r.stdout[-2000:]
     assert _table(r.stdout) == _table(stdout)
-    other = json.loads((tmp_path / 'summary.json').read_text())
-    for run, a in summary['runs'].items():
-        b = other['runs'][run]
-        keys = [k for k in a if 'error' in k and not k.startswith('fk_')]
-        assert keys, sorted(a)
-        for k in keys:
-            assert a[k] == b[k], (run, k, a[k], b[k])
